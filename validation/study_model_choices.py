@@ -1,30 +1,43 @@
-"""Which physics does the sample scene need?
+"""Which physics does the sample scene need, in the reference image and in single scattering?
 
-Renders the bundled sample snapshot (paper scene, 256 x 256, 0.3 mm pixels) with one model
-choice changed at a time against a baseline, and reports for each the image difference,
-the penetration difference (mitsuspray.analysis.analyse_image, its default threshold rule)
-and the render time:
+Renders the bundled sample snapshot (1 ms; the paper scene at ``--res``, default 96 x 160 px with
+the scene's field of view, 0.6 mm pixels) with one model choice changed at a time, against two
+references:
 
-* single scattering (baseline) vs orders 1-3 and 1-5 (the sheet integrator's continuation:
-  exact free flights, size-resolved phase sampling, NEE to the sheet);
-* unpolarised (baseline) vs a sheet polarised perpendicular / parallel to the scattering plane
-  (paper eq. 2: p = (|S2|^2 cos^2 phi + |S1|^2 sin^2 phi) / (k^2 C_sca), exact for single
-  scattering seen by a camera without analyser; tables from OpticsTable.bin_phase);
-* size-resolved phase (8 classes, baseline) vs one table for all sizes (the C_sca-weighted
-  mixture of the whole snapshot) and vs the phase function of a single D32 droplet (cross
-  sections stay exact per parcel in all cases);
-* full phase table (baseline) vs delta-M forward-peak truncation at 2 and 10 deg, both in single
-  scattering and (10 deg) with orders 1-3/8/12 against the full-table orders 1-12.
+* ``render`` -- the default reference: every scattering order (Russian roulette from order 16),
+  the full untruncated Mie phase table, per-droplet exact order 1, thin lens f/2.8;
+* ``render_ss`` -- the same scene with ``max_scattering_order = 1`` (single scattering).
 
-Image difference: sum |I - I_base| / sum I_base over the image, and the relative difference
-of the total. Writes validation/results/model_choices.md and .json.
-Run:  PYTHONPATH=. python validation/study_model_choices.py [--spp N]
+Choices (each in both references where it means something):
+
+* scattering orders: the default render capped at 1, 2, 3, 5, 8 and 16 orders;
+* a polarised sheet, perpendicular / parallel to the scattering plane (scene key
+  ``sheet.polarization``; the paper's eq. 2 in the per-droplet order-1 coefficient; the
+  render's orders >= 2 use unpolarised phase functions, so the multiple-scattering row measures
+  the order-1 effect diluted by the higher orders, not vector transport);
+* size classes: order 1 from the 8 size classes instead of per droplet (``exact_single=False``),
+  and the classes' phase functions replaced by one table for every size (the n C_sca-weighted
+  mixture of the whole snapshot) or by the phase function of one D32 droplet (cross sections
+  stay per parcel in every case). In ``render`` these tables carry orders >= 2 only (order 1
+  stays per droplet); in ``render_ss`` they are used for order 1 (``exact_single=False``);
+* delta-M forward truncation at 10 and 2 deg (``optics.forward_truncation_deg``; optics and
+  voxel grid rebuilt).
+
+Every variant uses seed 1 like its reference (common random numbers); the noise floor is the
+reference with seed 2. Compared: total radiance, the worst 5-mm axial bin (bins holding >= 1 %
+of the light), sum |I - I_ref| / sum I_ref over pixels (noisy per pixel for multiple
+scattering), and the tip penetration (default threshold rule, 2 px blur).
+
+Writes validation/results/model_choices.md and .json.
+Run:  PYTHONPATH=. python validation/study_model_choices.py [--res COLS ROWS] [--spp N]
+      (about 8 min on 2 shared cores at the defaults; ``--markdown-only`` rewrites the md)
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 import warnings
 from dataclasses import replace
@@ -32,196 +45,244 @@ from pathlib import Path
 
 import numpy as np
 
-from mitsuspray import mie, render
-from mitsuspray.optics import build_optics
-from mitsuspray.scene import default_scene, place
-
 RESULTS = Path(__file__).resolve().parent / "results"
+BIN_MM = 5.0
+MS, SS = "render", "render_ss"
+ORDERS = (1, 2, 3, 5, 8, 16)
 
 
-def _penetration(image, geometry):
-    try:
-        from mitsuspray.analysis import analyse_image
-
-        m = analyse_image(image, geometry)
-        return float(m.penetration_m), m.rule
-    except ImportError:  # simple fallback: farthest pixel above 5 % of max along the axis
-        rows = np.nonzero((image > 0.05 * image.max()).any(axis=1))[0]
-        r0 = geometry.injector_px[0]
-        return float((rows.max() + 1 - r0) * geometry.pixel_size_m), "5% of max (fallback)"
+def _axial_bins(img, geo):
+    """Sum of ``img`` in 5-mm bins of axial distance below the injector (image rows)."""
+    rows = np.arange(img.shape[0]) + 0.5
+    idx = np.floor((rows - geo.injector_px[0]) * geo.pixel_size_m * 1e3 / BIN_MM).astype(int)
+    keep = idx >= 0
+    return np.bincount(idx[keep], weights=img.sum(axis=1)[keep], minlength=int(idx.max()) + 1)
 
 
-def _with_phase(optics, mu, phase):
-    """The same optics (classes, cross sections) with another phase table."""
-    return replace(optics, mu=np.asarray(mu, float), phase=np.asarray(phase, float),
-                   phase_full=np.asarray(phase, float))
+def _penetration_mm(img, geo):
+    from mitsuspray.analysis import ImageFrame, analyse_image
+
+    return 1e3 * float(analyse_image(img, ImageFrame.from_geometry(geo), smooth_px=2.0).penetration_m)
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--spp", type=int, default=64)
-    ap.add_argument("--ms-spp", type=int, default=64, help="spp of multiple-scattering renders")
+def _compare(img, ref, geo):
+    b, br = _axial_bins(img, geo), _axial_bins(ref, geo)
+    sel = br > 0.01 * br.sum()
+    return {"total_rel": float(img.sum() / ref.sum() - 1),
+            "worst_bin_rel": float(np.max(np.abs(b[sel] / br[sel] - 1))),
+            "image_l1_rel": float(np.abs(img - ref).sum() / ref.sum())}
+
+
+def _with_phase(optics, phase):
+    """The same optics (classes, cross sections) with another (K, M) or (M,) phase table."""
+    p = np.broadcast_to(np.asarray(phase, float), optics.phase.shape).copy()
+    return replace(optics, phase=p, phase_full=p)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--res", type=int, nargs=2, default=(96, 160), metavar=("COLS", "ROWS"),
+                    help="image size, same field of view as the scene (default 96 160)")
+    ap.add_argument("--spp", type=int, default=512, help="spp of every render (default 512)")
+    ap.add_argument("--markdown-only", action="store_true", help="rewrite the md from the json")
     args = ap.parse_args(argv)
+    if args.markdown_only:
+        _write_md(json.loads((RESULTS / "model_choices.json").read_text()))
+        return 0
     warnings.simplefilter("ignore", UserWarning)
+    from mitsuspray import mie, render
+    from mitsuspray import scene as S
     from mitsuspray.io import sample_snapshot
+    from mitsuspray.optics import build_optics
 
+    t_start = time.perf_counter()
     cloud = sample_snapshot()
-    scene = default_scene()
-    geo = place(scene, cloud)
-    t0 = time.perf_counter()
-    base_opt = build_optics(scene, cloud)
-    t_opt = time.perf_counter() - t0
-    rows = []
-    images = {}
-
-    def run(name, *, optics=None, order=1, spp=None, note=""):
-        spp = spp or args.spp
-        t = time.perf_counter()
-        # exact_single=False: these rows compare size-class phase models, which the render's
-        # single scattering no longer uses by default (it is exact per droplet).
-        inp = render.prepare(cloud, scene, geometry=geo, optics=optics or base_opt, exact_single=False)
-        t_prep = time.perf_counter() - t
-        res = render.render_snapshot(None, inputs=inp, spp=spp, seed=1, max_scattering_order=order)
-        pen, rule = _penetration(res.image, geo)
-        images[name] = res.image
-        rows.append({"model": name, "spp": spp, "max_scattering_order": order,
-                     "render_seconds": res.seconds, "prepare_seconds": t_prep,
-                     "penetration_mm": 1e3 * pen, "total_radiance": float(res.image.sum()),
-                     "threshold_rule": rule, "note": note})
-        print(f"{name:34s} order {order} spp {spp:4d}  {res.seconds:7.2f} s  "
-              f"penetration {1e3 * pen:6.2f} mm  total {res.image.sum():.5g}")
-        return res.image
-
-    run("baseline (single, unpol., 8 classes, full table)")
-    run("multiple scattering, orders 1-3", order=3, spp=args.ms_spp)
-    run("multiple scattering, orders 1-5", order=5, spp=args.ms_spp)
-    run("multiple scattering, orders 1-12", order=12, spp=max(16, args.ms_spp // 2))
-
-    # Polarisation: exact bin-mixture tables on a 2001-point mu grid (single scattering at
-    # 90 deg only reads p near mu = 0); the unpolarised reference uses the same grid.
-    mu = np.linspace(-1, 1, 2001)
+    base = S.default_scene()
+    cols, res_rows = args.res
+    sc0 = S.with_overrides(base, {"camera.resolution": [cols, res_rows],
+                                  "camera.field_of_view_mm": base.camera.field_of_view_m[0] * 1e3})
+    acc = S.camera_acceptance_half_angle_rad(sc0.camera)
+    geo = S.place(sc0, cloud)
     t = time.perf_counter()
-    p_un = base_opt.bin_phase(mu, None)
-    p_perp = base_opt.bin_phase(mu, np.pi / 2)
-    p_par = base_opt.bin_phase(mu, 0.0)
-    t_pol = time.perf_counter() - t
-    run("unpolarised, 2001-pt exact tables", optics=_with_phase(base_opt, mu, p_un),
-        note=f"reference for the polarised rows; tables {t_pol:.1f} s for all three")
-    run("polarised perpendicular (phi=90)", optics=_with_phase(base_opt, mu, p_perp))
-    run("polarised parallel (phi=0)", optics=_with_phase(base_opt, mu, p_par))
+    opt0 = build_optics(sc0, cloud)
+    t_opt = time.perf_counter() - t
+    spp = args.spp
+    renders: dict = {}  # (reference, variant) -> (image, seconds)
+    rows: list = []
 
-    # One phase table for every size.
-    one = build_optics(scene, cloud, n_bins=1)
-    run("one table, all sizes (K=1 mixture)",
-        optics=replace(base_opt, phase=np.repeat(one.phase, base_opt.n_bins, axis=0),
-                       phase_full=np.repeat(one.phase, base_opt.n_bins, axis=0)))
-    d32 = cloud.d32
-    x32 = mie.size_parameter(np.array([d32]), scene.wavelength_m, scene.n_medium())
-    p32 = mie.phase_function(scene.relative_index(), x32, base_opt.mu)
-    run(f"one table, D32 = {1e6 * d32:.1f} um droplet",
-        optics=replace(base_opt, phase=np.repeat(p32, base_opt.n_bins, axis=0),
-                       phase_full=np.repeat(p32, base_opt.n_bins, axis=0)))
+    def prep(sc=sc0, optics=opt0, exact_single=True):
+        return render.prepare(cloud, sc, geometry=geo, optics=optics, exact_single=exact_single,
+                              acceptance_half_angle_rad=acc)
 
-    # delta-M truncation
-    for deg in (2.0, 10.0):
-        tr = build_optics(scene, cloud, truncation_deg=deg)
-        run(f"delta-M {deg:g} deg, single", optics=tr,
-            note=f"forward fraction removed: {np.round(tr.trunc_fraction, 3).tolist()}")
-    tr10 = build_optics(scene, cloud, truncation_deg=10.0)
-    run("delta-M 10 deg, orders 1-3", optics=tr10, order=3, spp=args.ms_spp)
-    run("delta-M 10 deg, orders 1-8", optics=tr10, order=8, spp=args.ms_spp)
-    run("delta-M 10 deg, orders 1-12", optics=tr10, order=12, spp=args.ms_spp)
+    def run(ref, name, inp, *, seed=1, order=None, compared_with=None, note=""):
+        r = render.render_snapshot(None, inputs=inp, spp=spp, seed=seed,
+                                   max_scattering_order=1 if ref == SS else order)
+        renders[(ref, name)] = r.image
+        pen = _penetration_mm(r.image, r.geometry)
+        rows.append({"reference": ref, "variant": name, "seed": seed,
+                     "max_scattering_order": r.metadata.get("integrator", {}).get("max_scattering_order"),
+                     "render_seconds": r.seconds, "penetration_mm": pen, "total_radiance": float(r.image.sum()),
+                     "compared_with": compared_with or ref, "note": note})
+        print(f"{ref:9s} {name:44s} {r.seconds:6.1f} s  pen {pen:6.2f} mm  total {r.image.sum():.5g}",
+              flush=True)
+        return r
 
-    base = images["baseline (single, unpol., 8 classes, full table)"]
-    refs = {"polarised perpendicular (phi=90)": "unpolarised, 2001-pt exact tables",
-            "polarised parallel (phi=0)": "unpolarised, 2001-pt exact tables",
-            "delta-M 10 deg, orders 1-3": "multiple scattering, orders 1-12",
-            "delta-M 10 deg, orders 1-8": "multiple scattering, orders 1-12",
-            "delta-M 10 deg, orders 1-12": "delta-M 10 deg, orders 1-8"}
-    by_name = {r["model"]: r for r in rows}
+    inp0 = prep()
+    ref_ms = run(MS, MS, inp0)
+    run(SS, SS, inp0)
+    run(MS, "seed 2 (noise floor)", inp0, seed=2)
+    run(SS, "seed 2 (noise floor)", inp0, seed=2)
+    for n in ORDERS:
+        run(MS, f"orders <= {n}", inp0, order=n)
+
+    for pol in ("perpendicular", "parallel"):
+        inp = prep(S.with_overrides(sc0, {"sheet.polarization": pol}))
+        for ref in (MS, SS):
+            run(ref, f"polarised {pol}", inp)
+
+    inp = prep(exact_single=False)
+    for ref in (MS, SS):
+        run(ref, "order 1 from the 8 size classes", inp)
+    one = build_optics(sc0, cloud, n_bins=1)
+    d32 = float(cloud.d32)
+    x32 = mie.size_parameter(np.array([d32]), sc0.wavelength_m, sc0.n_medium())
+    p32 = mie.phase_function(sc0.relative_index(), x32, opt0.mu)
+    for name, phase in (("one phase table, all sizes (mixture)", one.phase[0]),
+                        (f"one phase table, D32 = {1e6 * d32:.1f} um droplet", np.ravel(p32))):
+        opt = _with_phase(opt0, phase)
+        run(MS, name, prep(optics=opt), note="orders >= 2 only; order 1 per droplet")
+        run(SS, name, prep(optics=opt, exact_single=False), note="order 1 from this table")
+
+    for deg in (10.0, 2.0):
+        sc = S.with_overrides(sc0, {"optics.forward_truncation_deg": deg})
+        opt = build_optics(sc, cloud)
+        inp = prep(sc, opt)
+        note = f"forward fraction removed per class: {np.round(opt.trunc_fraction, 3).tolist()}"
+        for ref in (MS, SS):
+            run(ref, f"delta-M {deg:g} deg", inp, note=note)
+
+    geo_r = ref_ms.geometry
+    pen = {(r["reference"], r["variant"]): r["penetration_mm"] for r in rows}
     for r in rows:
-        ref_name = refs.get(r["model"], "baseline (single, unpol., 8 classes, full table)")
-        ref = images[ref_name]
-        img = images[r["model"]]
-        r["compared_with"] = ref_name
-        r["image_l1_rel"] = float(np.abs(img - ref).sum() / ref.sum())
-        r["total_rel"] = float(img.sum() / ref.sum() - 1)
-        r["penetration_diff_mm"] = r["penetration_mm"] - by_name[ref_name]["penetration_mm"]
-    out = {"snapshot": str(cloud.source), "scene": scene.name, "image_shape": list(base.shape),
-           "optics_seconds": t_opt, "rows": rows,
-           "noise_floor_l1_rel": _noise_floor(cloud, scene, geo, base_opt, args.spp),
-           "noise_floor_ms_l1_rel": _noise_floor(cloud, scene, geo, tr10, args.ms_spp, order=8),
-           "ms_spp": args.ms_spp}
+        ref_key = (r["compared_with"], r["compared_with"])
+        r.update(_compare(renders[(r["reference"], r["variant"])], renders[ref_key], geo_r))
+        r["penetration_diff_mm"] = r["penetration_mm"] - pen[ref_key]
+    out = {"snapshot": str(cloud.source), "scene": base.name, "resolution": [cols, res_rows],
+           "pixel_mm": 1e3 * geo_r.pixel_size_m, "spp": spp,
+           "acceptance_half_angle_deg": float(np.degrees(acc)), "optics_seconds": t_opt,
+           "n_parcels": len(cloud), "d32_um": 1e6 * d32,
+           "max_optical_depth_sheet": inp0.grid_info["max_optical_depth_sheet"],
+           "voxel_mm": 1e3 * float(inp0.grid_info["voxel_m"][0]),
+           "study_seconds": time.perf_counter() - t_start, "rows": rows}
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "model_choices.json").write_text(json.dumps(out, indent=2))
     _write_md(out)
-    return out
+    return 0
 
 
-def _noise_floor(cloud, scene, geo, optics, spp, order=1):
-    """L1 difference of a model with itself at another seed (what 'no difference' reads)."""
-    inp = render.prepare(cloud, scene, geometry=geo, optics=optics, exact_single=False)
-    a = render.render_snapshot(None, inputs=inp, spp=spp, seed=1, max_scattering_order=order).image
-    b = render.render_snapshot(None, inputs=inp, spp=spp, seed=2, max_scattering_order=order).image
-    return float(np.abs(a - b).sum() / a.sum())
+def _write_md(out: dict) -> None:
+    by = {(r["reference"], r["variant"]): r for r in out["rows"]}
+    noise = {ref: by[(ref, "seed 2 (noise floor)")] for ref in (MS, SS)}
+    lines = [
+        "# Model choices on the sample snapshot (validation/study_model_choices.py)", "",
+        f"Snapshot `mitsuspray/data/{out['snapshot'].split('mitsuspray/data/')[-1]}` "
+        f"({out['n_parcels']} parcels, D32 {out['d32_um']:.1f} um, peak sheet optical depth "
+        f"{out['max_optical_depth_sheet']:.1f}), scene `{out['scene']}` at "
+        f"{out['resolution'][0]}x{out['resolution'][1]} px ({out['pixel_mm']:.2f} mm pixels, the "
+        f"scene's field of view; voxels {out['voxel_mm']:.2f} mm, the 'auto' rule at this pixel "
+        f"size), {out['spp']} spp, thin lens (acceptance half-angle "
+        f"{out['acceptance_half_angle_deg']:.2f} deg). Study wall time {out['study_seconds'] / 60:.1f} min "
+        "on 2 shared cores.", "",
+        "Two references: **`render`** (the default: every scattering order, full Mie phase, "
+        "order 1 per droplet) and **`render_ss`** (the same with single scattering only). Each "
+        "row changes one choice and is compared with its reference (both seed 1: common random "
+        "numbers). total = relative change of the summed radiance; worst bin = largest |relative "
+        "change| of a 5-mm axial bin holding >= 1 % of the light; pixel L1 = sum |I - I_ref| / "
+        "sum I_ref; penetration by the default rule (5 % of max, 2 px blur).", "",
+        f"**Noise floor** (the reference with seed 2): `render` total {100 * noise[MS]['total_rel']:+.2f} %, "
+        f"worst bin {100 * noise[MS]['worst_bin_rel']:.1f} %, pixel L1 {100 * noise[MS]['image_l1_rel']:.0f} %, "
+        f"penetration {noise[MS]['penetration_diff_mm']:+.2f} mm; `render_ss` total "
+        f"{100 * noise[SS]['total_rel']:+.2f} %, worst bin {100 * noise[SS]['worst_bin_rel']:.1f} %, pixel L1 "
+        f"{100 * noise[SS]['image_l1_rel']:.0f} %, penetration {noise[SS]['penetration_diff_mm']:+.2f} mm. "
+        "Rows sharing the reference's random numbers and its optics (orders, polarisation, order 1 "
+        "from classes) differ by less noise than this; rows that change the phase functions or "
+        "the extinction decorrelate the paths and carry about this noise.", ""]
+    for ref, title in ((MS, "Against `render` (multiple scattering, the reference)"),
+                       (SS, "Against `render_ss` (single scattering, what SLIPI approximates)")):
+        lines += [f"## {title}", "",
+                  "| variant | render s | total | worst 5-mm bin | pixel L1 | penetration mm | diff mm |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
+        for r in out["rows"]:
+            if r["reference"] != ref:
+                continue
+            lines.append(f"| {r['variant']} | {r['render_seconds']:.1f} | {100 * r['total_rel']:+.2f} % | "
+                         f"{100 * r['worst_bin_rel']:.1f} % | {100 * r['image_l1_rel']:.1f} % | "
+                         f"{r['penetration_mm']:.2f} | {r['penetration_diff_mm']:+.2f} |")
+        lines.append("")
+    notes = list(dict.fromkeys(f"{r['variant']} (`{r['reference']}`): {r['note']}"
+                               for r in out["rows"] if r["note"]))
+    lines += ["Notes: " + "; ".join(notes) + ".", ""]
 
+    def g(ref, name):
+        return by[(ref, name)]
 
-def _write_md(out):
-    lines = ["# Model choices on the sample snapshot", "",
-             f"Snapshot `{out['snapshot']}`, scene `{out['scene']}`, image {out['image_shape']} "
-             "(generated by `validation/study_model_choices.py`).", "",
-             "Image difference = sum |I - I_ref| / sum I_ref; total = relative change of the summed "
-             "radiance; penetration from `mitsuspray.analysis.analyse_image` (default rule). "
-             f"Noise floor (same model, other seed): image difference {100 * out['noise_floor_l1_rel']:.1f} % "
-             f"for single scattering, {100 * out['noise_floor_ms_l1_rel']:.1f} % for delta-M 10 deg orders 1-8 "
-             f"at {out['ms_spp']} spp (multiple-scattering images are far noisier per pixel; their totals "
-             "and thresholded penetrations are stable).", "",
-             "| model | compared with | spp | render s | image diff | total | penetration mm | diff mm |",
-             "|---|---|---:|---:|---:|---:|---:|---:|"]
-    for r in out["rows"]:
-        lines.append(f"| {r['model']} | {r['compared_with']} | {r['spp']} | {r['render_seconds']:.2f} | "
-                     f"{100 * r['image_l1_rel']:.1f} % | {100 * r['total_rel']:+.1f} % | "
-                     f"{r['penetration_mm']:.2f} | {r['penetration_diff_mm']:+.2f} |")
-    lines += ["", "Notes: " + "; ".join(f"{r['model']}: {r['note']}" for r in out["rows"] if r["note"]), ""]
-    by = {r["model"]: r for r in out["rows"]}
-    b = by["baseline (single, unpol., 8 classes, full table)"]
-    ms = by["delta-M 10 deg, orders 1-8"]
-    pol = [by["polarised perpendicular (phi=90)"], by["polarised parallel (phi=0)"]]
-    one = [by["one table, all sizes (K=1 mixture)"]] + [r for r in out["rows"] if r["model"].startswith("one table, D32")]
-    dm = [by["delta-M 2 deg, single"], by["delta-M 10 deg, single"]]
-    f = lambda rs, k: max(abs(r[k]) for r in rs)  # noqa: E731
+    ss_share = g(MS, "orders <= 1")["total_radiance"] / g(MS, MS)["total_radiance"]
+    o2 = g(MS, "orders <= 2")["total_radiance"] / g(MS, MS)["total_radiance"]
+    o8 = g(MS, "orders <= 8")["total_radiance"] / g(MS, MS)["total_radiance"]
+    o16 = g(MS, "orders <= 16")
+    pol = [v for v in by if v[1].startswith("polarised")]
+    d32 = next(v[1] for v in by if v[1].startswith("one phase table, D32"))
+    mix = "one phase table, all sizes (mixture)"
+    fl = lambda ref, k: abs(noise[ref][k])  # noqa: E731
     lines += [
-        "## What the numbers say, and the defaults", "",
-        f"* Multiple scattering: with delta-M 10 deg truncation the orders converge (orders 8 -> 12: "
-        f"{100 * abs(by['delta-M 10 deg, orders 1-12']['total_rel']):.1f} % in total, 0 mm in penetration); "
-        f"converged, it makes the image {ms['total_radiance'] / b['total_radiance']:.1f}x brighter than single "
-        f"scattering and moves the penetration by {ms['penetration_mm'] - b['penetration_mm']:+.2f} mm, at "
-        f"{ms['render_seconds'] / b['render_seconds']:.0f}x the render time and far more pixel noise. With the full "
-        "table the higher orders are dominated by fireflies (next-event estimates through the diffraction "
-        "peak, up to ~800 /sr here vs ~0.05 /sr at 90 deg; measured separately, orders 1-12 gave totals "
-        "4.7, 5.7 and 8.8 and penetrations 71, 65 and 47 mm for three seeds), so its rows above are not "
-        "converged. Default: single scattering with the full table (scene [integrator] "
-        "max_scattering_order = 1) for penetration/boundary work; for absolute radiance, orders 1-8 "
-        "with [optics] forward_truncation_deg = 10 (never multiple scattering with the full table).",
-        f"* Polarisation (eq. 2): total changes by at most {100 * f(pol, 'total_rel'):.1f} %, penetration by at most "
-        f"{f(pol, 'penetration_diff_mm'):.2f} mm. Default: unpolarised.",
-        f"* One phase table instead of size classes: total changes by up to {100 * f(one, 'total_rel'):.1f} % (the D32 "
-        f"table), penetration by at most {f(one, 'penetration_diff_mm'):.2f} mm; size classes cost nothing measurable. "
-        "Default: size-resolved (8 classes).",
-        f"* delta-M truncation in single scattering: total +{100 * dm[0]['total_rel']:.0f} % (2 deg) / "
-        f"+{100 * dm[1]['total_rel']:.0f} % (10 deg) -- it moves forward-scattered light back into the sheet, "
-        f"which single scattering alone cannot; penetration within {f(dm, 'penetration_diff_mm'):.2f} mm. "
-        "Default: full table for single scattering; truncation only together with multiple scattering.",
-        "", "Polarised rendering in Mitsuba's llvm_ad_mono_polarized variant was not used: for single "
-        "scattering seen by a camera without an analyser, eq. 2 is exact and needs only the per-class "
-        "|S1|^2/|S2|^2 tables used here.", ""]
+        "## What the numbers say", "",
+        f"* Scattering orders: single scattering holds {100 * ss_share:.1f} % of the reference's light, "
+        f"orders <= 2 {100 * o2:.0f} %, <= 8 {100 * o8:.0f} %, <= 16 {100 * (1 + o16['total_rel']):.1f} %; "
+        f"the single-scattering tip is {g(MS, 'orders <= 1')['penetration_diff_mm']:+.2f} mm from the "
+        f"reference's ({g(MS, MS)['penetration_mm']:.2f} mm), orders <= 8 "
+        f"{g(MS, 'orders <= 8')['penetration_diff_mm']:+.2f} mm. The default keeps every order "
+        "(roulette from order 16).",
+        "* Polarised sheet (eq. 2): in single scattering the total changes by "
+        + " / ".join(f"{100 * g(SS, v[1])['total_rel']:+.2f} %" for v in pol if v[0] == SS)
+        + " (perpendicular / parallel) and the tip by at most "
+        f"{max(abs(g(SS, v[1])['penetration_diff_mm']) for v in pol if v[0] == SS):.2f} mm; in the "
+        "reference by " + " / ".join(f"{100 * g(MS, v[1])['total_rel']:+.2f} %" for v in pol if v[0] == MS)
+        + " and at most "
+        f"{max(abs(g(MS, v[1])['penetration_diff_mm']) for v in pol if v[0] == MS):.2f} mm (order 1 only: "
+        "the render has no vector transport for the higher orders). Default: unpolarised.",
+        f"* Size classes for order 1 instead of per droplet: single scattering "
+        f"{100 * g(SS, 'order 1 from the 8 size classes')['total_rel']:+.2f} % in total, worst bin "
+        f"{100 * g(SS, 'order 1 from the 8 size classes')['worst_bin_rel']:.1f} % (noise floor "
+        f"{100 * noise[SS]['worst_bin_rel']:.1f} %); the reference "
+        f"{100 * g(MS, 'order 1 from the 8 size classes')['total_rel']:+.2f} %. Default: order 1 per droplet.",
+        f"* One phase table for every size: orders >= 2 of the reference change the total by "
+        f"{100 * g(MS, mix)['total_rel']:+.2f} % (mixture) and {100 * g(MS, d32)['total_rel']:+.2f} % "
+        f"(D32 droplet; seed-to-seed {100 * fl(MS, 'total_rel'):.2f} %), the tip by "
+        f"{g(MS, mix)['penetration_diff_mm']:+.2f} / {g(MS, d32)['penetration_diff_mm']:+.2f} mm; used for "
+        f"order 1 of single scattering they change its total by {100 * g(SS, mix)['total_rel']:+.2f} % / "
+        f"{100 * g(SS, d32)['total_rel']:+.2f} % against per droplet. Default: 8 size classes.",
+        f"* delta-M truncation: in the reference 10 deg changes the total by "
+        f"{100 * g(MS, 'delta-M 10 deg')['total_rel']:+.2f} % and 2 deg by "
+        f"{100 * g(MS, 'delta-M 2 deg')['total_rel']:+.2f} % (seed-to-seed {100 * fl(MS, 'total_rel'):.2f} %; "
+        f"worst bin {100 * g(MS, 'delta-M 10 deg')['worst_bin_rel']:.1f} / "
+        f"{100 * g(MS, 'delta-M 2 deg')['worst_bin_rel']:.1f} %, "
+        f"tip {g(MS, 'delta-M 10 deg')['penetration_diff_mm']:+.2f} / "
+        f"{g(MS, 'delta-M 2 deg')['penetration_diff_mm']:+.2f} mm); in single scattering "
+        f"{100 * g(SS, 'delta-M 10 deg')['total_rel']:+.0f} % / {100 * g(SS, 'delta-M 2 deg')['total_rel']:+.0f} %: "
+        "truncation puts the forward-scattered light back into the sheet, which is right only "
+        "when the higher orders are there to take it out again. Default: full table.",
+        "", "Before (this study at 5ebc6c1: 192x320 px, 64 spp, single scattering from the size classes "
+        "as the baseline, the superseded delta-M 10 deg orders 1-8 path as multiple scattering): multiple "
+        "scattering 8.6x brighter and the tip -1.34 mm (now 1 / "
+        f"{ss_share:.3f} = {1 / ss_share:.1f}x and {-g(MS, 'orders <= 1')['penetration_diff_mm']:+.2f} mm with "
+        "every order and the full phase); polarisation +-3.3 % / <= 0.05 mm; one table +0.6 %, the D32 table "
+        "-12.6 % (both against the 8 classes); delta-M 2 / 10 deg in single scattering +44 % / +83 %. The "
+        "full-table multiple scattering did not converge then (fireflies through the diffraction peak); "
+        "the sheet integrator's next-event mixture bounds it now (noise floor above).",
+        "", "Polarised rendering in Mitsuba's `llvm_ad_mono_polarized` variant was not used; for "
+        "single scattering seen by a camera without an analyser eq. 2 is exact.", ""]
     (RESULTS / "model_choices.md").write_text("\n".join(lines))
 
 
 if __name__ == "__main__":
-    import sys
-
-    if sys.argv[1:2] == ["--markdown-only"]:  # rewrite the report from the saved JSON
-        _write_md(json.loads((RESULTS / "model_choices.json").read_text()))
-    else:
-        main()
+    sys.exit(main())
