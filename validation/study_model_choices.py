@@ -30,7 +30,7 @@ scattering), and the tip penetration (default threshold rule, 2 px blur).
 
 Writes validation/results/model_choices.md and .json.
 Run:  PYTHONPATH=. python validation/study_model_choices.py [--res COLS ROWS] [--spp N]
-      (about 8 min on 2 shared cores at the defaults; ``--markdown-only`` rewrites the md)
+      (wall time in the md; ``--markdown-only`` rewrites the md)
 """
 
 from __future__ import annotations

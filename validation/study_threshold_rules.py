@@ -15,7 +15,7 @@ summary of all six runs goes to ``validation/results/threshold_rules.md`` and ``
 The eq. 12 sensitivity study is skipped (``--no-sensitivity``): it does not depend on the rule.
 
 Run:  PYTHONPATH=. python validation/study_threshold_rules.py
-      (about 1-2 min per run on 2 cores; ``--markdown-only`` rewrites the md from the json)
+      (run times in the md; ``--markdown-only`` rewrites the md from the json)
 """
 
 from __future__ import annotations
