@@ -24,9 +24,11 @@ Choices (each in both references where it means something):
   voxel grid rebuilt).
 
 Every variant uses seed 1 like its reference (common random numbers); the noise floor is the
-reference with seed 2. Compared: total radiance, the worst 5-mm axial bin (bins holding >= 1 %
-of the light), sum |I - I_ref| / sum I_ref over pixels (noisy per pixel for multiple
-scattering), and the tip penetration (default threshold rule, 2 px blur).
+reference with seed 2. Variants that change the phase functions or the extinction (which
+decorrelates the paths) are also rendered with seed 2 and compared with the seed-2 reference.
+Compared: total radiance, the worst 5-mm axial bin (bins holding >= 1 % of the light),
+sum |I - I_ref| / sum I_ref over pixels (noisy per pixel for multiple scattering), and the tip
+penetration (default threshold rule, 2 px blur).
 
 Writes validation/results/model_choices.md and .json.
 Run:  PYTHONPATH=. python validation/study_model_choices.py [--res COLS ROWS] [--spp N]
@@ -49,6 +51,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 BIN_MM = 5.0
 MS, SS = "render", "render_ss"
 ORDERS = (1, 2, 3, 5, 8, 16)
+NOISE = "seed 2 (noise floor)"
 
 
 def _axial_bins(img, geo):
@@ -130,8 +133,8 @@ def main(argv=None) -> int:
     inp0 = prep()
     ref_ms = run(MS, MS, inp0)
     run(SS, SS, inp0)
-    run(MS, "seed 2 (noise floor)", inp0, seed=2)
-    run(SS, "seed 2 (noise floor)", inp0, seed=2)
+    run(MS, NOISE, inp0, seed=2)
+    run(SS, NOISE, inp0, seed=2)
     for n in ORDERS:
         run(MS, f"orders <= {n}", inp0, order=n)
 
@@ -150,7 +153,9 @@ def main(argv=None) -> int:
     for name, phase in (("one phase table, all sizes (mixture)", one.phase[0]),
                         (f"one phase table, D32 = {1e6 * d32:.1f} um droplet", np.ravel(p32))):
         opt = _with_phase(opt0, phase)
-        run(MS, name, prep(optics=opt), note="orders >= 2 only; order 1 per droplet")
+        inp = prep(optics=opt)
+        run(MS, name, inp, note="orders >= 2 only; order 1 per droplet")
+        run(MS, f"{name}, seed 2", inp, seed=2, compared_with=NOISE)
         run(SS, name, prep(optics=opt, exact_single=False), note="order 1 from this table")
 
     for deg in (10.0, 2.0):
@@ -160,11 +165,12 @@ def main(argv=None) -> int:
         note = f"forward fraction removed per class: {np.round(opt.trunc_fraction, 3).tolist()}"
         for ref in (MS, SS):
             run(ref, f"delta-M {deg:g} deg", inp, note=note)
+        run(MS, f"delta-M {deg:g} deg, seed 2", inp, seed=2, compared_with=NOISE)
 
     geo_r = ref_ms.geometry
     pen = {(r["reference"], r["variant"]): r["penetration_mm"] for r in rows}
     for r in rows:
-        ref_key = (r["compared_with"], r["compared_with"])
+        ref_key = (r["reference"], r["compared_with"])
         r.update(_compare(renders[(r["reference"], r["variant"])], renders[ref_key], geo_r))
         r["penetration_diff_mm"] = r["penetration_mm"] - pen[ref_key]
     out = {"snapshot": str(cloud.source), "scene": base.name, "resolution": [cols, res_rows],
@@ -206,7 +212,9 @@ def _write_md(out: dict) -> None:
         f"{100 * noise[SS]['image_l1_rel']:.0f} %, penetration {noise[SS]['penetration_diff_mm']:+.2f} mm. "
         "Rows sharing the reference's random numbers and its optics (orders, polarisation, order 1 "
         "from classes) differ by less noise than this; rows that change the phase functions or "
-        "the extinction decorrelate the paths and carry about this noise.", ""]
+        "the extinction decorrelate the paths and carry about this noise, so they are repeated "
+        "with seed 2 against the seed-2 reference (rows ending in ', seed 2'): the spread of the two "
+        "estimates of one difference is its noise.", ""]
     for ref, title in ((MS, "Against `render` (multiple scattering, the reference)"),
                        (SS, "Against `render_ss` (single scattering, what SLIPI approximates)")):
         lines += [f"## {title}", "",
@@ -234,6 +242,9 @@ def _write_md(out: dict) -> None:
     d32 = next(v[1] for v in by if v[1].startswith("one phase table, D32"))
     mix = "one phase table, all sizes (mixture)"
     fl = lambda ref, k: abs(noise[ref][k])  # noqa: E731
+
+    def two(name, k="total_rel", scale=100.0, fmt="+.2f"):  # seed 1 / seed 2 estimates
+        return " / ".join(f"{scale * g(MS, n)[k]:{fmt}}" for n in (name, f"{name}, seed 2"))
     lines += [
         "## What the numbers say", "",
         f"* Scattering orders: single scattering holds {100 * ss_share:.1f} % of the reference's light, "
@@ -256,18 +267,18 @@ def _write_md(out: dict) -> None:
         f"{100 * noise[SS]['worst_bin_rel']:.1f} %); the reference "
         f"{100 * g(MS, 'order 1 from the 8 size classes')['total_rel']:+.2f} %. Default: order 1 per droplet.",
         f"* One phase table for every size: orders >= 2 of the reference change the total by "
-        f"{100 * g(MS, mix)['total_rel']:+.2f} % (mixture) and {100 * g(MS, d32)['total_rel']:+.2f} % "
-        f"(D32 droplet; seed-to-seed {100 * fl(MS, 'total_rel'):.2f} %), the tip by "
-        f"{g(MS, mix)['penetration_diff_mm']:+.2f} / {g(MS, d32)['penetration_diff_mm']:+.2f} mm; used for "
+        f"{two(mix)} % (mixture; seed 1 / seed 2) and {two(d32)} % (D32 droplet; seed-to-seed "
+        f"{100 * fl(MS, 'total_rel'):.2f} %), the tip by {two(mix, 'penetration_diff_mm', 1.0)} mm "
+        f"(mixture) and {two(d32, 'penetration_diff_mm', 1.0)} mm (D32); used for "
         f"order 1 of single scattering they change its total by {100 * g(SS, mix)['total_rel']:+.2f} % / "
         f"{100 * g(SS, d32)['total_rel']:+.2f} % against per droplet. Default: 8 size classes.",
         f"* delta-M truncation: in the reference 10 deg changes the total by "
-        f"{100 * g(MS, 'delta-M 10 deg')['total_rel']:+.2f} % and 2 deg by "
-        f"{100 * g(MS, 'delta-M 2 deg')['total_rel']:+.2f} % (seed-to-seed {100 * fl(MS, 'total_rel'):.2f} %; "
-        f"worst bin {100 * g(MS, 'delta-M 10 deg')['worst_bin_rel']:.1f} / "
-        f"{100 * g(MS, 'delta-M 2 deg')['worst_bin_rel']:.1f} %, "
-        f"tip {g(MS, 'delta-M 10 deg')['penetration_diff_mm']:+.2f} / "
-        f"{g(MS, 'delta-M 2 deg')['penetration_diff_mm']:+.2f} mm); in single scattering "
+        f"{two('delta-M 10 deg')} % (seed 1 / seed 2) and 2 deg by {two('delta-M 2 deg')} % "
+        f"(seed-to-seed {100 * fl(MS, 'total_rel'):.2f} %); worst bin "
+        f"{two('delta-M 10 deg', 'worst_bin_rel', fmt='.1f')} % (10 deg) and "
+        f"{two('delta-M 2 deg', 'worst_bin_rel', fmt='.1f')} % (2 deg), tip "
+        f"{two('delta-M 10 deg', 'penetration_diff_mm', 1.0)} and "
+        f"{two('delta-M 2 deg', 'penetration_diff_mm', 1.0)} mm; in single scattering "
         f"{100 * g(SS, 'delta-M 10 deg')['total_rel']:+.0f} % / {100 * g(SS, 'delta-M 2 deg')['total_rel']:+.0f} %: "
         "truncation puts the forward-scattered light back into the sheet, which is right only "
         "when the higher orders are there to take it out again. Default: full table.",
