@@ -6,7 +6,8 @@ scattering with the full Mie phase function) once per threshold rule:
 
 * ``fraction_of_max`` 0.05 (the default: our reading of SAE J2715's "95 %");
 * ``cumulative`` 0.95 (the brightest pixels holding 95 % of the light);
-* ``otsu`` (Otsu's between-class variance threshold).
+* ``otsu`` (Otsu's between-class variance threshold);
+* ``fraction_of_max`` 0.95 (the literal reading: pixels above 0.95 x the maximum).
 
 Each rule is run twice, with the scene's seed and with ``--seed 1``; the second run tells how
 much of a model's deviation from the reference is the reference's Monte Carlo noise. The
@@ -36,8 +37,10 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = Path(__file__).resolve().parent / "results"
 CASE = "mitsuspray/data/sample/paper_isooctane_10MPa"
 RULES = {"fraction_of_max": [], "cumulative": ["--threshold", "cumulative", "--fraction", "0.95"],
-         "otsu": ["--threshold", "otsu"]}
+         "otsu": ["--threshold", "otsu"],
+         "fraction_of_max 0.95": ["--threshold", "fraction_of_max", "--fraction", "0.95"]}
 SEEDS = (0, 1)
+LITERAL = "fraction_of_max 0.95"  # finds a few core pixels, not the spray's tip
 KEEP = ("cumulative", "otsu")  # reports kept in the repository (seed 0)
 
 
@@ -76,20 +79,29 @@ def _read(out: Path) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--markdown-only", action="store_true")
+    ap.add_argument("--rules", default=None,
+                    help="comma-separated rules to (re)run; the others are read from threshold_rules.json")
     args = ap.parse_args(argv)
+    path = RESULTS / "threshold_rules.json"
     if args.markdown_only:
-        _write_md(json.loads((RESULTS / "threshold_rules.json").read_text()))
+        _write_md(json.loads(path.read_text()))
         return 0
-    runs = []
+    todo = list(RULES) if args.rules is None else args.rules.split(",")
+    unknown = [r for r in todo if r not in RULES]
+    if unknown:
+        ap.error(f"--rules: unknown rule(s) {unknown}; choose from {list(RULES)}")
+    runs = [] if args.rules is None else \
+        [r for r in json.loads(path.read_text())["runs"] if r["rule"] not in todo]
     with tempfile.TemporaryDirectory() as tmp:
-        for rule in RULES:
+        for rule in todo:
             for seed in SEEDS:
                 out = (RESULTS / f"threshold_{rule}") if (rule in KEEP and seed == 0) else \
-                    Path(tmp) / f"{rule}_{seed}"
+                    Path(tmp) / f"{rule.replace(' ', '_')}_{seed}"
                 secs = _run(rule, seed, out)
                 runs.append({"rule": rule, "seed": seed, "seconds": secs,
                              "kept_in": str(out.relative_to(ROOT)) if out.is_relative_to(ROOT) else None,
                              "models": _read(out)})
+    runs.sort(key=lambda r: (list(RULES).index(r["rule"]), r["seed"]))
     out = {"case": CASE, "spp": 256, "quick_spp": 16, "seeds": list(SEEDS), "runs": runs}
     (RESULTS / "threshold_rules.json").write_text(json.dumps(out, indent=2))
     _write_md(out)
@@ -130,8 +142,16 @@ def _write_md(out: dict) -> None:
             b = np.mean(runs[(rule, s1)]["models"][m]["dev"])
             row.append(f"{100 * a:+.1f} % ({100 * b:+.1f})")
         lines.append("| " + " | ".join(row) + " |")
-    lines += ["", "Ranking by mean |deviation| (seed " + f"{s0}; seed {s1} in brackets):", ""]
-    for rule in RULES:
+    tip_rules = [r for r in RULES if r != LITERAL]
+    lit = " / ".join(f"{v:.1f}" for v in pen(LITERAL, s0))
+    lit1 = " / ".join(f"{v:.1f}" for v in pen(LITERAL, s1))
+    lines += ["", f"The literal reading `{LITERAL}` (pixels above 0.95 x the maximum) puts the "
+              f"reference's tip at {lit} mm (seed {s1}: {lit1} mm): the largest region above it is a "
+              "small bright patch (within a few mm of the nozzle at the early times), not the "
+              "spray, so its column says nothing about the models "
+              "and is left out below.", ""]
+    lines += ["Ranking by mean |deviation| (seed " + f"{s0}; seed {s1} in brackets):", ""]
+    for rule in tip_rules:
         rank = []
         for seed in (s0, s1):
             ms = runs[(rule, seed)]["models"]
@@ -142,7 +162,7 @@ def _write_md(out: dict) -> None:
             for m in rank[0]) + " (" + ", ".join(rank[1]) + ")")
     lines += ["", "The paper's claim (eq. 12 closer to the image's tip than the raw 99 %-mass "
               "penetration), mean |deviation| of `eq12` vs `raw_mass99`:", ""]
-    for rule in RULES:
+    for rule in tip_rules:
         ms = runs[(rule, s0)]["models"]
         a, b = (np.mean(np.abs(ms[m]["dev"])) for m in ("eq12", "raw_mass99"))
         lines.append(f"* `{rule}`: {100 * a:.1f} % vs {100 * b:.1f} %: "
@@ -151,7 +171,7 @@ def _write_md(out: dict) -> None:
               "reports of 5970fc8): `cumulative` ranked `incoherent` 0.1 %, `raw` 3.6 %, "
               "`eq12_n` 4.7 %, `eq12` 5.3 %, `raw_mass99` 7.1 %; `otsu` ranked `incoherent` 0.2 %, "
               "`raw` 4.1 %, `raw_mass99` 5.2 %, `eq12_n` 5.5 %, `eq12` 6.3 %. Single-scattering "
-              "models now sit 3-5 % long under every rule, because the reference's multiply "
+              "models now sit 3-5 % long under the three tip-finding rules, because the reference's multiply "
               "scattered light brightens the core more than the tip.", ""]
     lines += ["Run times: " + ", ".join(f"{r['rule']} seed {r['seed']} {r['seconds']:.0f} s"
                                              for r in out["runs"]) + " (2 shared cores).",
