@@ -135,6 +135,9 @@ def integrator_class(mi):
             if self.rr_mode not in ("albedo", "fixed"):
                 raise ValueError(f"rr_mode must be 'albedo' or 'fixed', got {self.rr_mode!r}")
             self.lens_tan = float(props.get("lens_tan_half_angle", 0.0))
+            # count only the paths whose last two scatterings both have cosine >= this (the
+            # light tracer counts the rest: ``light_tracer.light_trace``); <= -1: every path
+            self.forward_cos = float(props.get("forward_cone_cos", -2.0))
             # studies: split the estimate into AOVs by order and next-event component
             self.diagnostics = bool(props.get("diagnostics", False))
             self.reach = float(np.linalg.norm(self.med.data.extent))
@@ -239,6 +242,9 @@ def integrator_class(mi):
             rr_fixed = self.rr_mode == "fixed"
             lit_only = self.walk_lobe_lit_only
             thr0 = mi.Float(w_first)
+            cos_min = self.forward_cos
+            cut = cos_min > -1.0
+            e_sh = mi.Vector3f(self.sheet.e_sheet)
 
             # Random numbers inside the symbolic loop come from a PCG32 stream carried as loop
             # state: stratified samplers (multijitter) return the same value at a call site in
@@ -295,8 +301,14 @@ def integrator_class(mi):
                             dr.select(first, j < n_lobe, j < n_lobe_deep)
                         frac_j = n_lobe / n_nee if n_deep == n_nee else \
                             dr.select(first, n_lobe / n_nee, n_lobe_deep / max(n_deep, 1))
+                    if cut:  # the first two vertices scatter forward only: no source lobe
+                        frac_j = dr.select(order <= 3, 0.0, frac_j)
                     wo_n, w_n, lobe = self._sample_direction(x, wi, w, total, frac_j, sampler, act_j,
                                                              pick=pick)
+                    if cut:  # the vertex's own angle, and at the first vertex the segment's
+                        out = (order <= 3) & (dr.dot(wo_n, -wi) < cos_min)
+                        out |= (order == 2) & (dr.dot(e_sh, -wo_n) < cos_min)
+                        w_n = dr.select(out, 0.0, w_n)
                     L_seg, _ = self._single(x, wo_n, sampler, act_j & (w_n > 0), camera=False)
                     c = dr.select(act_j & (w_n > 0), thr * w_n * L_seg * inv_n, 0.0)
                     L = L + c
@@ -315,7 +327,11 @@ def integrator_class(mi):
                     # useful where the sheet lights the vertex (outside, its weights
                     # ~1 / (1 - share) would compound for nothing)
                     fc = dr.select(self.sheet.irradiance(x) > 0, fc, 0.0)
+                if cut:
+                    fc = dr.select(order <= 3, 0.0, fc)
                 wo, w_c, _ = self._sample_direction(x, wi, w, total, fc, sampler, hit)
+                if cut:
+                    w_c = dr.select((order <= 3) & (dr.dot(wo, -wi) < cos_min), 0.0, w_c)
                 thr = thr * w_c
                 hit = hit & (thr > 0)
                 hit, x, _ = self._free_flight(x, wo, sampler, hit & (order < n_orders))

@@ -7,10 +7,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..plugins.light_tracer import CameraData
 from ..scene import camera_acceptance_half_angle_rad
 from .inputs import SCENE_UNIT_M, RenderError, RenderInputs
 
-__all__ = ["lens_half_angle_rad", "sensor_dict", "rescaled_geometry"]
+__all__ = ["lens_half_angle_rad", "sensor_dict", "rescaled_geometry", "camera_data"]
 
 
 def lens_half_angle_rad(scene, lens: str | None = None) -> float:
@@ -60,3 +61,22 @@ def rescaled_geometry(g, rows, cols, scale):
     pixel size of ``g`` (a SceneGeometry)."""
     return replace(g, image_shape=(int(rows), int(cols)), pixel_size_m=g.pixel_size_m * scale,
                    injector_px=(g.injector_px[0] / scale, g.injector_px[1] / scale))
+
+
+def camera_data(inputs: RenderInputs, rows: int | None = None, cols: int | None = None,
+                lens_tan_half_angle: float = 0.0):
+    """The scene's camera in the Mitsuba frame and scene units, for the light tracer
+    (:class:`mitsuspray.plugins.light_tracer.CameraData`); ``rows`` x ``cols`` pixels over the
+    same field of view (default: the scene's)."""
+    g = inputs.geometry
+    if rows is not None and cols is not None and (int(rows), int(cols)) != tuple(g.image_shape):
+        g = rescaled_geometry(g, rows, cols, g.image_shape[1] / int(cols))
+    R = inputs.rotation
+    u = SCENE_UNIT_M
+    to_sc = lambda p: inputs.to_scene_units(np.asarray(p, float)[None])[0]  # noqa: E731
+    return CameraData(projection=g.projection, shape=tuple(int(v) for v in g.image_shape),
+                      pixel_size=g.pixel_size_m / u, image_origin=to_sc(g.image_origin),
+                      e_col=R @ g.e_col, e_row=R @ g.e_row, camera_dir=R @ g.camera_dir,
+                      camera_position=to_sc(g.camera_position),
+                      camera_distance=g.camera_distance_m / u,
+                      lens_tan=float(lens_tan_half_angle))

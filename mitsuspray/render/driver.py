@@ -16,7 +16,8 @@ from .._files import plain_json
 from .._llvm import DEFAULT_VARIANT, configure
 from ..parcels import ParcelCloud
 from ..plugins import release_data
-from .camera import lens_half_angle_rad, rescaled_geometry
+from ..plugins.light_tracer import light_trace
+from .camera import camera_data, lens_half_angle_rad, rescaled_geometry
 from .inputs import RADIANCE_UNIT, RenderError, RenderInputs, prepare
 from .scene_dict import mitsuba_scene
 
@@ -47,7 +48,8 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
                     inputs: RenderInputs | None = None, variant: str = DEFAULT_VARIANT,
                     single_scattering: bool = True, roulette_order: int | None = None,
                     sheet_lobe_fraction: float | None = None,
-                    lens: str | None = None, integrator_extra: dict | None = None) -> RenderResult:
+                    lens: str | None = None, integrator_extra: dict | None = None,
+                    estimator: str | None = None, light_photons: int | None = None) -> RenderResult:
     """Render ``cloud`` with ``scene`` (default: the paper's) as the camera records it.
 
     Parameters
@@ -64,6 +66,10 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
     integrator_extra : further sheet-integrator properties (studies and benchmarks, e.g. the
         earlier estimator: ``{"walk_lobe_lit_only": False}``).
     single_scattering : include order 1 (False: orders >= 2 only, for studies).
+    estimator, light_photons : the scene's ``[integrator] estimator`` / ``light_photons``
+        instead (``"hybrid"``: orders >= 2 mostly by light tracing from the sheet, see
+        :func:`mitsuspray.plugins.light_tracer.light_trace`; ``"camera"``: all by the
+        camera-side walk). Only the sheet method with orders >= 2 uses them.
     resolution : (rows, cols) to render instead of the scene's (same field of view).
     passes : number of render passes the spp are split into (default: ~8 spp per pass with a
         progress bar, one pass otherwise). Each pass uses seed ``(seed * 1000003 + pass) mod 2**32``
@@ -105,6 +111,17 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
         raise RenderError(f"integrator.sheet_lobe_fraction must be in [0, 1), got {frac:g}")
     lens = lens or scene.camera.lens
     half_angle = lens_half_angle_rad(scene, lens)
+    estimator = estimator or getattr(isp, "estimator", "camera")
+    if estimator not in ("hybrid", "camera"):
+        raise RenderError(f"integrator.estimator must be 'hybrid' or 'camera', got {estimator!r}")
+    n_photons = int(light_photons if light_photons is not None
+                    else getattr(isp, "light_photons", 1_000_000))
+    if n_photons < 1:
+        raise RenderError(f"integrator.light_photons must be >= 1, got {n_photons}")
+    hybrid = estimator == "hybrid" and method == "sheet" and order > 1
+    cos_cone = math.cos(math.radians(getattr(isp, "forward_cone_deg", 10.0)))
+    if hybrid:
+        integrator_extra = {"forward_cone_cos": cos_cone, **(integrator_extra or {})}
     if method == "volpath" and half_angle > 0:
         raise RenderError(f"{scene.source}: the stock volpath reference models a pinhole camera; "
                           "set camera.lens = \"pinhole\" to compare with it")
@@ -147,8 +164,16 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
             bar.close()
         for k in keys:
             release_data(k)
-    seconds = time.perf_counter() - t1
     image = acc / spp
+    t_light = 0.0
+    if hybrid:  # the paths the camera-side walk left out, traced from the sheet
+        t2 = time.perf_counter()
+        cam = camera_data(inputs, image.shape[0], image.shape[1], math.tan(half_angle))
+        image = image + light_trace(inputs.medium, inputs.sheet, cam, n_photons=n_photons,
+                                    seed=pass_seed(seed, LIGHT_PASS), max_order=order,
+                                    rr_order=rr, cos_cut=cos_cone, variant=variant)
+        t_light = time.perf_counter() - t2
+    seconds = time.perf_counter() - t1
     if not np.isfinite(image).all():
         raise RenderError(f"{inputs.cloud.source}: the render produced non-finite pixels")
     if float(image.max()) <= 0.0:
@@ -160,13 +185,21 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
                      seconds=seconds, load_seconds=t_load, variant=variant,
                      shape=image.shape, single_scattering=single_scattering,
                      roulette_order=rr, sheet_lobe_fraction=frac, lens=lens,
-                     half_angle=half_angle)
+                     half_angle=half_angle, estimator=estimator if hybrid else "camera",
+                     light_photons=n_photons if hybrid else 0,
+                     forward_cone_deg=getattr(isp, "forward_cone_deg", 10.0) if hybrid else None,
+                     light_seconds=t_light)
     geom = inputs.geometry
     if resolution is not None:
         geom = rescaled_geometry(geom, image.shape[0], image.shape[1],
                                   geom.image_shape[1] / image.shape[1])
     return RenderResult(image=image, seconds=seconds, spp=spp, seed=seed, metadata=meta,
                         geometry=geom)
+
+
+#: Pass index whose seed (:func:`mitsuspray._checks.pass_seed`) the light tracer of the hybrid
+#: estimator uses (above any camera pass count).
+LIGHT_PASS = 1 << 24
 
 
 #: Memory of the film and the render's working arrays per pixel, bytes: Mitsuba's film and
@@ -224,6 +257,8 @@ def _metadata(inputs, mi, **kw) -> dict:
                        "roulette_order": kw["roulette_order"],
                        "sheet_lobe_fraction": kw["sheet_lobe_fraction"],
                        "lens": kw["lens"],
+                       "estimator": kw["estimator"], "light_photons": kw["light_photons"],
+                       "forward_cone_deg": kw["forward_cone_deg"],
                        "acceptance_half_angle_deg": math.degrees(kw["half_angle"]),
                        "spp": kw["spp"], "seed": kw["seed"], "passes": kw["passes"],
                        "variant": kw["variant"]},
@@ -232,7 +267,8 @@ def _metadata(inputs, mi, **kw) -> dict:
         "grid": inputs.grid_info,
         "optics": {"n_bins": int(inputs.optics.n_bins), "n_mu": int(len(inputs.optics.mu)),
                    "truncation_deg": float(inputs.optics.truncation_deg)},
-        "seconds": {"render": kw["seconds"], "load_scene": kw["load_seconds"],
+        "seconds": {"render": kw["seconds"], "light_tracing": kw["light_seconds"],
+                    "load_scene": kw["load_seconds"],
                     **{k: float(v) for k, v in inputs.seconds.items()}},
         "versions": {"mitsuba": mi.__version__, "drjit": dr.__version__,
                      "mitsuspray": __version__},

@@ -251,6 +251,14 @@ class IntegratorSpec:
     sheet_lobe_fraction : share of the one-sample MIS mixture that samples each new path
         direction about the direction toward the sheet's source (the rest follows the local
         phase function); 0 = plain phase sampling.
+    estimator : how the sheet integrator estimates orders >= 2: ``"hybrid"`` (light tracing
+        from the sheet for every path whose last or second-to-last scattering leaves the
+        camera's forward cone, the camera-side walk for the rest) or ``"camera"`` (the
+        camera-side walk for every path).
+    light_photons : photons the hybrid estimator traces from the sheet (its noise falls as
+        1 / sqrt(light_photons); the cost does not depend on the pixel count).
+    forward_cone_deg : half angle, deg, of the forward cone that splits the paths between the
+        two estimators of ``"hybrid"`` (each path is counted once: unbiased for any angle).
     """
 
     method: str = "sheet"
@@ -259,6 +267,9 @@ class IntegratorSpec:
     max_scattering_order: int = 256
     roulette_order: int = 16
     sheet_lobe_fraction: float = 0.5
+    estimator: str = "hybrid"
+    light_photons: int = 1_000_000
+    forward_cone_deg: float = 10.0
 
     @property
     def max_depth(self) -> int:

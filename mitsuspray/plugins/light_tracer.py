@@ -1,0 +1,343 @@
+"""Light tracing of the sheet's multiply scattered light to the camera (Dr.Jit, vectorised).
+
+Photons leave the grid face where the sheet enters, distributed like the sheet's irradiance
+(profile across the sheet, uniform along the spray axis over the lit part of the grid) and
+travelling along ``e_sheet``; they fly by exact free flight through the voxel traversal and
+scatter with the size-resolved tabulated phase function (the sampler of
+:mod:`mitsuspray.plugins.random_walk`: class k with probability sigma_s_k / sigma_s, exact
+inverse of its piecewise-linear CDF; the albedo weights the photon). At every collision of
+order k >= 2 (order 1 is the camera-side single-scattering term) the photon is connected to
+the camera: a direction toward the camera is drawn inside the lens's acceptance cone (the
+thin lens of the sheet integrator: uniform over the tan-disk about the chief ray), and the
+collision's contribution::
+
+    w p(x, mu) T_cam(x) / (A_pix (dA_mid / dA_obj) |d . e_normal|)
+
+is added to the pixel where that ray meets the sheet mid-plane (``mu``: cosine between the
+photon's direction and the ray toward the camera; ``T_cam``: exact transmittance to the grid
+exit; ``A_pix``: pixel area in the object plane; ``dA_mid / dA_obj``: the chief ray's map from
+the object plane to the mid-plane). This is the adjoint of the camera-side estimator: the same
+pixel radiance (W m^-2 sr^-1 for the sheet's irradiance in W/m^2), estimated from the light.
+
+Light tracing follows the forward-scattered chains along the sheet by construction and its
+connection value p(x, mu) is bounded away from the diffraction peak; the camera-side walk is
+good where the light reaches the camera after forward scattering near the camera's direction.
+``cos_cut`` splits the paths between the two by the angle of their last scattering (the one
+toward the camera): this tracer counts only connections with mu < cos_cut, the sheet
+integrator (``last_vertex_cos_min``) the rest. Each path is counted once, so the sum is
+unbiased for any cut.
+
+Units: the medium's length unit (mm in the render) for positions and 1/sigma; the sheet's
+irradiance in W/m^2; photon weights carry irradiance x area (W/m^2 x length^2) and the pixel
+area is in the same length^2.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._llvm import import_mitsuba
+from ._data import MediumData, SheetData, register_data, release_data
+from ._jit import JitMedium
+from .size_phase import phase_class
+
+__all__ = ["CameraData", "light_trace"]
+
+
+@dataclass(eq=False)
+class CameraData:
+    """The camera of a render in the medium's frame and length unit.
+
+    projection : "telecentric" or "perspective".
+    shape : (rows, cols) pixels.
+    pixel_size : pixel edge in the object plane (length unit of the medium).
+    image_origin : (3,) object-plane point of the corner of pixel (0, 0).
+    e_col, e_row : (3,) unit directions of +col and +row in the object plane.
+    camera_dir : (3,) unit direction from the sheet toward the camera (object-plane normal).
+    camera_position : (3,) pinhole (perspective; unused for telecentric).
+    camera_distance : distance from the pinhole to the object plane along the axis.
+    lens_tan : tan of the object-side acceptance half angle (0: pinhole / telecentric).
+    """
+
+    projection: str
+    shape: tuple
+    pixel_size: float
+    image_origin: np.ndarray
+    e_col: np.ndarray
+    e_row: np.ndarray
+    camera_dir: np.ndarray
+    camera_position: np.ndarray
+    camera_distance: float
+    lens_tan: float = 0.0
+
+
+def _emission(sheet: SheetData, medium: MediumData, n: int, rng: np.random.Generator):
+    """Photon start points on the grid's entry face and their weights.
+
+    The face is split into its voxel cells (j along e_axis, k along e_normal); a cell is drawn
+    with probability proportional to the sheet's power through it times 1 - T_jk (T_jk the
+    transmittance of its whole row along e_sheet), and the point inside it like the sheet's
+    profile (uniform along the axis). The first flight is then forced to collide (weight
+    1 - T_jk), so every photon carries the same weight: sum_jk P_jk (1 - T_jk) / n
+    (W/m^2 x length^2). Returns (points (n, 3), per-photon weight before the forced flight's
+    1 - T, (n,)), or empty arrays when no lit cell holds droplets."""
+    f = medium.frame
+    n0, n1, n2 = medium.shape
+    h = medium.voxel
+    c = medium.corner
+    e_n, e_a = np.asarray(sheet.e_normal, float), np.asarray(sheet.e_axis, float)
+    if abs(f[2] @ e_n) < 1 - 1e-9 or abs(f[1] @ e_a) < 1 - 1e-9:
+        raise ValueError("light tracing needs the grid axes along e_sheet, e_axis, e_normal")
+    sgn_n, sgn_a = float(f[2] @ e_n), float(f[1] @ e_a)
+    s0 = float((c - sheet.center) @ e_n)
+    a0 = float((c - sheet.axis_origin) @ e_a)
+    # cell edges in sheet coordinates s (across the sheet) and a (along the axis)
+    s_edges = s0 + sgn_n * h[2] * np.arange(n2 + 1)
+    a_edges = a0 + sgn_a * h[1] * np.arange(n1 + 1)
+    s_lo_c, s_hi_c = np.minimum(s_edges[:-1], s_edges[1:]), np.maximum(s_edges[:-1], s_edges[1:])
+    a_lo_c = np.maximum(np.minimum(a_edges[:-1], a_edges[1:]), sheet.axial_lo)
+    a_hi_c = np.minimum(np.maximum(a_edges[:-1], a_edges[1:]), sheet.axial_hi)
+    len_a = np.clip(a_hi_c - a_lo_c, 0.0, None)
+    if sheet.profile == "gaussian":
+        from scipy.special import ndtr, ndtri  # noqa: PLC0415  (heavy optional dependency)
+
+        sg, W = float(sheet.sigma), float(sheet.half_extent)
+        lo, hi = np.clip(s_lo_c, -W, W), np.clip(s_hi_c, -W, W)
+        p_lo, p_hi = ndtr(lo / sg), ndtr(hi / sg)
+        width = sg * math.sqrt(2 * math.pi) * (p_hi - p_lo)  # \u222b profile ds over the cell
+    else:
+        t2 = 0.5 * float(sheet.thickness)
+        lo, hi = np.clip(s_lo_c, -t2, t2), np.clip(s_hi_c, -t2, t2)
+        width = hi - lo
+    tau_row = (medium.sigma_t.astype(np.float64) * h[0]).sum(axis=0)  # (n1, n2)
+    P = float(sheet.irradiance_w_m2) * len_a[:, None] * width[None, :]  # power per face cell
+    Wc = P * -np.expm1(-tau_row)
+    total = float(Wc.sum())
+    if not total > 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    cell = rng.choice(Wc.size, size=n, p=(Wc / total).ravel())
+    j, k = np.divmod(cell, n2)
+    u = rng.random((n, 2))
+    if sheet.profile == "gaussian":
+        s = sg * ndtri(p_lo[k] + u[:, 0] * (p_hi[k] - p_lo[k]))
+    else:
+        s = lo[k] + u[:, 0] * (hi[k] - lo[k])
+    a = a_lo_c[j] + u[:, 1] * len_a[j]
+    pts = c[None] + ((a - a0) / sgn_a)[:, None] * f[1][None] + ((s - s0) / sgn_n)[:, None] * f[2][None]
+    w = total / n / -np.expm1(-tau_row[j, k])
+    return pts, w
+
+
+def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_photons: int,
+                seed: int = 0, max_order: int = 256, rr_order: int = 1 << 30,
+                rr_survival: float = 0.9, cos_cut: float | None = None,
+                batch: int = 1 << 19, variant: str = "llvm_ad_mono") -> np.ndarray:
+    """Orders 2 .. ``max_order`` of the sheet's light as the camera sees it, by light tracing.
+
+    Parameters
+    ----------
+    medium, sheet : the voxel medium and the sheet, in one frame and length unit.
+    camera : the camera in the same frame and unit.
+    n_photons : photons traced (in batches of ``batch``).
+    seed : seed of the photons' random numbers.
+    max_order : scatterings per path followed (>= 2).
+    rr_order, rr_survival : Russian roulette from this order on, survival probability.
+    cos_cut : count only connections whose scattering toward the camera has cosine below this
+        (None: every angle; see the module docstring).
+    variant : Mitsuba variant.
+
+    Returns
+    -------
+    (rows, cols) float64 image, W m^-2 sr^-1 for the sheet's irradiance in W/m^2.
+    """
+    if int(max_order) < 2:
+        raise ValueError(f"light_trace max_order must be >= 2, got {max_order}")
+    if int(n_photons) < 1:
+        raise ValueError(f"light_trace n_photons must be >= 1, got {n_photons}")
+    if not 0 < rr_survival <= 1:
+        raise ValueError(f"light_trace rr_survival must be in (0, 1], got {rr_survival}")
+    rows, cols = (int(v) for v in camera.shape)
+    mi = import_mitsuba(variant)
+    import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
+
+    med = JitMedium(mi, medium)
+    key = register_data(medium)
+    try:
+        props = mi.Properties("size_phase")
+        props["data_key"] = key
+        phase = phase_class(mi)(props)
+    finally:
+        release_data(key)
+
+    V = mi.ScalarVector3f
+    e_n = V(*map(float, sheet.e_normal))
+    c_sh = mi.ScalarPoint3f(*map(float, sheet.center))
+    cam_dir = V(*map(float, camera.camera_dir))
+    e_col = V(*map(float, camera.e_col))
+    e_row = V(*map(float, camera.e_row))
+    img_o = mi.ScalarPoint3f(*map(float, camera.image_origin))
+    pos = mi.ScalarPoint3f(*map(float, camera.camera_position))
+    pix = float(camera.pixel_size)
+    D = float(camera.camera_distance)
+    tele = camera.projection == "telecentric"
+    lens_tan = float(camera.lens_tan)
+    c0_col = float(np.dot(np.asarray(camera.image_origin) + 0.5 * pix * (cols * np.asarray(camera.e_col)
+                                                                        + rows * np.asarray(camera.e_row))
+                          - np.asarray(camera.camera_position), camera.e_col))
+    c0_row = float(np.dot(np.asarray(camera.image_origin) + 0.5 * pix * (cols * np.asarray(camera.e_col)
+                                                                        + rows * np.asarray(camera.e_row))
+                          - np.asarray(camera.camera_position), camera.e_row))
+    a_pix = pix * pix
+    cut = 2.0 if cos_cut is None else float(cos_cut)
+    two_step = cos_cut is not None
+    S = np.asarray(medium.sigma_s_k, np.float64).reshape(medium.n_classes, -1).sum(axis=1)
+    S = S / S.sum() if S.sum() > 0 else np.full(medium.n_classes, 1.0 / medium.n_classes)
+    # class weights of the camera-lobe proposal: half uniform, half by the grid's sigma_s_k
+    gw = [float(v) for v in 0.5 / medium.n_classes + 0.5 * S]
+    max_order = int(max_order)
+    rr_order = int(rr_order)
+    p_rr = float(rr_survival)
+
+    image = dr.zeros(mi.Float, rows * cols)
+    rng_np = np.random.default_rng([int(seed), 0x5EED])
+    done = 0
+    b_index = 0
+    while done < n_photons:
+        n = min(int(batch), int(n_photons) - done)
+        pts, w0 = _emission(sheet, medium, n, rng_np)
+        if pts.shape[0] == 0:
+            break
+        w0 = w0 * n / float(n_photons)  # each batch's photons are 1 / n_photons of the power
+        w0 = mi.Float(np.ascontiguousarray(w0, np.float32))
+        x = mi.Point3f(*[np.ascontiguousarray(pts[:, i], np.float32) for i in range(3)])
+        d = mi.Vector3f(*map(float, sheet.e_sheet))
+        d = dr.zeros(mi.Vector3f, n) + d
+        rng = mi.PCG32(n, initstate=mi.UInt64(int(seed) * 2654435761 % (1 << 63) + b_index),
+                       initseq=dr.arange(mi.UInt64, n) + mi.UInt64(done))
+
+        def lens_dir(rng, x, active):
+            """A camera ray direction (into the scene) for a point x: the chief ray through
+            x, tilted to a uniform point of the lens's tan-disk."""
+            d0 = -mi.Vector3f(cam_dir) if tele else dr.normalize(x - pos)
+            if lens_tan <= 0:
+                return d0
+            r = lens_tan * dr.sqrt(rng.next_float32(active))
+            s_phi, c_phi = dr.sincos(2.0 * dr.pi * rng.next_float32(active))
+            fr = mi.Frame3f(d0)
+            return dr.normalize(d0 + fr.s * (r * c_phi) + fr.t * (r * s_phi))
+
+        def splat(y, d2, value, active):
+            """Add ``value`` (w x phase x albedo terms) of a last vertex y seen along the
+            camera ray direction d2 to the pixel where that ray meets the mid-plane."""
+            dn = dr.dot(d2, e_n)
+            act = active & (dr.abs(dn) > 1e-6)
+            t_f = dr.dot(y - c_sh, e_n) / dr.select(act, dn, 1.0)
+            f = y - d2 * t_f  # where the ray meets the sheet mid-plane
+            if tele:
+                rel = f - img_o
+                col = dr.dot(rel, e_col) / pix
+                row = dr.dot(rel, e_row) / pix
+                jac = abs(float(np.dot(camera.camera_dir, sheet.e_normal)))  # dA_obj / dA_mid
+            else:
+                v = f - pos
+                dep = dr.dot(v, -mi.Vector3f(cam_dir))
+                act &= dep > 0
+                sc = D / dr.select(act, dep, 1.0)
+                col = 0.5 * cols + (dr.dot(v, e_col) * sc - c0_col) / pix
+                row = 0.5 * rows + (dr.dot(v, e_row) * sc - c0_row) / pix
+                df = dr.normalize(v)
+                cf = dr.abs(dr.dot(df, -mi.Vector3f(cam_dir)))
+                jac = D * D * dr.abs(dr.dot(df, e_n)) / dr.maximum(dr.squared_norm(v) * cf * cf * cf, 1e-30)
+            ic = mi.Int32(dr.floor(col))
+            ir = mi.Int32(dr.floor(row))
+            act &= (ic >= 0) & (ic < cols) & (ir >= 0) & (ir < rows) & (value > 0)
+            tau = med.optical_depth(med.to_voxel(y), med.dir_to_voxel(-d2), mi.Float(0.0),
+                                    mi.Float(dr.inf), act)
+            c = value * dr.exp(-tau) * jac / (a_pix * dr.maximum(dr.abs(dn), 1e-6))
+            idx = mi.UInt32(dr.select(act, ir * cols + ic, 0))
+            dr.scatter_reduce(dr.ReduceOp.Add, image, c, idx, act & (c > 0))
+
+        def connect(rng, x, d, w, order, active):
+            """The collision at x (photon arriving along d, weight w after the albedo) seen by
+            the camera: (a) directly, for a side scattering (mu < cut, orders >= 2); (b)
+            through one more scattering y inside the camera's forward cone, for a side
+            scattering at x (orders >= 1)."""
+            wts, total = phase.class_weights(x, active)
+            d2 = lens_dir(rng, x, active)
+            mu = dr.dot(d, -d2)
+            act_a = active & (order >= 2) & (mu < cut)
+            val, _ = phase.value_pdf(wts, total, mu)
+            splat(x, d2, w * val, act_a)
+            if not two_step:
+                return
+            # (b): direction w1 from the class mixture about the camera-ward direction -d2
+            to_cam = -d2
+            u_c = rng.next_float32(active)
+            k_sel = mi.UInt32(0)
+            acc = 0.0
+            for k in range(med.K - 1):
+                acc += gw[k]
+                k_sel += mi.UInt32(dr.select(u_c >= acc, 1, 0))
+            k_sel = dr.minimum(k_sel, med.K - 1)
+            mu_s = med.sample_mu(k_sel, rng.next_float32(active), active)
+            sin_t = dr.safe_sqrt(1.0 - mu_s * mu_s)
+            s_phi, c_phi = dr.sincos(2.0 * dr.pi * rng.next_float32(active))
+            w1 = mi.Frame3f(to_cam).to_world(mi.Vector3f(sin_t * c_phi, sin_t * s_phi, mu_s))
+            pk = med.class_pdfs(dr.dot(w1, to_cam))
+            q = mi.Float(0.0)
+            for k in range(med.K):
+                q += gw[k] * pk[k]
+            mu_x = dr.dot(d, w1)
+            act_b = active & (mu_s >= cut) & (mu_x < cut) & (q > 0)
+            val_x, _ = phase.value_pdf(wts, total, mu_x)
+            hit, y = med.free_flight(x, w1, rng.next_float32(act_b), act_b)
+            act_b &= hit
+            wy, ty = phase.class_weights(y, act_b)
+            val_y, _ = phase.value_pdf(wy, ty, dr.dot(w1, to_cam))
+            value = w * val_x / dr.select(q > 0, q, 1.0) * med.albedo(y, act_b) * val_y
+            splat(y, d2, value, act_b)
+
+        ctx_sampler = mi.load_dict({"type": "independent"})
+        ctx = mi.PhaseFunctionContext(ctx_sampler)
+
+        # the first flight is forced to collide (the emission weights divide out 1 - T)
+        hit0, x, wf = med.forced_flight(x, d, rng.next_float32(), mi.Bool(True))
+
+        def cond(rng, x, d, w, order, alive):
+            return alive
+
+        def body(rng, x, d, w, order, alive):
+            first = order == 0
+            u = rng.next_float32(alive & ~first)
+            hit, xn = med.free_flight(x, d, u, alive & ~first)
+            alive = alive & (hit | first)
+            x = dr.select(alive & ~first, xn, x)
+            order = dr.select(alive, order + 1, order)
+            w = dr.select(alive, w * med.albedo(x, alive), w)
+            connect(rng, x, d, w, order, alive)
+            alive &= order < max_order
+            if rr_order < max_order:
+                rr = alive & (order >= rr_order)
+                alive &= ~rr | (rng.next_float32(rr) < p_rr)
+                w = dr.select(rr, w / p_rr, w)
+            mei = dr.zeros(mi.MediumInteraction3f)
+            mei.p = x
+            mei.wi = -d
+            mei.sh_frame = mi.Frame3f(-d)
+            s1 = rng.next_float32(alive)
+            s2 = mi.Point2f(rng.next_float32(alive), rng.next_float32(alive))
+            wo, pw, _ = phase.sample(ctx, mei, s1, s2, alive)
+            w = dr.select(alive, w * pw.x, w)
+            d = dr.select(alive, wo, d)
+            alive &= w > 0
+            return rng, mi.Point3f(x), mi.Vector3f(d), w, order, alive
+
+        state = (rng, mi.Point3f(x), d, w0 * wf, mi.UInt32(0), mi.Bool(hit0))
+        dr.while_loop(state, cond, body)
+        dr.eval(image)
+        done += n
+        b_index += 1
+    return np.array(image, dtype=np.float64).reshape(rows, cols)

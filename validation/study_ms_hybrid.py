@@ -1,0 +1,101 @@
+"""The hybrid multiple-scattering estimator against the camera-side walk: two seeds each.
+
+For each snapshot (the bundled sample at 0.25, 0.5 and 1 ms and the dense synthetic spray of
+study_ms_truncation.py) the default render (thin lens f/2.8, full Mie phase, every order) is
+made with both ``[integrator] estimator`` values, two seeds each, at ``--res`` and ``--spp``
+(and ``--photons`` for the hybrid): the seed-to-seed spread of the total, of the worst 5-mm
+axial bin and of the penetration, the seconds per render, and the ratio of the two
+estimators' means (each the mean of its two seeds; with the spread of that ratio expected
+from the seeds). Writes ms_hybrid.json / .md in validation/results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from study_ms_truncation import _axial_bins, _compare, _snapshots  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def main(argv=None) -> int:
+    from mitsuspray import render
+    from mitsuspray import scene as S
+    from mitsuspray.analysis import ImageFrame, analyse_image
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--res", type=int, nargs=2, default=(96, 160), metavar=("COLS", "ROWS"))
+    ap.add_argument("--spp", type=int, default=256)
+    ap.add_argument("--photons", type=float, default=None, help="hybrid photons (default: the scene's)")
+    ap.add_argument("--synthetic", type=int, default=20000)
+    ap.add_argument("--only", default=None)
+    ap.add_argument("--out", default=str(RESULTS))
+    args = ap.parse_args(argv)
+    base = S.default_scene()
+    cols, rows = args.res
+    sc = S.with_overrides(base, {"camera.resolution": [cols, rows],
+                                 "camera.field_of_view_mm": base.camera.field_of_view_m[0] * 1e3})
+    photons = int(args.photons) if args.photons else sc.integrator.light_photons
+    snaps = _snapshots(args.synthetic)
+    if args.only:
+        snaps = [x for x in snaps if x[0] in set(args.only.split(","))]
+    res = {"resolution": [cols, rows], "spp": args.spp, "photons": photons,
+           "forward_cone_deg": sc.integrator.forward_cone_deg, "rows": []}
+    for label, cloud in snaps:
+        inp = render.prepare(cloud, sc, acceptance_half_angle_rad=render.lens_half_angle_rad(sc))
+        out = {}
+        for est in ("camera", "hybrid"):
+            imgs, secs = [], []
+            for seed in (1, 2):
+                r = render.render_snapshot(None, inputs=inp, spp=args.spp, seed=seed,
+                                           estimator=est, light_photons=photons)
+                imgs.append(r.image)
+                secs.append(r.seconds)
+                geo = r.geometry
+            pen = analyse_image(imgs[0], ImageFrame.from_geometry(geo), smooth_px=2.0).penetration_m
+            c = _compare(imgs[1], imgs[0], geo, pen)
+            out[est] = {"seconds_per_render": float(np.mean(secs)), **c,
+                        "total": float(0.5 * (imgs[0].sum() + imgs[1].sum())),
+                        "bins": [float(v) for v in _axial_bins(0.5 * (imgs[0] + imgs[1]), geo)]}
+            print(label, est, out[est]["total_ratio"], out[est]["worst_bin_dev"],
+                  out[est]["penetration_dev"], out[est]["seconds_per_render"], flush=True)
+        ratio = out["hybrid"]["total"] / out["camera"]["total"]
+        # spread expected of the ratio of the two 2-seed means, from each one's seed difference
+        se = math.hypot(out["hybrid"]["total_ratio"] - 1, out["camera"]["total_ratio"] - 1) / 2
+        res["rows"].append({"label": label, **out, "hybrid_over_camera": ratio,
+                            "hybrid_over_camera_se": se})
+        print(label, "hybrid / camera", ratio, "+-", se, flush=True)
+    outdir = Path(args.out)
+    (outdir / "ms_hybrid.json").write_text(json.dumps(res, indent=2))
+    L = [f"# Hybrid estimator against the camera-side walk ({cols}x{rows} px, {args.spp} spp, "
+         f"hybrid {photons:.3g} photons, forward cone {res['forward_cone_deg']:g} deg; "
+         "validation/study_ms_hybrid.py)", "",
+         "Two seeds per estimator; thin lens f/2.8 (the default render). Efficiency = "
+         "1 / (seed difference^2 x seconds).", "",
+         "| snapshot | estimator | s / render | seed 2 / seed 1 total | worst 5-mm bin | "
+         "penetration dev. | efficiency total / bin |", "|---|---|---:|---:|---:|---:|---:|"]
+    for r in res["rows"]:
+        for est in ("camera", "hybrid"):
+            o = r[est]
+            e_t = 1 / max((o["total_ratio"] - 1) ** 2, 1e-12) / o["seconds_per_render"]
+            e_b = 1 / max(o["worst_bin_dev"] ** 2, 1e-12) / o["seconds_per_render"]
+            L.append(f"| {r['label']} | {est} | {o['seconds_per_render']:.1f} | "
+                     f"{o['total_ratio']:.4f} | {o['worst_bin_dev']:+.2%} | "
+                     f"{o['penetration_dev']:+.2%} | {e_t:.3g} / {e_b:.3g} |")
+    L += ["", "| snapshot | hybrid / camera (means of two seeds) | expected spread |",
+          "|---|---:|---:|"]
+    for r in res["rows"]:
+        L.append(f"| {r['label']} | {r['hybrid_over_camera']:.4f} | {r['hybrid_over_camera_se']:.4f} |")
+    (outdir / "ms_hybrid.md").write_text("\n".join(L) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
