@@ -250,7 +250,8 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
                 row = 0.5 * rows + (dr.dot(v, e_row) * sc - c0_row) / pix
                 df = dr.normalize(v)
                 cf = dr.abs(dr.dot(df, -mi.Vector3f(cam_dir)))
-                jac = D * D * dr.abs(dr.dot(df, e_n)) / dr.maximum(dr.squared_norm(v) * cf * cf * cf, 1e-30)
+                # the rays of one lens point diverge from the pinhole: volume ~ t^2 (t = |y - c|)
+                jac = D * D * dr.abs(dr.dot(df, e_n)) / dr.maximum(dr.squared_norm(y - pos) * cf * cf * cf, 1e-30)
             ic = mi.Int32(dr.floor(col))
             ir = mi.Int32(dr.floor(row))
             act &= (ic >= 0) & (ic < cols) & (ir >= 0) & (ir < rows) & (value > 0)
@@ -291,7 +292,8 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
             for k in range(med.K):
                 q += gw[k] * pk[k]
             mu_x = dr.dot(d, w1)
-            act_b = active & (mu_s >= cut) & (mu_x < cut) & (q > 0)
+            # (b) adds a scattering: only below the order cap
+            act_b = active & (order < max_order) & (mu_s >= cut) & (mu_x < cut) & (q > 0)
             val_x, _ = phase.value_pdf(wts, total, mu_x)
             hit, y = med.free_flight(x, w1, rng.next_float32(act_b), act_b)
             act_b &= hit
