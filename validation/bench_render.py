@@ -4,10 +4,12 @@ Measures, on this machine, in one run (ratios only mean something within one run
 is shared):
 
 1. Noise against render time at ``--res-eff`` pixels for
-   ``default``  the reference ``render``: every order, full Mie phase, MIS directions (the
-                walk's source-lobe share only at vertices the sheet lights);
-   ``previous`` the earlier default estimator of the same physics: the walk's source-lobe
-                share at every vertex;
+   ``default``  the reference ``render``: every order, full Mie phase, the hybrid estimator
+                (light tracing from the sheet plus the camera-side walk for the paths that
+                end in two forward scatterings);
+   ``camera``   the same physics by the camera-side walk alone (``estimator = "camera"``, the
+                previous default: MIS directions, the walk's source-lobe share only at vertices
+                the sheet lights);
    ``single``   single scattering (``render_ss``);
    ``deltaM10`` orders 1-8 on delta-M 10 deg truncated optics (the earlier opt-in
                 ``render_ms`` physics, rendered with today's integrator);
@@ -20,7 +22,7 @@ is shared):
    faster of the two renders (the first at a new sample count may compile kernels); the
    noise of the spray total is reported too.
 2. The speed goal: a 512 x 512 render of the sample snapshot to <= 1 % relative noise in the
-   spray in <= 30 s: the noise-time curves of the default, the previous default and single
+   spray in <= 30 s: the noise-time curves of the default, the camera-side walk and single
    scattering at 512 x 512 in the same run, the time to 1 % (measured or extrapolated as
    1/sqrt(t)) for three definitions of "noise in the spray": per pixel (RMS over the spray
    pixels), per 8 x 8-pixel block (0.9 mm; blocks at least half spray pixels) and of the spray
@@ -108,13 +110,13 @@ def _inputs(cloud, res, overrides=None):
     return inp, time.perf_counter() - t0
 
 
-#: The earlier default estimator (the walk's source-lobe mixture at every vertex).
-PREVIOUS = {"walk_lobe_lit_only": False}
+#: The previous default estimator: the camera-side walk alone.
+CAMERA = {"estimator": "camera"}
 
 #: The physics compared: (inputs overrides, render_snapshot keywords).
 CONFIGS = {
     "default": ({}, {"lens": "pinhole"}),
-    "previous": ({}, {"lens": "pinhole", "integrator_extra": PREVIOUS}),
+    "camera": ({}, {"lens": "pinhole", **CAMERA}),
     "single": ({}, {"lens": "pinhole", "max_scattering_order": 1}),
     "deltaM10": ({"optics.forward_truncation_deg": 10.0},
                  {"lens": "pinhole", "max_scattering_order": 8, "roulette_order": 8}),
@@ -149,7 +151,7 @@ def main(argv=None):
                                  lens="pinhole").image
     mask = ref > 0.05 * ref.max()
     print(f"efficiency at {args.res_eff}^2: {int(mask.sum())} spray pixels; grid {inp.grid_info['shape']}")
-    spps = {"default": [4, 16, 64], "previous": [4, 16, 64], "single": [4, 16, 64], "deltaM10": [4, 16, 64],
+    spps = {"default": [4, 16, 64], "camera": [4, 16, 64], "single": [4, 16, 64], "deltaM10": [4, 16, 64],
             "nomis": [4, 16, 64], "volpath": [16, 64, 256]}
     if args.quick:
         spps = {k: v[:2] for k, v in spps.items()}
@@ -178,7 +180,7 @@ def main(argv=None):
     print(f"512^2 speed goal: {int(mask512.sum())} spray pixels")
     goal = {}
     for name, cfg, sp in (("default", {}, [4, 16, 64]),
-                          ("previous", {"integrator_extra": PREVIOUS}, [4, 16, 64]),
+                          ("camera", CAMERA, [4, 16, 64]),
                           ("single", {"max_scattering_order": 1}, [4, 16, 64])):
         if args.quick:
             sp = sp[:2]
@@ -223,9 +225,10 @@ def _write_md(out):
                 "noisy estimates; study_ms_variance.py measures the spread over many passes)."
                 if out.get("quick") else "."), "",
              f"## Noise against time at {e['resolution']} x {e['resolution']} (pinhole camera for all)", "",
-             "default = every order, full Mie phase, MIS directions, the walk's source-lobe share only "
-             "at lit vertices (the `render` model); previous = the earlier default estimator (the "
-             "walk's source-lobe share at every vertex); single = "
+             "default = every order, full Mie phase, the hybrid estimator (light tracing from the "
+             "sheet plus the camera-side walk for the paths ending in two forward scatterings; the "
+             "`render` model); camera = the same physics by the camera-side walk alone (the previous "
+             "default); single = "
              "single scattering (`render_ss`); deltaM10 = orders 1-8 on delta-M 10 deg optics (the "
              "earlier `render_ms` physics); nomis = every order, full phase, plain phase sampling; "
              "volpath = stock Mitsuba, every order, full phase.",
@@ -249,13 +252,13 @@ def _write_md(out):
               "Noise in the spray, three definitions: per pixel (RMS over the spray pixels), per "
               "8 x 8-pixel block (0.9 mm), of the spray total.", "",
               "| physics | spp | seconds | per pixel | 8x8 blocks | total |", "|---|---:|---:|---:|---:|---:|"]
-    for name in ("default", "previous", "single"):
+    for name in ("default", "camera", "single"):
         for r in g[name]["curve"]:
             lines.append(f"| {name} | {r['spp']} | {r['seconds']:.3f} | {100 * r['rel_noise']:.2f} % | "
                          f"{100 * r['block8_rel_noise']:.2f} % | {100 * r['total_rel_noise']:.2f} % |")
     lines += ["", "| physics | s to 1 % per pixel | s to 1 % per 8x8 block | s to 1 % in total |",
               "|---|---:|---:|---:|"]
-    for name in ("default", "previous", "single"):
+    for name in ("default", "camera", "single"):
         x = g[name]
         lines.append(f"| {name} | {x['seconds_to_1pct_render']:.4g} | {x['seconds_to_1pct_block8']:.4g} | "
                      f"{x['seconds_to_1pct_total']:.3g} |")

@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     cols, rows = args.res
     sc = S.with_overrides(base, {"camera.resolution": [cols, rows],
                                  "camera.field_of_view_mm": base.camera.field_of_view_m[0] * 1e3})
-    photons = int(args.photons) if args.photons else sc.integrator.light_photons
+    photons = int(args.photons) if args.photons else args.spp * sc.integrator.light_photons_per_spp
     snaps = _snapshots(args.synthetic)
     if args.only:
         snaps = [x for x in snaps if x[0] in set(args.only.split(","))]

@@ -1,35 +1,43 @@
 """Light tracing of the sheet's multiply scattered light to the camera (Dr.Jit, vectorised).
 
-Photons leave the grid face where the sheet enters, distributed like the sheet's irradiance
-(profile across the sheet, uniform along the spray axis over the lit part of the grid) and
-travelling along ``e_sheet``; they fly by exact free flight through the voxel traversal and
-scatter with the size-resolved tabulated phase function (the sampler of
-:mod:`mitsuspray.plugins.random_walk`: class k with probability sigma_s_k / sigma_s, exact
-inverse of its piecewise-linear CDF; the albedo weights the photon). At every collision of
-order k >= 2 (order 1 is the camera-side single-scattering term) the photon is connected to
-the camera: a direction toward the camera is drawn inside the lens's acceptance cone (the
-thin lens of the sheet integrator: uniform over the tan-disk about the chief ray), and the
-collision's contribution::
+Photons leave the grid face where the sheet enters. A face cell is drawn with probability
+proportional to the sheet's power through it times the chance 1 - T that its row along the
+sheet scatters at all, the point inside it like the sheet's profile; the first flight is
+forced to collide, so every photon carries the same weight. Photons then fly by exact free
+flight through the voxel traversal and scatter with the size-resolved tabulated phase
+function (the sampler of :mod:`mitsuspray.plugins.random_walk`; the albedo weights the
+photon). Each collision x (photon arriving along d with weight w) is seen by the camera in
+two ways, with a camera ray direction d2 drawn like the sheet integrator's thin lens (uniform
+over the tan-disk about the chief ray; the chief ray itself for a pinhole):
 
-    w p(x, mu) T_cam(x) / (A_pix (dA_mid / dA_obj) |d . e_normal|)
+(a) directly, for orders >= 2 whose scattering toward the camera is a *side* scattering
+    (mu = d . (-d2) < ``cos_cut``): ``w p(x, mu) T_cam(x)`` splatted where the ray meets the
+    sheet mid-plane;
+(b) through one more scattering y inside the camera's forward cone: a direction w1 is drawn
+    from the size classes' phase functions about -d2 (half uniform over the classes, half by
+    their total sigma_s), y by free flight along it, and
+    ``w p(x, d . w1) / q(w1) albedo(y) p(y, w1 . (-d2)) T_cam(y)`` is splatted for
+    w1 . (-d2) >= ``cos_cut`` (y scatters forward) and d . w1 < ``cos_cut`` (x scatters to
+    the side). The proposal follows y's diffraction peak, so p(y) / q stays below ~2K.
 
-is added to the pixel where that ray meets the sheet mid-plane (``mu``: cosine between the
-photon's direction and the ray toward the camera; ``T_cam``: exact transmittance to the grid
-exit; ``A_pix``: pixel area in the object plane; ``dA_mid / dA_obj``: the chief ray's map from
-the object plane to the mid-plane). This is the adjoint of the camera-side estimator: the same
-pixel radiance (W m^-2 sr^-1 for the sheet's irradiance in W/m^2), estimated from the light.
+The remaining paths, whose last two scatterings are both forward, are the sheet integrator's
+(``forward_cone_cos``): its camera-side walk follows forward chains from the camera, while
+light tracing follows the chains along the sheet (which the walk reaches only through its
+source-lobe mixture). Each path is counted by exactly one of (a), (b) and the walk, so the sum
+is unbiased for any ``cos_cut``; ``cos_cut=None`` counts every order >= 2 through (a) alone.
 
-Light tracing follows the forward-scattered chains along the sheet by construction and its
-connection value p(x, mu) is bounded away from the diffraction peak; the camera-side walk is
-good where the light reaches the camera after forward scattering near the camera's direction.
-``cos_cut`` splits the paths between the two by the angle of their last scattering (the one
-toward the camera): this tracer counts only connections with mu < cos_cut, the sheet
-integrator (``last_vertex_cos_min``) the rest. Each path is counted once, so the sum is
-unbiased for any cut.
+Splat weight: a pixel's value is the mean over its footprint and over the lens disk of the
+radiance along the rays, so a vertex y seen along d2 adds
+``value / (A_pix |d2 . e_normal|) x (dA_obj / dA_mid)`` to the pixel where the ray meets the
+mid-plane (A_pix: pixel area in the object plane; dA_obj / dA_mid = |camera_dir . e_normal|
+for a telecentric camera, ``D^2 |d . e_normal| / (|y - c|^2 cos^3)`` for a perspective one,
+whose rays diverge from the pinhole c). For a perspective lens the chief ray is taken through
+the vertex rather than through its mid-plane point (an angle of order sheet thickness x
+lens angle / distance).
 
 Units: the medium's length unit (mm in the render) for positions and 1/sigma; the sheet's
 irradiance in W/m^2; photon weights carry irradiance x area (W/m^2 x length^2) and the pixel
-area is in the same length^2.
+area is in the same length^2, so images are W m^-2 sr^-1 like the sheet integrator's.
 """
 
 from __future__ import annotations
@@ -201,7 +209,9 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
     rr_order = int(rr_order)
     p_rr = float(rr_survival)
 
-    image = dr.zeros(mi.Float, rows * cols)
+    # float64 sums: atomic adds from many threads land in any order, and float64 keeps the
+    # result reproducible to float32 precision (the image is rounded to float32 at the end)
+    image = dr.zeros(mi.Float64, rows * cols)
     rng_np = np.random.default_rng([int(seed), 0x5EED])
     done = 0
     b_index = 0
@@ -259,7 +269,7 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
                                     mi.Float(dr.inf), act)
             c = value * dr.exp(-tau) * jac / (a_pix * dr.maximum(dr.abs(dn), 1e-6))
             idx = mi.UInt32(dr.select(act, ir * cols + ic, 0))
-            dr.scatter_reduce(dr.ReduceOp.Add, image, c, idx, act & (c > 0))
+            dr.scatter_reduce(dr.ReduceOp.Add, image, mi.Float64(c), idx, act & (c > 0))
 
         def connect(rng, x, d, w, order, active):
             """The collision at x (photon arriving along d, weight w after the albedo) seen by
@@ -342,4 +352,4 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
         dr.eval(image)
         done += n
         b_index += 1
-    return np.array(image, dtype=np.float64).reshape(rows, cols)
+    return np.array(image, dtype=np.float64).astype(np.float32).astype(np.float64).reshape(rows, cols)

@@ -65,6 +65,11 @@ a symbolic loop). The orders run in one symbolic Dr.Jit loop (compile time indep
 little time). ``diagnostics`` adds AOVs splitting the estimate by order and next-event
 component (``_DIAG_CHANNELS``).
 
+Hybrid split (``forward_cone_cos`` > -1): only paths whose last two scatterings (at the first
+two vertices from the camera; for order 2 the segment's scattering toward the first vertex)
+both have cosine >= ``forward_cone_cos`` are counted, and no source-lobe share is drawn at
+those two vertices; :func:`mitsuspray.plugins.light_tracer.light_trace` counts the rest.
+
 Camera lens (``lens_tan_half_angle`` > 0, a thin lens focused on the sheet mid-plane): each
 camera ray keeps its point f on the mid-plane and is replaced by the ray through f from a
 uniform point of the lens disk, i.e. a direction inside the object-side acceptance cone

@@ -66,10 +66,12 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
     integrator_extra : further sheet-integrator properties (studies and benchmarks, e.g. the
         earlier estimator: ``{"walk_lobe_lit_only": False}``).
     single_scattering : include order 1 (False: orders >= 2 only, for studies).
-    estimator, light_photons : the scene's ``[integrator] estimator`` / ``light_photons``
-        instead (``"hybrid"``: orders >= 2 mostly by light tracing from the sheet, see
+    estimator : the scene's ``[integrator] estimator`` instead (``"hybrid"``: orders >= 2
+        mostly by light tracing from the sheet, see
         :func:`mitsuspray.plugins.light_tracer.light_trace`; ``"camera"``: all by the
-        camera-side walk). Only the sheet method with orders >= 2 uses them.
+        camera-side walk). Only the sheet method with orders >= 2 uses it.
+    light_photons : photons the hybrid traces in all (default: ``spp`` x the scene's
+        ``[integrator] light_photons_per_spp``).
     resolution : (rows, cols) to render instead of the scene's (same field of view).
     passes : number of render passes the spp are split into (default: ~8 spp per pass with a
         progress bar, one pass otherwise). Each pass uses seed ``(seed * 1000003 + pass) mod 2**32``
@@ -115,9 +117,9 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
     if estimator not in ("hybrid", "camera"):
         raise RenderError(f"integrator.estimator must be 'hybrid' or 'camera', got {estimator!r}")
     n_photons = int(light_photons if light_photons is not None
-                    else getattr(isp, "light_photons", 1_000_000))
+                    else spp * getattr(isp, "light_photons_per_spp", 4096))
     if n_photons < 1:
-        raise RenderError(f"integrator.light_photons must be >= 1, got {n_photons}")
+        raise RenderError(f"light_photons must be >= 1, got {n_photons}")
     hybrid = estimator == "hybrid" and method == "sheet" and order > 1
     cos_cone = math.cos(math.radians(getattr(isp, "forward_cone_deg", 10.0)))
     if hybrid:

@@ -255,8 +255,10 @@ class IntegratorSpec:
         from the sheet for every path whose last or second-to-last scattering leaves the
         camera's forward cone, the camera-side walk for the rest) or ``"camera"`` (the
         camera-side walk for every path).
-    light_photons : photons the hybrid estimator traces from the sheet (its noise falls as
-        1 / sqrt(light_photons); the cost does not depend on the pixel count).
+    light_photons_per_spp : photons the hybrid estimator traces from the sheet per sample per
+        pixel of the render (``spp`` x this many in all: the light-traced part's noise in
+        totals and axial profiles falls as 1 / sqrt(photons) whatever the pixel count, its
+        noise per pixel grows as sqrt(pixel count / photons)).
     forward_cone_deg : half angle, deg, of the forward cone that splits the paths between the
         two estimators of ``"hybrid"`` (each path is counted once: unbiased for any angle).
     """
@@ -268,7 +270,7 @@ class IntegratorSpec:
     roulette_order: int = 16
     sheet_lobe_fraction: float = 0.5
     estimator: str = "hybrid"
-    light_photons: int = 1_000_000
+    light_photons_per_spp: int = 4096
     forward_cone_deg: float = 10.0
 
     @property
