@@ -168,12 +168,13 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
             release_data(k)
     image = acc / spp
     t_light = 0.0
-    if hybrid:  # the paths the camera-side walk left out, traced from the sheet
+    if hybrid:  # the paths the camera-side walk left out, traced from the sheet (no roulette:
+        # a photon's weight only falls, by the albedo, and a survivor's 1/0.9^k is a heavy tail)
         t2 = time.perf_counter()
         cam = camera_data(inputs, image.shape[0], image.shape[1], math.tan(half_angle))
         image = image + light_trace(inputs.medium, inputs.sheet, cam, n_photons=n_photons,
                                     seed=pass_seed(seed, LIGHT_PASS), max_order=order,
-                                    rr_order=rr, cos_cut=cos_cone, variant=variant)
+                                    cos_cut=cos_cone, variant=variant)
         t_light = time.perf_counter() - t2
     seconds = time.perf_counter() - t1
     if not np.isfinite(image).all():
