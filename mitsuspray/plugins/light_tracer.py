@@ -225,8 +225,9 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
         x = mi.Point3f(*[np.ascontiguousarray(pts[:, i], np.float32) for i in range(3)])
         d = mi.Vector3f(*map(float, sheet.e_sheet))
         d = dr.zeros(mi.Vector3f, n) + d
-        rng = mi.PCG32(n, initstate=mi.UInt64(int(seed) * 2654435761 % (1 << 63) + b_index),
-                       initseq=dr.arange(mi.UInt64, n) + mi.UInt64(done))
+        # opaque seeds: a literal would be compiled into the kernel (a new kernel per seed)
+        state0 = dr.opaque(mi.UInt64, (int(seed) * 2654435761 + b_index) % (1 << 63))
+        rng = mi.PCG32(n, initstate=state0, initseq=dr.arange(mi.UInt64, n) + dr.opaque(mi.UInt64, done))
 
         def lens_dir(rng, x, active):
             """A camera ray direction (into the scene) for a point x: the chief ray through
