@@ -21,7 +21,7 @@ from mitsuspray.scene import SceneError, place, scene_from_dict
 from test_render_integrator import _hg, _random_medium
 
 
-def _scene(projection="telecentric", res=16, estimator="hybrid", cone=10.0, photons=4096,
+def _scene(projection="telecentric", res=16, estimator="hybrid", cone=10.0, photons=16.0,
            lens=None):
     sc = scene_from_dict({
         "name": "box", "sheet": {"thickness_mm": 4.0, "profile": "gaussian", "height_mm": 100.0},
@@ -29,7 +29,7 @@ def _scene(projection="telecentric", res=16, estimator="hybrid", cone=10.0, phot
                    "distance_mm": 120.0, "injector_in_frame": [0.5, 0.5],
                    **(lens or {"lens": "pinhole"})},
         "integrator": {"max_scattering_order": 1, "estimator": estimator,
-                       "light_photons_per_spp": photons, "forward_cone_deg": cone}})
+                       "light_photons_per_sample": photons, "forward_cone_deg": cone}})
     return sc, place(sc, None, origin=[0, 0, 0], axis=[0, 0, 1], check=False)
 
 
@@ -117,7 +117,7 @@ def test_hybrid_with_thin_lens_matches_camera_walk():
     assert abs(ratio - 1) < 0.05
 
 
-@pytest.mark.parametrize("key, value", [("estimator", "bidirectional"), ("light_photons_per_spp", 0),
+@pytest.mark.parametrize("key, value", [("estimator", "bidirectional"), ("light_photons_per_sample", 0),
                                         ("forward_cone_deg", 0.0), ("forward_cone_deg", 90.0)])
 def test_bad_estimator_keys_name_the_key(key, value):
     with pytest.raises(SceneError, match=f"integrator.{key}"):

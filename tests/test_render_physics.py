@@ -321,8 +321,11 @@ def _semi_infinite(omega, order, spp=256, roulette_order=None):
     mu = np.linspace(-1, 1, 201)
     iso = SimpleNamespace(mu=mu, phase=np.full((1, 201), 1 / (4 * np.pi)), n_bins=1, truncation_deg=0.0)
     inp = render.inputs_from_arrays(geo, sc, sig_t, omega * sig_t, [0.0, -0.1, -0.1], 25e-3, iso)
+    # the camera-side walk: a 4 mm field on a 200 mm medium is where it is strong, and light
+    # tracing from the whole lit face would spend nearly every photon out of view
     r = render.render_snapshot(None, inputs=inp, spp=spp, seed=1, max_scattering_order=order,
-                               roulette_order=order if roulette_order is None else roulette_order)
+                               roulette_order=order if roulette_order is None else roulette_order,
+                               estimator="camera")
     return r.image.mean(), r.image.std() / np.sqrt(r.image.size)
 
 
@@ -363,7 +366,7 @@ def test_hard_cases_multiple_scattering_full_phase():
     """The default physics (every order, full Mie tables of 1-400 um droplets, thin lens) on
     the hard snapshot: optical depth ~20 across the core, a sparse tip, nParticle < 1. Finite
     and non-negative; the seed-to-seed difference falls as spp grows (16 -> 256: 0.25 for a
-    finite variance; measured 0.38 with the hybrid estimator, 0.55 with the camera-side walk
+    finite variance; measured 0.34 with the hybrid estimator, 0.55 with the camera-side walk
     alone, whose 400 um classes keep a heavy tail, see validation/results/ms_variance.md); the
     brightest pixel of the mean is not an isolated
     spike; multiple scattering is a large share of the light."""

@@ -2,8 +2,9 @@
 
 For each snapshot (the bundled sample at 0.25, 0.5 and 1 ms and the dense synthetic spray of
 study_ms_truncation.py) the default render (thin lens f/2.8, full Mie phase, every order) is
-made with both ``[integrator] estimator`` values, two seeds each, at ``--res`` and ``--spp``
-(and ``--photons`` for the hybrid): the seed-to-seed spread of the total, of the worst 5-mm
+made with both ``[integrator] estimator`` values, two seeds each, at ``--res`` (default: the
+scene's own pixels) and ``--spp`` (and ``--photons`` for the hybrid, default: the scene's
+photons per camera sample): the seed-to-seed spread of the total, of the worst 5-mm
 axial bin and of the penetration, the seconds per render, and the ratio of the two
 estimators' means (each the mean of its two seeds; with the spread of that ratio expected
 from the seeds). Writes ms_hybrid.json / .md in validation/results.
@@ -31,7 +32,8 @@ def main(argv=None) -> int:
     from mitsuspray.analysis import ImageFrame, analyse_image
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--res", type=int, nargs=2, default=(96, 160), metavar=("COLS", "ROWS"))
+    ap.add_argument("--res", type=int, nargs=2, default=None, metavar=("COLS", "ROWS"),
+                    help="image size over the same field of view (default: the scene's own)")
     ap.add_argument("--spp", type=int, default=256)
     ap.add_argument("--photons", type=float, default=None, help="hybrid photons (default: the scene's)")
     ap.add_argument("--synthetic", type=int, default=20000)
@@ -39,10 +41,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args(argv)
     base = S.default_scene()
-    cols, rows = args.res
+    cols, rows = args.res if args.res else base.camera.resolution
     sc = S.with_overrides(base, {"camera.resolution": [cols, rows],
                                  "camera.field_of_view_mm": base.camera.field_of_view_m[0] * 1e3})
-    photons = int(args.photons) if args.photons else args.spp * sc.integrator.light_photons_per_spp
+    photons = int(args.photons) if args.photons else \
+        round(args.spp * rows * cols * sc.integrator.light_photons_per_sample)
     snaps = _snapshots(args.synthetic)
     if args.only:
         snaps = [x for x in snaps if x[0] in set(args.only.split(","))]

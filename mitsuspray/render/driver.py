@@ -71,7 +71,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
         :func:`mitsuspray.plugins.light_tracer.light_trace`; ``"camera"``: all by the
         camera-side walk). Only the sheet method with orders >= 2 uses it.
     light_photons : photons the hybrid traces in all (default: ``spp`` x the scene's
-        ``[integrator] light_photons_per_spp``).
+        ``[integrator] light_photons_per_sample`` x pixels).
     resolution : (rows, cols) to render instead of the scene's (same field of view).
     passes : number of render passes the spp are split into (default: ~8 spp per pass with a
         progress bar, one pass otherwise). Each pass uses seed ``(seed * 1000003 + pass) mod 2**32``
@@ -116,8 +116,10 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
     estimator = estimator or getattr(isp, "estimator", "camera")
     if estimator not in ("hybrid", "camera"):
         raise RenderError(f"integrator.estimator must be 'hybrid' or 'camera', got {estimator!r}")
-    n_photons = int(light_photons if light_photons is not None
-                    else spp * getattr(isp, "light_photons_per_spp", 4096))
+    rows_, cols_ = resolution if resolution is not None else inputs.geometry.image_shape
+    n_photons = int(light_photons if light_photons is not None else
+                    max(MIN_PHOTONS_PER_SPP * spp,
+                        round(spp * rows_ * cols_ * getattr(isp, "light_photons_per_sample", 0.0625))))
     if n_photons < 1:
         raise RenderError(f"light_photons must be >= 1, got {n_photons}")
     hybrid = estimator == "hybrid" and method == "sheet" and order > 1
@@ -198,6 +200,11 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
                                   geom.image_shape[1] / image.shape[1])
     return RenderResult(image=image, seconds=seconds, spp=spp, seed=seed, metadata=meta,
                         geometry=geom)
+
+
+#: Fewest photons per spp the hybrid traces (a small image would otherwise get too few for
+#: its axial profile).
+MIN_PHOTONS_PER_SPP = 1024
 
 
 #: Pass index whose seed (:func:`mitsuspray._checks.pass_seed`) the light tracer of the hybrid

@@ -367,14 +367,13 @@ def _parse_integrator(sec: Section) -> IntegratorSpec:
     rr = sec.number("roulette_order", d.roulette_order, ge=1, integer=True)
     frac = sec.number("sheet_lobe_fraction", d.sheet_lobe_fraction, ge=0, lt=1)
     est = sec.choice("estimator", d.estimator, ("hybrid", "camera"))
-    photons = sec.number("light_photons_per_spp", d.light_photons_per_spp, ge=1, le=1 << 24,
-                         integer=True)
+    photons = sec.number("light_photons_per_sample", d.light_photons_per_sample, gt=0, le=1 << 20)
     cone = sec.number("forward_cone_deg", d.forward_cone_deg, gt=0, lt=90)
     sec.done()
     return IntegratorSpec(method=method, spp=int(spp), seed=int(seed),
                           max_scattering_order=int(order), roulette_order=int(rr),
                           sheet_lobe_fraction=float(frac), estimator=est,
-                          light_photons_per_spp=int(photons), forward_cone_deg=float(cone))
+                          light_photons_per_sample=float(photons), forward_cone_deg=float(cone))
 
 
 def _check_materials(source: str, wavelength_m: float, fuel: MaterialSpec,

@@ -255,10 +255,10 @@ class IntegratorSpec:
         from the sheet for every path whose last or second-to-last scattering leaves the
         camera's forward cone, the camera-side walk for the rest) or ``"camera"`` (the
         camera-side walk for every path).
-    light_photons_per_spp : photons the hybrid estimator traces from the sheet per sample per
-        pixel of the render (``spp`` x this many in all: the light-traced part's noise in
-        totals and axial profiles falls as 1 / sqrt(photons) whatever the pixel count, its
-        noise per pixel grows as sqrt(pixel count / photons)).
+    light_photons_per_sample : photons the hybrid estimator traces from the sheet per camera
+        sample (pixels x ``spp`` x this many in all, at least 1024 x ``spp``), so that the time of the two
+        parts keeps its ratio at any resolution: the camera part's noise in an axial profile
+        falls with its total sample count, the light part's with its photon count.
     forward_cone_deg : half angle, deg, of the forward cone that splits the paths between the
         two estimators of ``"hybrid"`` (each path is counted once: unbiased for any angle).
     """
@@ -270,7 +270,7 @@ class IntegratorSpec:
     roulette_order: int = 16
     sheet_lobe_fraction: float = 0.5
     estimator: str = "hybrid"
-    light_photons_per_spp: int = 4096
+    light_photons_per_sample: float = 0.0625
     forward_cone_deg: float = 10.0
 
     @property
