@@ -124,8 +124,11 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
         raise RenderError(f"light_photons must be >= 1, got {n_photons}")
     hybrid = estimator == "hybrid" and method == "sheet" and order > 1
     cos_cone = math.cos(math.radians(getattr(isp, "forward_cone_deg", 10.0)))
-    if hybrid:
-        integrator_extra = {"forward_cone_cos": cos_cone, **(integrator_extra or {})}
+    if hybrid:  # the walk keeps the paths ending in two forward scatterings; its roulette
+        # keeps a path with probability weight / first weight (the weight never grows: the
+        # fixed survival's 1/0.9^k survivors were fireflies of 69 % in a 5-mm bin, dense spray)
+        integrator_extra = {"forward_cone_cos": cos_cone, "rr_mode": "albedo",
+                            **(integrator_extra or {})}
     if method == "volpath" and half_angle > 0:
         raise RenderError(f"{scene.source}: the stock volpath reference models a pinhole camera; "
                           "set camera.lens = \"pinhole\" to compare with it")
