@@ -81,23 +81,25 @@ def test_single_scattering_matches_volpath():
     assert abs(ma / mb - 1) < 0.03
 
 
-def test_multiple_scattering_albedo_one_matches_volpath():
+@pytest.mark.parametrize("estimator", ["hybrid", "camera"])
+def test_multiple_scattering_albedo_one_matches_volpath(estimator):
     """Orders 1-3 with albedo 1 (no absorption) and a Gaussian sheet: the sheet integrator's
     continuation (exact free flights, size-resolved phase sampling, NEE to the sheet) agrees
     with volpath max_depth 4; the multiple-scattering part is a large share of the image."""
     sc, geo = _box_scene(profile="gaussian")
     sig_t, sig_s = _random_medium(albedo=1.0, seed=1)
     inp = render.inputs_from_arrays(geo, sc, sig_t, sig_s, [-8e-3] * 3, 1e-3, _hg([0.0, 0.5]))
-    ma, mb, z, chi2 = _compare(inp, 3, spp_sheet=64, spp_vol=1024)
+    ma, mb, z, chi2 = _compare(inp, 3, spp_sheet=64, spp_vol=1024, estimator=estimator)
     single = render.render_snapshot(None, inputs=inp, spp=16, seed=0).image.mean()
-    print(f"multiple: sheet {ma:.6g} volpath {mb:.6g} z={z:.2f} chi2={chi2:.1f} single {single:.6g}")
+    print(f"multiple {estimator}: sheet {ma:.6g} volpath {mb:.6g} z={z:.2f} chi2={chi2:.1f} single {single:.6g}")
     assert ma > 1.5 * single  # the test exercises real multiple scattering
     assert abs(z) < 4
     assert chi2 < 45.0
     assert abs(ma / mb - 1) < 0.03
 
 
-def test_multiple_scattering_forward_peaked_matches_volpath():
+@pytest.mark.parametrize("estimator", ["hybrid", "camera"])
+def test_multiple_scattering_forward_peaked_matches_volpath(estimator):
     """Orders 1-3 with strongly forward-peaked classes (Henyey-Greenstein g = 0.7 and 0.95,
     albedo 0.95): the one-sample MIS directions (local phase / phase about the source
     direction) and the segment next-event estimate stay unbiased against stock volpath, which
@@ -106,8 +108,8 @@ def test_multiple_scattering_forward_peaked_matches_volpath():
     sig_t, sig_s = _random_medium(albedo=0.95, seed=4)
     inp = render.inputs_from_arrays(geo, sc, sig_t, sig_s, [-8e-3] * 3, 1e-3,
                                     _hg([0.7, 0.95], M=20001))
-    ma, mb, z, chi2 = _compare(inp, 3, spp_sheet=64, spp_vol=1024)
-    print(f"forward-peaked: sheet {ma:.6g} volpath {mb:.6g} z={z:.2f} chi2={chi2:.1f}")
+    ma, mb, z, chi2 = _compare(inp, 3, spp_sheet=64, spp_vol=1024, estimator=estimator)
+    print(f"forward-peaked {estimator}: sheet {ma:.6g} volpath {mb:.6g} z={z:.2f} chi2={chi2:.1f}")
     assert abs(z) < 4  # volpath's own noise is ~2 % here (phase sampling through g = 0.95)
     assert chi2 < 45.0
     assert abs(ma / mb - 1) < 0.08
@@ -125,13 +127,14 @@ def test_estimator_options_match_volpath(extra):
     cuts paths) with forward-peaked classes: each option of the multiple-scattering
     estimator (the source-lobe mixture in the walk directions everywhere / at the first vertex
     / not at all, the albedo roulette, a fixed split of the next-event segments between the
-    mixture components, fewer segments beyond the first vertex) against stock volpath."""
+    mixture components, fewer segments beyond the first vertex) against stock volpath, with the
+    camera-side walk counting every path (``estimator = "camera"``)."""
     sc, geo = _box_scene(profile="gaussian")
     sig_t, sig_s = _random_medium(albedo=0.8, seed=5)
     inp = render.inputs_from_arrays(geo, sc, sig_t, sig_s, [-8e-3] * 3, 1e-3,
                                     _hg([0.7, 0.95], M=20001))
     ma, mb, z, chi2 = _compare(inp, 4, spp_sheet=64, spp_vol=1024, roulette_order=2,
-                               integrator_extra=extra)
+                               integrator_extra=extra, estimator="camera")
     print(f"{extra}: sheet {ma:.6g} volpath {mb:.6g} z={z:.2f} chi2={chi2:.1f}")
     assert abs(z) < 4
     assert chi2 < 45.0
