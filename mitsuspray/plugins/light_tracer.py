@@ -192,12 +192,10 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
     D = float(camera.camera_distance)
     tele = camera.projection == "telecentric"
     lens_tan = float(camera.lens_tan)
-    c0_col = float(np.dot(np.asarray(camera.image_origin) + 0.5 * pix * (cols * np.asarray(camera.e_col)
-                                                                        + rows * np.asarray(camera.e_row))
-                          - np.asarray(camera.camera_position), camera.e_col))
-    c0_row = float(np.dot(np.asarray(camera.image_origin) + 0.5 * pix * (cols * np.asarray(camera.e_col)
-                                                                        + rows * np.asarray(camera.e_row))
-                          - np.asarray(camera.camera_position), camera.e_row))
+    # the principal point (image centre) relative to the pinhole, in the object plane's axes
+    c0 = (np.asarray(camera.image_origin, float) - np.asarray(camera.camera_position, float)
+          + 0.5 * pix * (cols * np.asarray(camera.e_col, float) + rows * np.asarray(camera.e_row, float)))
+    c0_col, c0_row = float(c0 @ np.asarray(camera.e_col, float)), float(c0 @ np.asarray(camera.e_row, float))
     a_pix = pix * pix
     cut = 2.0 if cos_cut is None else float(cos_cut)
     two_step = cos_cut is not None
