@@ -172,7 +172,9 @@ def test_interrupted_batch_resumes_with_only_the_missing_tasks(tmp_path, client)
             time.sleep(0.2)
         time.sleep(1.0)  # the next tasks are now blocked inside the task function
         proc.send_signal(signal.SIGINT)  # Ctrl-C of the user
-        output = proc.communicate(timeout=60)[0].decode()
+        # below the blocked tasks' 120 s, so a batch that waited for them still fails; a cold
+        # fresh clone took over 60 s to close its cluster (twice in .ci/run)
+        output = proc.communicate(timeout=100)[0].decode()
         assert proc.returncode != 0, output[-2000:]
     finally:
         if proc.poll() is None:
