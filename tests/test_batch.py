@@ -171,10 +171,19 @@ def test_interrupted_batch_resumes_with_only_the_missing_tasks(tmp_path, client)
             assert time.monotonic() < deadline, "first two tasks did not finish"
             time.sleep(0.2)
         time.sleep(1.0)  # the next tasks are now blocked inside the task function
-        proc.send_signal(signal.SIGINT)  # Ctrl-C of the user
-        # below the blocked tasks' 120 s, so a batch that waited for them still fails; a cold
-        # fresh clone took over 60 s to close its cluster (twice in .ci/run)
-        output = proc.communicate(timeout=100)[0].decode()
+        # Ctrl-C of the user, pressed again every 20 s while the batch runs (in a cold fresh
+        # clone, .ci/run, the batch outlived one Ctrl-C by over 100 s); all within the blocked
+        # tasks' 120 s, so a batch that waited for them still fails
+        output = None
+        for _ in range(5):
+            proc.send_signal(signal.SIGINT)
+            try:
+                output = proc.communicate(timeout=20)[0].decode()
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        assert output is not None, "the batch did not stop on Ctrl-C"
+
         assert proc.returncode != 0, output[-2000:]
     finally:
         if proc.poll() is None:
