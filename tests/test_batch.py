@@ -162,8 +162,11 @@ def test_interrupted_batch_resumes_with_only_the_missing_tasks(tmp_path, client)
                   task_fn=test_batch.fake_pipeline, n_workers=2, progress=False)
     """)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE.parent), os.environ.get("PYTHONPATH", "")]))
+    # the child starts with Ctrl-C at its default disposition, as from a terminal: an ignored
+    # SIGINT would be inherited, and Python then never raises KeyboardInterrupt in the child
     proc = subprocess.Popen([sys.executable, "-c", script], env=env, start_new_session=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 90
         while len(list((out / "tasks").rglob("*.done.json"))) < 2:
