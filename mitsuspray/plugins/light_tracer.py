@@ -48,9 +48,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._llvm import import_mitsuba
-from ._data import MediumData, SheetData, register_data, release_data
-from ._jit import JitMedium
-from .size_phase import phase_class
+from ._data import MediumData, SheetData
+from .size_phase import phase_for
 
 __all__ = ["CameraData", "light_trace"]
 
@@ -171,14 +170,8 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
     mi = import_mitsuba(variant)
     import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
 
-    med = JitMedium(mi, medium)
-    key = register_data(medium)
-    try:
-        props = mi.Properties("size_phase")
-        props["data_key"] = key
-        phase = phase_class(mi)(props)
-    finally:
-        release_data(key)
+    phase = phase_for(mi, medium)
+    med = phase.med  # one Dr.Jit copy of the grids
 
     V = mi.ScalarVector3f
     e_n = V(*map(float, sheet.e_normal))

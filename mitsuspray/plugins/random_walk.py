@@ -26,9 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._llvm import import_mitsuba
-from ._data import MediumData, register_data, release_data
-from ._jit import JitMedium
-from .size_phase import phase_class
+from ._data import MediumData
+from .size_phase import phase_for
 
 __all__ = ["WalkResult", "random_walk", "ABSORBED", "UNFINISHED", "MISSED", "FACE_NAMES"]
 
@@ -135,14 +134,8 @@ def random_walk(medium: MediumData, origins, directions, *, mode: str = "weight"
     import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
 
 
-    med = JitMedium(mi, medium)
-    key = register_data(medium)
-    try:
-        props = mi.Properties("size_phase")
-        props["data_key"] = key
-        phase = phase_class(mi)(props)
-    finally:
-        release_data(key)
+    phase = phase_for(mi, medium)
+    med = phase.med  # one Dr.Jit copy of the grids
 
     sampler = mi.load_dict({"type": "independent"})
     sampler.seed(int(seed), n)

@@ -15,11 +15,11 @@ whenever each table integrates to 1 over 4 pi sr.
 
 from __future__ import annotations
 
-from ._data import get_data
+from ._data import get_data, register_data, release_data
 from ._jit import JitMedium
 from ._variant import per_variant
 
-__all__ = ["phase_class"]
+__all__ = ["phase_class", "phase_for"]
 
 
 @per_variant
@@ -91,3 +91,16 @@ def phase_class(mi):
             return f"SizePhase[K={self.med.K}, M={self.med.M}]"
 
     return SizePhase
+
+
+def phase_for(mi, medium):
+    """A ``size_phase`` plugin instance of ``medium`` (a MediumData) outside a Mitsuba scene;
+    its ``med`` attribute is the medium's Dr.Jit copy (:class:`JitMedium`)."""
+
+    key = register_data(medium)
+    try:
+        props = mi.Properties("size_phase")
+        props["data_key"] = key
+        return phase_class(mi)(props)
+    finally:
+        release_data(key)
