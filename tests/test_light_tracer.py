@@ -22,14 +22,15 @@ from test_render_integrator import _hg, _random_medium
 
 
 def _scene(projection="telecentric", res=16, estimator="hybrid", cone=10.0, photons=16.0,
-           lens=None):
+           lens=None, chain="auto"):
     sc = scene_from_dict({
         "name": "box", "sheet": {"thickness_mm": 4.0, "profile": "gaussian", "height_mm": 100.0},
         "camera": {"resolution": [res, res], "field_of_view_mm": 16.0, "projection": projection,
                    "distance_mm": 120.0, "injector_in_frame": [0.5, 0.5],
                    **(lens or {"lens": "pinhole"})},
         "integrator": {"max_scattering_order": 1, "estimator": estimator,
-                       "light_photons_per_sample": photons, "forward_cone_deg": cone}})
+                       "light_photons_per_sample": photons, "forward_cone_deg": cone,
+                       "forward_chain": chain}})
     return sc, place(sc, None, origin=[0, 0, 0], axis=[0, 0, 1], check=False)
 
 
@@ -78,20 +79,22 @@ def test_light_tracing_alone_matches_volpath(projection):
     assert abs(ratio - 1) < 0.04
 
 
-@pytest.mark.parametrize("cone", [3.0, 30.0])
-def test_hybrid_matches_volpath_for_any_cone(cone):
-    """The hybrid split (light tracing for the paths whose last or second-to-last scattering
-    leaves the forward cone, the camera-side walk for the rest) counts every path once: with
-    forward-peaked classes (g = 0.7, 0.95, where the cone matters) orders 1-4 agree with
+@pytest.mark.parametrize("cone, chain", [(3.0, 2), (30.0, 3)])
+def test_hybrid_matches_volpath_for_any_cone(cone, chain):
+    """The hybrid split (light tracing for the paths with a scattering outside the forward
+    cone among their last ``chain``, connected through up to ``chain - 1`` forward
+    scatterings; the camera-side walk for the rest) counts every path once: with
+    forward-peaked classes (g = 0.7, 0.95, where the cone matters) orders 1-5 agree with
     volpath for a narrow and a wide cone."""
-    inp = _inputs(albedo=0.95, g=(0.7, 0.95), seed=4, cone=cone)
+    inp = _inputs(albedo=0.95, g=(0.7, 0.95), seed=4, cone=cone, chain=chain)
     ours = np.array([render.render_snapshot(None, inputs=inp, spp=64, seed=s,
-                                            max_scattering_order=4).image for s in range(4)])
+                                            max_scattering_order=5).image for s in range(4)])
     meta = render.render_snapshot(None, inputs=inp, spp=1, seed=0,
-                                  max_scattering_order=4).metadata["integrator"]
+                                  max_scattering_order=5).metadata["integrator"]
     assert meta["estimator"] == "hybrid" and meta["forward_cone_deg"] == cone
-    z, chi2, ratio = _z_chi2(ours, _volpath(inp, 4))
-    print(f"cone {cone}: hybrid / volpath {ratio:.4f} z={z:.2f} chi2={chi2:.1f}")
+    assert meta["forward_chain"] == chain
+    z, chi2, ratio = _z_chi2(ours, _volpath(inp, 5))
+    print(f"cone {cone}, chain {chain}: hybrid / volpath {ratio:.4f} z={z:.2f} chi2={chi2:.1f}")
     assert abs(z) < 4
     assert chi2 < 45.0
     assert abs(ratio - 1) < 0.08  # volpath's own noise through g = 0.95 is a few per cent
@@ -118,7 +121,9 @@ def test_hybrid_with_thin_lens_matches_camera_walk():
 
 
 @pytest.mark.parametrize("key, value", [("estimator", "bidirectional"), ("light_photons_per_sample", 0),
-                                        ("forward_cone_deg", 0.0), ("forward_cone_deg", 90.0)])
+                                        ("forward_cone_deg", 0.0), ("forward_cone_deg", 90.0),
+                                        ("forward_chain", 4), ("forward_chain", "yes"),
+                                        ("forward_chain", True)])
 def test_bad_estimator_keys_name_the_key(key, value):
     with pytest.raises(SceneError, match=f"integrator.{key}"):
         scene_from_dict({"name": "bad", "integrator": {key: value}})

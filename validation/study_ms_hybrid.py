@@ -13,6 +13,7 @@ from the seeds). Writes ms_hybrid.json / .md in validation/results.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -54,17 +55,23 @@ def main(argv=None) -> int:
     for label, cloud in snaps:
         inp = render.prepare(cloud, sc, acceptance_half_angle_rad=render.lens_half_angle_rad(sc))
         out = {}
-        for est in ("camera", "hybrid"):
+        auto = render.driver.forward_chain(inp)
+        other = 5 - auto
+        for est in ("camera", "hybrid", f"hybrid N={other}"):
             imgs, secs = [], []
+            # the hybrid's own forward_chain ("auto"), and the other value for comparison
+            inp_e = inp if est != f"hybrid N={other}" else dataclasses.replace(
+                inp, scene=S.with_overrides(sc, {"integrator.forward_chain": other}))
             for seed in (1, 2):
-                r = render.render_snapshot(None, inputs=inp, spp=args.spp, seed=seed,
-                                           estimator=est, light_photons=photons)
+                r = render.render_snapshot(None, inputs=inp_e, spp=args.spp, seed=seed,
+                                           estimator=est.split()[0], light_photons=photons)
                 imgs.append(r.image)
                 secs.append(r.seconds)
                 geo = r.geometry
             pen = analyse_image(imgs[0], ImageFrame.from_geometry(geo), smooth_px=2.0).penetration_m
             c = _compare(imgs[1], imgs[0], geo, pen)
             out[est] = {"seconds_per_render": float(np.mean(secs)), **c,
+                        "forward_chain": r.metadata["integrator"]["forward_chain"],
                         "total": float(0.5 * (imgs[0].sum() + imgs[1].sum())),
                         "bins": [float(v) for v in _axial_bins(0.5 * (imgs[0] + imgs[1]), geo)]}
             print(label, est, out[est]["total_ratio"], out[est]["worst_bin_dev"],
@@ -73,23 +80,28 @@ def main(argv=None) -> int:
         # spread expected of the ratio of the two 2-seed means, from each one's seed difference
         se = math.hypot(out["hybrid"]["total_ratio"] - 1, out["camera"]["total_ratio"] - 1) / 2
         res["rows"].append({"label": label, **out, "hybrid_over_camera": ratio,
-                            "hybrid_over_camera_se": se})
+                            "hybrid_over_camera_se": se, "auto_chain": auto,
+                            "max_optical_depth_sheet": inp.grid_info["max_optical_depth_sheet"]})
         print(label, "hybrid / camera", ratio, "+-", se, flush=True)
     outdir = Path(args.out)
     (outdir / "ms_hybrid.json").write_text(json.dumps(res, indent=2))
     L = [f"# Hybrid estimator against the camera-side walk ({cols}x{rows} px, {args.spp} spp, "
          f"hybrid {photons:.3g} photons, forward cone {res['forward_cone_deg']:g} deg; "
          "validation/study_ms_hybrid.py)", "",
-         "Two seeds per estimator; thin lens f/2.8 (the default render). Efficiency = "
+         "Two seeds per estimator; thin lens f/2.8 (the default render). N = the hybrid's "
+         "`forward_chain` (the walk keeps the paths whose last N scatterings are forward); the "
+         "default (\"auto\") and the other value. Efficiency = "
          "1 / (seed difference^2 x seconds).", "",
          "| snapshot | estimator | s / render | seed 2 / seed 1 total | worst 5-mm bin | "
          "penetration dev. | efficiency total / bin |", "|---|---|---:|---:|---:|---:|---:|"]
     for r in res["rows"]:
-        for est in ("camera", "hybrid"):
+        for est in [k for k in r if k.startswith(("camera", "hybrid")) and isinstance(r[k], dict)]:
             o = r[est]
+            name = est if est != "hybrid" else f"hybrid (default, N={o['forward_chain']})"
             e_t = 1 / max((o["total_ratio"] - 1) ** 2, 1e-12) / o["seconds_per_render"]
             e_b = 1 / max(o["worst_bin_dev"] ** 2, 1e-12) / o["seconds_per_render"]
-            L.append(f"| {r['label']} | {est} | {o['seconds_per_render']:.1f} | "
+            L.append(f"| {r['label']} (peak sheet depth {r['max_optical_depth_sheet']:.1f}) | "
+                     f"{name} | {o['seconds_per_render']:.1f} | "
                      f"{o['total_ratio']:.4f} | {o['worst_bin_dev']:+.2%} | "
                      f"{o['penetration_dev']:+.2%} | {e_t:.3g} / {e_b:.3g} |")
     L += ["", "| snapshot | hybrid / camera (means of two seeds) | expected spread |",

@@ -53,6 +53,9 @@ from .size_phase import phase_for
 
 __all__ = ["CameraData", "light_trace"]
 
+#: Share of the camera lobe in the one-sample MIS mixture of connection (c).
+MIX_CAMERA = 0.5
+
 
 @dataclass(eq=False)
 class CameraData:
@@ -141,6 +144,7 @@ def _emission(sheet: SheetData, medium: MediumData, n: int, rng: np.random.Gener
 def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_photons: int,
                 seed: int = 0, max_order: int = 256, rr_order: int = 1 << 30,
                 rr_survival: float = 0.9, cos_cut: float | None = None,
+                forward_chain: int = 2,
                 batch: int = 1 << 19, variant: str = "llvm_ad_mono") -> np.ndarray:
     """Orders 2 .. ``max_order`` of the sheet's light as the camera sees it, by light tracing.
 
@@ -154,6 +158,8 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
     rr_order, rr_survival : Russian roulette from this order on, survival probability.
     cos_cut : count only connections whose scattering toward the camera has cosine below this
         (None: every angle; see the module docstring).
+    forward_chain : 2 (connections (a), (b)) or 3 (also (c)); the sheet integrator's
+        ``forward_vertices`` must be the same, so that each path is counted once.
     variant : Mitsuba variant.
 
     Returns
@@ -164,6 +170,9 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
         raise ValueError(f"light_trace max_order must be >= 2, got {max_order}")
     if int(n_photons) < 1:
         raise ValueError(f"light_trace n_photons must be >= 1, got {n_photons}")
+    if int(forward_chain) not in (2, 3):
+        raise ValueError(f"light_trace forward_chain must be 2 or 3, got {forward_chain}")
+    chain = int(forward_chain)
     if not 0 < rr_survival <= 1:
         raise ValueError(f"light_trace rr_survival must be in (0, 1], got {rr_survival}")
     rows, cols = (int(v) for v in camera.shape)
@@ -295,14 +304,62 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
                 q += gw[k] * pk[k]
             mu_x = dr.dot(d, w1)
             # (b) adds a scattering: only below the order cap
-            act_b = active & (order < max_order) & (mu_s >= cut) & (mu_x < cut) & (q > 0)
+            act_y = active & (order < max_order) & (mu_x < cut) & (q > 0)
+            if not chain >= 3:
+                act_y &= mu_s >= cut
             val_x, _ = phase.value_pdf(wts, total, mu_x)
-            hit, y = med.free_flight(x, w1, rng.next_float32(act_b), act_b)
-            act_b &= hit
-            wy, ty = phase.class_weights(y, act_b)
+            hit, y = med.free_flight(x, w1, rng.next_float32(act_y), act_y)
+            act_y &= hit
+            act_b = act_y & (mu_s >= cut)  # y scatters forward to the camera
+            wy, ty = phase.class_weights(y, act_y)
             val_y, _ = phase.value_pdf(wy, ty, dr.dot(w1, to_cam))
-            value = w * val_x / dr.select(q > 0, q, 1.0) * med.albedo(y, act_b) * val_y
+            wq = w * val_x / dr.select(q > 0, q, 1.0)  # photon weight after x's side scattering
+            value = wq * med.albedo(y, act_b) * val_y
             splat(y, d2, value, act_b)
+            if chain < 3:
+                return
+            # (c): y scatters forward once more, to y2, which scatters forward to the camera.
+            # The direction w2 at y from a one-sample MIS mixture of the camera lobe (which
+            # follows y2's diffraction peak) and y's own phase function about w1 (which follows
+            # y's): each of p(y) / m and p(y2) / q stays bounded where its proposal is used.
+            # (w1 itself may leave the camera's cone: only y's and y2's scatterings count)
+            act_c = act_y & (order + 1 < max_order)
+            pick_cam = rng.next_float32(act_c) < MIX_CAMERA
+            u_c2 = rng.next_float32(act_c)
+            k2 = mi.UInt32(0)
+            acc = 0.0
+            for k in range(med.K - 1):
+                acc += gw[k]
+                k2 += mi.UInt32(dr.select(u_c2 >= acc, 1, 0))
+            k2 = dr.minimum(k2, med.K - 1)
+            mu_c = med.sample_mu(k2, rng.next_float32(act_c), act_c)
+            sin_c = dr.safe_sqrt(1.0 - mu_c * mu_c)
+            s_phi2, c_phi2 = dr.sincos(2.0 * dr.pi * rng.next_float32(act_c))
+            w2_cam = mi.Frame3f(to_cam).to_world(mi.Vector3f(sin_c * c_phi2, sin_c * s_phi2, mu_c))
+            mei = dr.zeros(mi.MediumInteraction3f)
+            mei.p = y
+            mei.wi = -w1
+            mei.sh_frame = mi.Frame3f(-w1)
+            s1 = rng.next_float32(act_c)
+            s2 = mi.Point2f(rng.next_float32(act_c), rng.next_float32(act_c))
+            w2_loc, _, _ = phase.sample(ctx, mei, s1, s2, act_c & ~pick_cam)
+            w2 = dr.normalize(dr.select(pick_cam, w2_cam, w2_loc))
+            mu_cam2 = dr.dot(w2, to_cam)
+            mu_y = dr.dot(w1, w2)
+            pk2 = med.class_pdfs(mu_cam2)
+            q2 = mi.Float(0.0)
+            for k in range(med.K):
+                q2 += gw[k] * pk2[k]
+            val_yy, pdf_yy = phase.value_pdf(wy, ty, mu_y)
+            m = MIX_CAMERA * q2 + (1.0 - MIX_CAMERA) * pdf_yy
+            act_c &= (mu_cam2 >= cut) & (mu_y >= cut) & (m > 0)
+            hit2, y2 = med.free_flight(y, w2, rng.next_float32(act_c), act_c)
+            act_c &= hit2
+            wy2, ty2 = phase.class_weights(y2, act_c)
+            val_y2, _ = phase.value_pdf(wy2, ty2, mu_cam2)
+            value2 = (wq * med.albedo(y, act_c) * val_yy / dr.select(m > 0, m, 1.0)
+                      * med.albedo(y2, act_c) * val_y2)
+            splat(y2, d2, value2, act_c)
 
         ctx_sampler = mi.load_dict({"type": "independent"})
         ctx = mi.PhaseFunctionContext(ctx_sampler)

@@ -65,10 +65,11 @@ a symbolic loop). The orders run in one symbolic Dr.Jit loop (compile time indep
 little time). ``diagnostics`` adds AOVs splitting the estimate by order and next-event
 component (``_DIAG_CHANNELS``).
 
-Hybrid split (``forward_cone_cos`` > -1): only paths whose last two scatterings (at the first
-two vertices from the camera; for order 2 the segment's scattering toward the first vertex)
-both have cosine >= ``forward_cone_cos`` are counted, and no source-lobe share is drawn at
-those two vertices; :func:`mitsuspray.plugins.light_tracer.light_trace` counts the rest.
+Hybrid split (``forward_cone_cos`` > -1): only paths whose last ``forward_vertices`` (N, 2)
+scatterings (at the first N vertices from the camera; a next-event segment's own scattering
+point counts when it is among them) all have cosine >= ``forward_cone_cos`` are counted, and
+no source-lobe share is drawn at those N vertices;
+:func:`mitsuspray.plugins.light_tracer.light_trace` (``forward_chain`` = N) counts the rest.
 
 Camera lens (``lens_tan_half_angle`` > 0, a thin lens focused on the sheet mid-plane): each
 camera ray keeps its point f on the mid-plane and is replaced by the ray through f from a
@@ -143,6 +144,11 @@ def integrator_class(mi):
             # count only the paths whose last two scatterings both have cosine >= this (the
             # light tracer counts the rest: ``light_tracer.light_trace``); <= -1: every path
             self.forward_cos = float(props.get("forward_cone_cos", -2.0))
+            # how many of the last scatterings must be forward (2 or 3; the light tracer's
+            # ``forward_chain``)
+            self.forward_vertices = int(props.get("forward_vertices", 2))
+            if self.forward_vertices < 1:
+                raise ValueError(f"forward_vertices must be >= 1, got {self.forward_vertices}")
             # studies: split the estimate into AOVs by order and next-event component
             self.diagnostics = bool(props.get("diagnostics", False))
             self.reach = float(np.linalg.norm(self.med.data.extent))
@@ -249,6 +255,7 @@ def integrator_class(mi):
             thr0 = mi.Float(w_first)
             cos_min = self.forward_cos
             cut = cos_min > -1.0
+            n_fwd = self.forward_vertices
             e_sh = mi.Vector3f(self.sheet.e_sheet)
 
             # Random numbers inside the symbolic loop come from a PCG32 stream carried as loop
@@ -306,13 +313,14 @@ def integrator_class(mi):
                             dr.select(first, j < n_lobe, j < n_lobe_deep)
                         frac_j = n_lobe / n_nee if n_deep == n_nee else \
                             dr.select(first, n_lobe / n_nee, n_lobe_deep / max(n_deep, 1))
-                    if cut:  # the first two vertices scatter forward only: no source lobe
-                        frac_j = dr.select(order <= 3, 0.0, frac_j)
+                    if cut:  # the first n_fwd vertices scatter forward only: no source lobe
+                        frac_j = dr.select(order <= n_fwd + 1, 0.0, frac_j)
                     wo_n, w_n, lobe = self._sample_direction(x, wi, w, total, frac_j, sampler, act_j,
                                                              pick=pick)
-                    if cut:  # the vertex's own angle, and at the first vertex the segment's
-                        out = (order <= 3) & (dr.dot(wo_n, -wi) < cos_min)
-                        out |= (order == 2) & (dr.dot(e_sh, -wo_n) < cos_min)
+                    if cut:  # the vertex's own angle, and (within the first n_fwd - 1
+                        # vertices) the angle at the segment's own scattering point
+                        out = (order <= n_fwd + 1) & (dr.dot(wo_n, -wi) < cos_min)
+                        out |= (order <= n_fwd) & (dr.dot(e_sh, -wo_n) < cos_min)
                         w_n = dr.select(out, 0.0, w_n)
                     L_seg, _ = self._single(x, wo_n, sampler, act_j & (w_n > 0), camera=False)
                     c = dr.select(act_j & (w_n > 0), thr * w_n * L_seg * inv_n, 0.0)
@@ -333,10 +341,10 @@ def integrator_class(mi):
                     # ~1 / (1 - share) would compound for nothing)
                     fc = dr.select(self.sheet.irradiance(x) > 0, fc, 0.0)
                 if cut:
-                    fc = dr.select(order <= 3, 0.0, fc)
+                    fc = dr.select(order <= n_fwd + 1, 0.0, fc)
                 wo, w_c, _ = self._sample_direction(x, wi, w, total, fc, sampler, hit)
                 if cut:
-                    w_c = dr.select((order <= 3) & (dr.dot(wo, -wi) < cos_min), 0.0, w_c)
+                    w_c = dr.select((order <= n_fwd + 1) & (dr.dot(wo, -wi) < cos_min), 0.0, w_c)
                 thr = thr * w_c
                 hit = hit & (thr > 0)
                 hit, x, _ = self._free_flight(x, wo, sampler, hit & (order < n_orders))

@@ -128,7 +128,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
         # keeps a path with probability weight / first weight (the weight never grows: the
         # fixed survival's 1/0.9^k survivors were fireflies of 69 % in a 5-mm bin, dense spray)
         integrator_extra = {"forward_cone_cos": cos_cone, "rr_mode": "albedo",
-                            **(integrator_extra or {})}
+                            "forward_vertices": forward_chain(inputs), **(integrator_extra or {})}
     if method == "volpath" and half_angle > 0:
         raise RenderError(f"{scene.source}: the stock volpath reference models a pinhole camera; "
                           "set camera.lens = \"pinhole\" to compare with it")
@@ -179,7 +179,8 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
         cam = camera_data(inputs, image.shape[0], image.shape[1], math.tan(half_angle))
         image = image + light_trace(inputs.medium, inputs.sheet, cam, n_photons=n_photons,
                                     seed=pass_seed(seed, LIGHT_PASS), max_order=order,
-                                    cos_cut=cos_cone, variant=variant)
+                                    cos_cut=cos_cone, variant=variant,
+                                    forward_chain=int(integrator_extra["forward_vertices"]))
         t_light = time.perf_counter() - t2
     seconds = time.perf_counter() - t1
     if not np.isfinite(image).all():
@@ -196,6 +197,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
                      half_angle=half_angle, estimator=estimator if hybrid else "camera",
                      light_photons=n_photons if hybrid else 0,
                      forward_cone_deg=getattr(isp, "forward_cone_deg", 10.0) if hybrid else None,
+                     forward_chain=int(integrator_extra["forward_vertices"]) if hybrid else None,
                      light_seconds=t_light)
     geom = inputs.geometry
     if resolution is not None:
@@ -203,6 +205,23 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
                                   geom.image_shape[1] / image.shape[1])
     return RenderResult(image=image, seconds=seconds, spp=spp, seed=seed, metadata=meta,
                         geometry=geom)
+
+
+#: ``[integrator] forward_chain = "auto"`` takes 3 (the light tracer's connection through two
+#: forward scatterings) where the grid's peak optical depth along the sheet is at least this,
+#: else 2. On the bundled sample (peak 4.6-6.8) the third connection cost ~40 % more time for
+#: no less noise per 5-mm bin; on the dense spray (25) it cut that noise ~3.5x at the same time
+#: (validation/results/ms_hybrid.md).
+CHAIN3_SHEET_DEPTH = 10.0
+
+
+def forward_chain(inputs) -> int:
+    """The hybrid's ``forward_chain`` for these inputs (the scene's key, "auto" resolved)."""
+    chain = getattr(inputs.scene.integrator, "forward_chain", "auto")
+    if chain == "auto":
+        tau = float(inputs.grid_info.get("max_optical_depth_sheet", 0.0) or 0.0)
+        return 3 if tau >= CHAIN3_SHEET_DEPTH else 2
+    return int(chain)
 
 
 #: Fewest photons per spp the hybrid traces (a small image would otherwise get too few for
@@ -272,6 +291,7 @@ def _metadata(inputs, mi, **kw) -> dict:
                        "lens": kw["lens"],
                        "estimator": kw["estimator"], "light_photons": kw["light_photons"],
                        "forward_cone_deg": kw["forward_cone_deg"],
+                       "forward_chain": kw["forward_chain"],
                        "acceptance_half_angle_deg": math.degrees(kw["half_angle"]),
                        "spp": kw["spp"], "seed": kw["seed"], "passes": kw["passes"],
                        "variant": kw["variant"]},

@@ -369,11 +369,17 @@ def _parse_integrator(sec: Section) -> IntegratorSpec:
     est = sec.choice("estimator", d.estimator, ("hybrid", "camera"))
     photons = sec.number("light_photons_per_sample", d.light_photons_per_sample, gt=0, le=1 << 20)
     cone = sec.number("forward_cone_deg", d.forward_cone_deg, gt=0, lt=90)
+    chain = sec.get("forward_chain", d.forward_chain)
+    if chain != "auto":
+        if isinstance(chain, bool) or not isinstance(chain, (int, float)) or chain not in (2, 3):
+            raise sec.err("forward_chain", f"must be \"auto\", 2 or 3, got {chain!r}")
+        chain = int(chain)
     sec.done()
     return IntegratorSpec(method=method, spp=int(spp), seed=int(seed),
                           max_scattering_order=int(order), roulette_order=int(rr),
                           sheet_lobe_fraction=float(frac), estimator=est,
-                          light_photons_per_sample=float(photons), forward_cone_deg=float(cone))
+                          light_photons_per_sample=float(photons), forward_cone_deg=float(cone),
+                          forward_chain=chain)
 
 
 def _check_materials(source: str, wavelength_m: float, fuel: MaterialSpec,

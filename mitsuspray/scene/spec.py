@@ -261,6 +261,12 @@ class IntegratorSpec:
         falls with its total sample count, the light part's with its photon count.
     forward_cone_deg : half angle, deg, of the forward cone that splits the paths between the
         two estimators of ``"hybrid"`` (each path is counted once: unbiased for any angle).
+    forward_chain : 2, 3 or ``"auto"``: the hybrid leaves to the camera-side walk the paths
+        whose last ``forward_chain`` scatterings all lie in the forward cone (the light tracer
+        connects the rest through up to ``forward_chain - 1`` forward scatterings). ``"auto"``:
+        3 where the grid's peak optical depth along the sheet reaches
+        :data:`mitsuspray.render.driver.CHAIN3_SHEET_DEPTH`, else 2 (the cheaper one where
+        little light reaches the camera through forward chains).
     """
 
     method: str = "sheet"
@@ -272,6 +278,7 @@ class IntegratorSpec:
     estimator: str = "hybrid"
     light_photons_per_sample: float = 0.0625
     forward_cone_deg: float = 10.0
+    forward_chain: int | str = "auto"
 
     @property
     def max_depth(self) -> int:
