@@ -19,12 +19,19 @@ over the tan-disk about the chief ray; the chief ray itself for a pinhole):
     ``w p(x, d . w1) / q(w1) albedo(y) p(y, w1 . (-d2)) T_cam(y)`` is splatted for
     w1 . (-d2) >= ``cos_cut`` (y scatters forward) and d . w1 < ``cos_cut`` (x scatters to
     the side). The proposal follows y's diffraction peak, so p(y) / q stays below ~2K.
+(c) (``forward_chain = 3``) through two forward scatterings y, y2: from the same y, a
+    direction w2 from a one-sample MIS mixture (share ``MIX_CAMERA`` each) of the camera lobe
+    about -d2 and y's own phase function about w1, y2 by free flight, and
+    ``w p(x, d . w1) / q(w1) albedo(y) p(y, w1 . w2) / m(w2) albedo(y2) p(y2, w2 . (-d2))
+    T_cam(y2)`` is splatted for w1 . w2 >= ``cos_cut`` and w2 . (-d2) >= ``cos_cut`` (both
+    forward; w1 itself may lie outside the camera's cone) and a side scattering at x.
 
-The remaining paths, whose last two scatterings are both forward, are the sheet integrator's
-(``forward_cone_cos``): its camera-side walk follows forward chains from the camera, while
-light tracing follows the chains along the sheet (which the walk reaches only through its
-source-lobe mixture). Each path is counted by exactly one of (a), (b) and the walk, so the sum
-is unbiased for any ``cos_cut``; ``cos_cut=None`` counts every order >= 2 through (a) alone.
+The remaining paths, whose last ``forward_chain`` scatterings are all forward, are the sheet
+integrator's (``forward_cone_cos``, ``forward_vertices``): its camera-side walk follows
+forward chains from the camera, while light tracing follows the chains along the sheet (which
+the walk reaches only through its source-lobe mixture). Each path is counted by exactly one of
+(a), (b), (c) and the walk, so the sum is unbiased for any ``cos_cut``; ``cos_cut=None``
+counts every order >= 2 through (a) alone.
 
 Splat weight: a pixel's value is the mean over its footprint and over the lens disk of the
 radiance along the rays, so a vertex y seen along d2 adds
