@@ -79,14 +79,16 @@ def test_light_tracing_alone_matches_volpath(projection):
     assert abs(ratio - 1) < 0.04
 
 
-@pytest.mark.parametrize("cone, chain", [(3.0, 2), (30.0, 3)])
-def test_hybrid_matches_volpath_for_any_cone(cone, chain):
+@pytest.mark.parametrize("cone, chain, projection", [(3.0, 2, "telecentric"),
+                                                     (30.0, 3, "perspective")])
+def test_hybrid_matches_volpath_for_any_cone(cone, chain, projection):
     """The hybrid split (light tracing for the paths with a scattering outside the forward
     cone among their last ``chain``, connected through up to ``chain - 1`` forward
     scatterings; the camera-side walk for the rest) counts every path once: with
     forward-peaked classes (g = 0.7, 0.95, where the cone matters) orders 1-5 agree with
-    volpath for a narrow and a wide cone."""
-    inp = _inputs(albedo=0.95, g=(0.7, 0.95), seed=4, cone=cone, chain=chain)
+    volpath for a narrow and a wide cone (perspective: each later vertex is seen along its own
+    ray to the pinhole)."""
+    inp = _inputs(projection, albedo=0.95, g=(0.7, 0.95), seed=4, cone=cone, chain=chain)
     ours = np.array([render.render_snapshot(None, inputs=inp, spp=64, seed=s,
                                             max_scattering_order=5).image for s in range(4)])
     meta = render.render_snapshot(None, inputs=inp, spp=1, seed=0,
@@ -100,11 +102,14 @@ def test_hybrid_matches_volpath_for_any_cone(cone, chain):
     assert abs(ratio - 1) < 0.08  # volpath's own noise through g = 0.95 is a few per cent
 
 
-def test_hybrid_with_thin_lens_matches_camera_walk():
+@pytest.mark.parametrize("projection, chain", [("telecentric", 2), ("perspective", 3)])
+def test_hybrid_with_thin_lens_matches_camera_walk(projection, chain):
     """With the thin lens (no volpath reference: volpath has no lens here) the hybrid and the
     camera-side walk -- different estimators that sample the lens from opposite ends -- agree
-    in mean and block pattern."""
-    sc, geo = _scene(lens={"lens": "thin", "f_number": 2.0, "magnification": 0.5})
+    in mean and block pattern (perspective: the light tracer's later vertices are seen through
+    the same lens point as the first)."""
+    sc, geo = _scene(projection, lens={"lens": "thin", "f_number": 2.0, "magnification": 0.5},
+                     chain=chain)
     assert render.lens_half_angle_rad(sc) > math.radians(2)  # a wide cone: the lens matters
     sig_t, sig_s = _random_medium(albedo=0.95, seed=4)
     inp = render.inputs_from_arrays(geo, sc, sig_t, sig_s, [-8e-3] * 3, 1e-3,
@@ -114,7 +119,7 @@ def test_hybrid_with_thin_lens_matches_camera_walk():
     A = np.array([run("hybrid", s) for s in range(4)])
     B = np.array([run("camera", 10 + s) for s in range(8)])  # the walk has the heavier tail
     z, chi2, ratio = _z_chi2(A, B)
-    print(f"thin lens: hybrid / camera walk {ratio:.4f} z={z:.2f} chi2={chi2:.1f}")
+    print(f"thin lens, {projection}: hybrid / camera walk {ratio:.4f} z={z:.2f} chi2={chi2:.1f}")
     assert abs(z) < 4
     assert chi2 < 45.0
     assert abs(ratio - 1) < 0.05

@@ -7,8 +7,10 @@ forced to collide, so every photon carries the same weight. Photons then fly by 
 flight through the voxel traversal and scatter with the size-resolved tabulated phase
 function (the sampler of :mod:`mitsuspray.plugins.random_walk`; the albedo weights the
 photon). Each collision x (photon arriving along d with weight w) is seen by the camera in
-two ways, with a camera ray direction d2 drawn like the sheet integrator's thin lens (uniform
-over the tan-disk about the chief ray; the chief ray itself for a pinhole):
+up to three ways, with a camera ray direction d2 drawn like the sheet integrator's thin lens
+(uniform over the tan-disk about the chief ray; the chief ray itself for a pinhole); a later
+vertex y is seen along the ray through y and the same lens point (perspective; for a
+telecentric camera along d2 itself), and "-d2" below means that ray's reverse at each vertex:
 
 (a) directly, for orders >= 2 whose scattering toward the camera is a *side* scattering
     (mu = d . (-d2) < ``cos_cut``): ``w p(x, mu) T_cam(x)`` splatted where the ray meets the
@@ -286,6 +288,15 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
             scattering at x (orders >= 1)."""
             wts, total = phase.class_weights(x, active)
             d2 = lens_dir(rng, x, active)
+            if tele:
+                def ray_to(v):  # the camera ray through the same lens point and vertex v
+                    return d2
+            else:  # the lens point: where the ray through x along d2 meets the lens plane
+                t_l = dr.dot(x - pos, mi.Vector3f(cam_dir)) / dr.dot(d2, mi.Vector3f(cam_dir))
+                lens_pt = x - d2 * t_l
+
+                def ray_to(v):
+                    return dr.normalize(v - lens_pt)
             mu = dr.dot(d, -d2)
             act_a = active & (order >= 2) & (mu < cut)
             val, _ = phase.value_pdf(wts, total, mu)
@@ -312,17 +323,19 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
             mu_x = dr.dot(d, w1)
             # (b) adds a scattering: only below the order cap
             act_y = active & (order < max_order) & (mu_x < cut) & (q > 0)
-            if not chain >= 3:
+            if chain < 3 and tele:  # (b) alone: y must scatter forward toward the camera
                 act_y &= mu_s >= cut
             val_x, _ = phase.value_pdf(wts, total, mu_x)
             hit, y = med.free_flight(x, w1, rng.next_float32(act_y), act_y)
             act_y &= hit
-            act_b = act_y & (mu_s >= cut)  # y scatters forward to the camera
+            d2y = ray_to(y)
+            mu_yc = dr.dot(w1, -d2y)
+            act_b = act_y & (mu_yc >= cut)  # y scatters forward to the camera
             wy, ty = phase.class_weights(y, act_y)
-            val_y, _ = phase.value_pdf(wy, ty, dr.dot(w1, to_cam))
+            val_y, _ = phase.value_pdf(wy, ty, mu_yc)
             wq = w * val_x / dr.select(q > 0, q, 1.0)  # photon weight after x's side scattering
             value = wq * med.albedo(y, act_b) * val_y
-            splat(y, d2, value, act_b)
+            splat(y, d2y, value, act_b)
             if chain < 3:
                 return
             # (c): y scatters forward once more, to y2, which scatters forward to the camera.
@@ -351,22 +364,25 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
             s2 = mi.Point2f(rng.next_float32(act_c), rng.next_float32(act_c))
             w2_loc, _, _ = phase.sample(ctx, mei, s1, s2, act_c & ~pick_cam)
             w2 = dr.normalize(dr.select(pick_cam, w2_cam, w2_loc))
-            mu_cam2 = dr.dot(w2, to_cam)
             mu_y = dr.dot(w1, w2)
-            pk2 = med.class_pdfs(mu_cam2)
+            pk2 = med.class_pdfs(dr.dot(w2, to_cam))  # the camera-lobe proposal's own axis
             q2 = mi.Float(0.0)
             for k in range(med.K):
                 q2 += gw[k] * pk2[k]
             val_yy, pdf_yy = phase.value_pdf(wy, ty, mu_y)
             m = MIX_CAMERA * q2 + (1.0 - MIX_CAMERA) * pdf_yy
-            act_c &= (mu_cam2 >= cut) & (mu_y >= cut) & (m > 0)
+            act_c &= (mu_y >= cut) & (m > 0)
+            if tele:
+                act_c &= dr.dot(w2, to_cam) >= cut
             hit2, y2 = med.free_flight(y, w2, rng.next_float32(act_c), act_c)
-            act_c &= hit2
+            d2y2 = ray_to(y2)
+            mu_cam2 = dr.dot(w2, -d2y2)
+            act_c &= hit2 & (mu_cam2 >= cut)
             wy2, ty2 = phase.class_weights(y2, act_c)
             val_y2, _ = phase.value_pdf(wy2, ty2, mu_cam2)
             value2 = (wq * med.albedo(y, act_c) * val_yy / dr.select(m > 0, m, 1.0)
                       * med.albedo(y2, act_c) * val_y2)
-            splat(y2, d2, value2, act_c)
+            splat(y2, d2y2, value2, act_c)
 
         ctx_sampler = mi.load_dict({"type": "independent"})
         ctx = mi.PhaseFunctionContext(ctx_sampler)
