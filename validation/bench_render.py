@@ -24,9 +24,9 @@ is shared):
 2. The speed goal: a 512 x 512 render of the sample snapshot to <= 1 % relative noise in the
    spray in <= 30 s: the noise-time curves of the default, the camera-side walk and single
    scattering at 512 x 512 in the same run, the time to 1 % (measured or extrapolated as
-   1/sqrt(t)) for three definitions of "noise in the spray": per pixel (RMS over the spray
-   pixels), per 8 x 8-pixel block (0.9 mm; blocks at least half spray pixels) and of the spray
-   total.
+   1/sqrt(t)) for four definitions of "noise in the spray": per pixel (RMS over the spray
+   pixels), per 8 x 8-pixel block (0.9 mm; blocks at least half spray pixels), in the worst
+   5-mm axial bin and of the spray total.
 
 Writes validation/results/bench_render.json and bench_render.md and prints the tables.
 Run:  PYTHONPATH=. python validation/bench_render.py [--quick]
@@ -64,9 +64,9 @@ def _noise(inputs, cfg, spp, mask, seeds=(1, 2)):
     relative noise of the spray total) from two independent renders."""
     imgs, secs = [], []
     for s in seeds:
-        r = render.render_snapshot(None, inputs=inputs, spp=spp, seed=s, **cfg)
-        imgs.append(r.image)
-        secs.append(r.seconds)
+        r_last = render.render_snapshot(None, inputs=inputs, spp=spp, seed=s, **cfg)
+        imgs.append(r_last.image)
+        secs.append(r_last.seconds)
     a, b = imgs
     var = 0.5 * (a - b) ** 2  # unbiased per-pixel variance estimate from two samples
     mean = 0.5 * (a + b)
@@ -79,21 +79,36 @@ def _noise(inputs, cfg, spp, mask, seeds=(1, 2)):
     keep = blk(mask.astype(float)) >= 0.5 * n * n
     ba, bb = blk(a)[keep], blk(b)[keep]
     block = float(np.sqrt((0.5 * (ba - bb) ** 2).mean()) / (0.5 * (ba + bb)).mean()) if keep.any() else float("nan")
+    # 5-mm axial bins of the spray pixels (the issue's unit), worst bin holding >= 1 % of the light
+    pa, pb = _axial_bins(a * mask, r_last.geometry), _axial_bins(b * mask, r_last.geometry)
+    sel = (pa + pb) > 0.01 * (pa + pb).sum()
+    bin5 = float(np.max(np.abs(pa - pb)[sel] / np.sqrt(2) / (0.5 * (pa + pb))[sel])) if sel.any() else float("nan")
     # seconds of the warm render (the first render at a new sample count may compile kernels)
     return (rel, float(min(secs)), float(mean[mask].mean()),
-            float(np.sqrt(var[mask].mean() / 2) / np.sqrt(mask.sum())), tot, block)
+            float(np.sqrt(var[mask].mean() / 2) / np.sqrt(mask.sum())), tot, block, bin5)
+
+
+def _axial_bins(img, geo, bin_mm=5.0):
+    """Sum of ``img`` in 5-mm bins of axial distance below the injector (image rows)."""
+    axial_mm = (np.arange(img.shape[0]) + 0.5 - geo.injector_px[0]) * geo.pixel_size_m * 1e3
+    idx = np.floor(axial_mm / bin_mm).astype(int)
+    keep = idx >= 0
+    return np.bincount(idx[keep], weights=img.sum(axis=1)[keep],
+                       minlength=int(idx[keep].max()) + 1 if keep.any() else 0)
 
 
 def _curve(inputs, name, cfg, spps, mask):
     rows = []
     for spp in spps:
-        rel, sec, mean, err, tot, block = _noise(inputs, cfg, spp, mask)
+        rel, sec, mean, err, tot, block, bin5 = _noise(inputs, cfg, spp, mask)
         eff = 1.0 / (rel**2 * sec)
         rows.append({"spp": spp, "seconds": sec, "rel_noise": rel, "efficiency": eff,
                      "mean": mean, "mean_err": err, "total_rel_noise": tot,
-                     "block8_rel_noise": block, "efficiency_total": 1.0 / (tot**2 * sec)})
+                     "block8_rel_noise": block, "bin5_rel_noise": bin5,
+                     "efficiency_total": 1.0 / (tot**2 * sec)})
         print(f"  {name:8s} spp={spp:6d}  t={sec:8.3f} s  noise={100 * rel:7.2f} %  "
-              f"8x8={100 * block:6.2f} %  total={100 * tot:6.2f} %  1/(var t)={eff:10.4g}  "
+              f"8x8={100 * block:6.2f} %  5mm={100 * bin5:6.2f} %  total={100 * tot:6.2f} %  "
+              f"1/(var t)={eff:10.4g}  "
               f"mean={mean:.5g}", flush=True)
     return rows
 
@@ -188,9 +203,11 @@ def main(argv=None):
         t_1pc, spp_1pc, how = _t_to_1pct(c)
         goal[name] = {"curve": c, "seconds_to_1pct_render": t_1pc, "spp_at_1pct": spp_1pc, "how": how,
                       "seconds_to_1pct_block8": _t_to_1pct(c, "block8_rel_noise")[0],
+                      "seconds_to_1pct_bin5": _t_to_1pct(c, "bin5_rel_noise")[0],
                       "seconds_to_1pct_total": _t_to_1pct(c, "total_rel_noise")[0]}
         print(f"512^2 {name}: 1 % noise in the spray after {t_1pc:.1f} s of rendering ({how}); "
-              f"8x8 blocks {goal[name]['seconds_to_1pct_block8']:.1f} s, total "
+              f"8x8 blocks {goal[name]['seconds_to_1pct_block8']:.1f} s, worst 5-mm bin "
+              f"{goal[name]['seconds_to_1pct_bin5']:.1f} s, total "
               f"{goal[name]['seconds_to_1pct_total']:.2f} s")
     total = goal["default"]["seconds_to_1pct_render"] + t_prep512 + t_compile
     out["speed_goal_512"] = {**goal, "spray_pixels": int(mask512.sum()), "prepare_seconds": t_prep512,
@@ -226,7 +243,7 @@ def _write_md(out):
                 if out.get("quick") else "."), "",
              f"## Noise against time at {e['resolution']} x {e['resolution']} (pinhole camera for all)", "",
              "default = every order, full Mie phase, the hybrid estimator (light tracing from the "
-             "sheet plus the camera-side walk for the paths ending in two forward scatterings; the "
+             "sheet plus the camera-side walk for the paths ending in forward chains; the "
              "`render` model); camera = the same physics by the camera-side walk alone (the previous "
              "default); single = "
              "single scattering (`render_ss`); deltaM10 = orders 1-8 on delta-M 10 deg optics (the "
@@ -249,19 +266,22 @@ def _write_md(out):
               "Means over the spray (W m^-2 sr^-1, last point): " + ", ".join(
         f"{k} {c[-1]['mean']:.4g}" for k, c in e["curves"].items()) + ".", "",
               "## Speed goal: 512 x 512 to <= 1 % relative noise in the spray in <= 30 s", "",
-              "Noise in the spray, three definitions: per pixel (RMS over the spray pixels), per "
-              "8 x 8-pixel block (0.9 mm), of the spray total.", "",
-              "| physics | spp | seconds | per pixel | 8x8 blocks | total |", "|---|---:|---:|---:|---:|---:|"]
+              "Noise in the spray, four definitions: per pixel (RMS over the spray pixels), per "
+              "8 x 8-pixel block (0.9 mm), in the worst 5-mm axial bin of the spray pixels (bins "
+              "with >= 1 % of the light; the unit of the issue's noise targets), of the spray total.", "",
+              "| physics | spp | seconds | per pixel | 8x8 blocks | worst 5-mm bin | total |",
+              "|---|---:|---:|---:|---:|---:|---:|"]
     for name in ("default", "camera", "single"):
         for r in g[name]["curve"]:
             lines.append(f"| {name} | {r['spp']} | {r['seconds']:.3f} | {100 * r['rel_noise']:.2f} % | "
-                         f"{100 * r['block8_rel_noise']:.2f} % | {100 * r['total_rel_noise']:.2f} % |")
-    lines += ["", "| physics | s to 1 % per pixel | s to 1 % per 8x8 block | s to 1 % in total |",
-              "|---|---:|---:|---:|"]
+                         f"{100 * r['block8_rel_noise']:.2f} % | {100 * r['bin5_rel_noise']:.2f} % | "
+                         f"{100 * r['total_rel_noise']:.2f} % |")
+    lines += ["", "| physics | s to 1 % per pixel | s to 1 % per 8x8 block | s to 1 % per 5-mm bin | "
+              "s to 1 % in total |", "|---|---:|---:|---:|---:|"]
     for name in ("default", "camera", "single"):
         x = g[name]
         lines.append(f"| {name} | {x['seconds_to_1pct_render']:.4g} | {x['seconds_to_1pct_block8']:.4g} | "
-                     f"{x['seconds_to_1pct_total']:.3g} |")
+                     f"{x['seconds_to_1pct_bin5']:.4g} | {x['seconds_to_1pct_total']:.3g} |")
     d = g["default"]
     lines += ["", f"default: 1 % per pixel after {d['seconds_to_1pct_render']:.1f} s of rendering ({d['how']}); "
               f"preparation (optics + voxels) {g['prepare_seconds']:.2f} s, kernel compilation "

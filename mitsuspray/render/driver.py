@@ -208,19 +208,21 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
 
 
 #: ``[integrator] forward_chain = "auto"`` takes 3 (the light tracer's connection through two
-#: forward scatterings) where the grid's peak optical depth along the sheet is at least this,
-#: else 2. On the bundled sample (peak 4.6-6.8) the third connection cost ~40 % more time for
-#: no less noise per 5-mm bin; on the dense spray (25) it cut that noise ~3.5x at the same time
-#: (validation/results/ms_hybrid.md).
-CHAIN3_SHEET_DEPTH = 10.0
+#: forward scatterings) where the 99th percentile of the grid's optical depth toward the camera
+#: (``grid_info["p99_optical_depth_normal"]``, the columns holding droplets) is at least this,
+#: else 2: the light reaching the camera through forward chains grows with the depth it looks
+#: through. Measured on two kinds of scene only, the bundled sample (3.3-6.8: N = 3 cost more
+#: time for no less noise per 5-mm bin) and the dense spray (22-23: N = 3 cut that noise
+#: several-fold at the same time; validation/results/ms_hybrid.md); the threshold lies between.
+CHAIN3_CAMERA_DEPTH = 12.0
 
 
 def forward_chain(inputs) -> int:
     """The hybrid's ``forward_chain`` for these inputs (the scene's key, "auto" resolved)."""
     chain = getattr(inputs.scene.integrator, "forward_chain", "auto")
     if chain == "auto":
-        tau = float(inputs.grid_info.get("max_optical_depth_sheet", 0.0) or 0.0)
-        return 3 if tau >= CHAIN3_SHEET_DEPTH else 2
+        tau = float(inputs.grid_info.get("p99_optical_depth_normal", 0.0) or 0.0)
+        return 3 if tau >= CHAIN3_CAMERA_DEPTH else 2
     return int(chain)
 
 

@@ -221,7 +221,16 @@ def inputs_from_arrays(geometry, scene, sigma_t, sigma_s_k, lower_m, voxel_m, op
             "lower_frame_m": [float(v) for v in lo], "n_classes": int(optics.n_bins),
             "max_optical_depth_normal": tau_max,
             "max_optical_depth_sheet": float((sig_t.astype(np.float64) * h[0]).sum(axis=0).max()),
+            "p99_optical_depth_normal": _p99_depth(sig_t, h[2]),
             }
     return RenderInputs(cloud=cloud, scene=scene, geometry=geometry, optics=optics,
                         medium=medium, sheet=sheet, grid_center_m=center_m, rotation=R,
                         grid_info=info, seconds={})
+
+
+def _p99_depth(sig_t, h_normal) -> float:
+    """99th percentile of the optical depth across the grid along e_normal (toward the camera),
+    over the columns that hold droplets (a robust "how dense does the camera look through")."""
+    tau = (sig_t.astype(np.float64) * float(h_normal)).sum(axis=2)
+    tau = tau[tau > 0]
+    return float(np.percentile(tau, 99)) if tau.size else 0.0

@@ -264,8 +264,8 @@ class IntegratorSpec:
     forward_chain : 2, 3 or ``"auto"``: the hybrid leaves to the camera-side walk the paths
         whose last ``forward_chain`` scatterings all lie in the forward cone (the light tracer
         connects the rest through up to ``forward_chain - 1`` forward scatterings). ``"auto"``:
-        3 where the grid's peak optical depth along the sheet reaches
-        :data:`mitsuspray.render.driver.CHAIN3_SHEET_DEPTH`, else 2 (the cheaper one where
+        3 where the 99th percentile of the grid's optical depth toward the camera reaches
+        :data:`mitsuspray.render.driver.CHAIN3_CAMERA_DEPTH`, else 2 (the cheaper one where
         little light reaches the camera through forward chains).
     """
 
