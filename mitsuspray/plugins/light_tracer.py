@@ -281,6 +281,30 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
             idx = mi.UInt32(dr.select(act, ir * cols + ic, 0))
             dr.scatter_reduce(dr.ReduceOp.Add, image, mi.Float64(c), idx, act & (c > 0))
 
+        def lobe_sample(rng, axis, active):
+            """A direction from the camera-lobe proposal about ``axis``: a size class drawn
+            with the weights ``gw``, then that class's phase function. Returns (direction,
+            its cosine to ``axis``)."""
+            u_k = rng.next_float32(active)
+            k_sel = mi.UInt32(0)
+            acc = 0.0
+            for k in range(med.K - 1):
+                acc += gw[k]
+                k_sel += mi.UInt32(dr.select(u_k >= acc, 1, 0))
+            k_sel = dr.minimum(k_sel, med.K - 1)
+            mu_s = med.sample_mu(k_sel, rng.next_float32(active), active)
+            sin_t = dr.safe_sqrt(1.0 - mu_s * mu_s)
+            s_phi, c_phi = dr.sincos(2.0 * dr.pi * rng.next_float32(active))
+            return mi.Frame3f(axis).to_world(mi.Vector3f(sin_t * c_phi, sin_t * s_phi, mu_s)), mu_s
+
+        def lobe_pdf(mu):
+            """Density (1/sr) of :func:`lobe_sample` at cosine ``mu`` to its axis."""
+            pk = med.class_pdfs(mu)
+            q = mi.Float(0.0)
+            for k in range(med.K):
+                q += gw[k] * pk[k]
+            return q
+
         def connect(rng, x, d, w, order, active):
             """The collision at x (photon arriving along d, weight w after the albedo) seen by
             the camera: (a) directly, for a side scattering (mu < cut, orders >= 2); (b)
@@ -305,21 +329,8 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
                 return
             # (b): direction w1 from the class mixture about the camera-ward direction -d2
             to_cam = -d2
-            u_c = rng.next_float32(active)
-            k_sel = mi.UInt32(0)
-            acc = 0.0
-            for k in range(med.K - 1):
-                acc += gw[k]
-                k_sel += mi.UInt32(dr.select(u_c >= acc, 1, 0))
-            k_sel = dr.minimum(k_sel, med.K - 1)
-            mu_s = med.sample_mu(k_sel, rng.next_float32(active), active)
-            sin_t = dr.safe_sqrt(1.0 - mu_s * mu_s)
-            s_phi, c_phi = dr.sincos(2.0 * dr.pi * rng.next_float32(active))
-            w1 = mi.Frame3f(to_cam).to_world(mi.Vector3f(sin_t * c_phi, sin_t * s_phi, mu_s))
-            pk = med.class_pdfs(dr.dot(w1, to_cam))
-            q = mi.Float(0.0)
-            for k in range(med.K):
-                q += gw[k] * pk[k]
+            w1, mu_s = lobe_sample(rng, to_cam, active)
+            q = lobe_pdf(dr.dot(w1, to_cam))
             mu_x = dr.dot(d, w1)
             # (b) adds a scattering: only below the order cap
             act_y = active & (order < max_order) & (mu_x < cut) & (q > 0)
@@ -345,17 +356,7 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
             # (w1 itself may leave the camera's cone: only y's and y2's scatterings count)
             act_c = act_y & (order + 1 < max_order)
             pick_cam = rng.next_float32(act_c) < MIX_CAMERA
-            u_c2 = rng.next_float32(act_c)
-            k2 = mi.UInt32(0)
-            acc = 0.0
-            for k in range(med.K - 1):
-                acc += gw[k]
-                k2 += mi.UInt32(dr.select(u_c2 >= acc, 1, 0))
-            k2 = dr.minimum(k2, med.K - 1)
-            mu_c = med.sample_mu(k2, rng.next_float32(act_c), act_c)
-            sin_c = dr.safe_sqrt(1.0 - mu_c * mu_c)
-            s_phi2, c_phi2 = dr.sincos(2.0 * dr.pi * rng.next_float32(act_c))
-            w2_cam = mi.Frame3f(to_cam).to_world(mi.Vector3f(sin_c * c_phi2, sin_c * s_phi2, mu_c))
+            w2_cam, _ = lobe_sample(rng, to_cam, act_c)
             mei = dr.zeros(mi.MediumInteraction3f)
             mei.p = y
             mei.wi = -w1
@@ -365,10 +366,7 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
             w2_loc, _, _ = phase.sample(ctx, mei, s1, s2, act_c & ~pick_cam)
             w2 = dr.normalize(dr.select(pick_cam, w2_cam, w2_loc))
             mu_y = dr.dot(w1, w2)
-            pk2 = med.class_pdfs(dr.dot(w2, to_cam))  # the camera-lobe proposal's own axis
-            q2 = mi.Float(0.0)
-            for k in range(med.K):
-                q2 += gw[k] * pk2[k]
+            q2 = lobe_pdf(dr.dot(w2, to_cam))  # about the camera-lobe proposal's own axis
             val_yy, pdf_yy = phase.value_pdf(wy, ty, mu_y)
             m = MIX_CAMERA * q2 + (1.0 - MIX_CAMERA) * pdf_yy
             act_c &= (mu_y >= cut) & (m > 0)
