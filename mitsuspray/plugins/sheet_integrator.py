@@ -141,11 +141,10 @@ def integrator_class(mi):
             if self.rr_mode not in ("albedo", "fixed"):
                 raise ValueError(f"rr_mode must be 'albedo' or 'fixed', got {self.rr_mode!r}")
             self.lens_tan = float(props.get("lens_tan_half_angle", 0.0))
-            # count only the paths whose last two scatterings both have cosine >= this (the
-            # light tracer counts the rest: ``light_tracer.light_trace``); <= -1: every path
+            # count only the paths whose last ``forward_vertices`` scatterings all have cosine
+            # >= this (the light tracer, ``light_tracer.light_trace`` with ``forward_chain`` the
+            # same, counts the rest); <= -1: every path
             self.forward_cos = float(props.get("forward_cone_cos", -2.0))
-            # how many of the last scatterings must be forward (2 or 3; the light tracer's
-            # ``forward_chain``)
             self.forward_vertices = int(props.get("forward_vertices", 2))
             if self.forward_vertices < 1:
                 raise ValueError(f"forward_vertices must be >= 1, got {self.forward_vertices}")

@@ -123,12 +123,15 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
     if n_photons < 1:
         raise RenderError(f"light_photons must be >= 1, got {n_photons}")
     hybrid = estimator == "hybrid" and method == "sheet" and order > 1
-    cos_cone = math.cos(math.radians(getattr(isp, "forward_cone_deg", 10.0)))
-    if hybrid:  # the walk keeps the paths ending in two forward scatterings; its roulette
+    cone_deg = float(getattr(isp, "forward_cone_deg", 10.0))
+    cos_cone = math.cos(math.radians(cone_deg))
+    chain = None
+    if hybrid:  # the walk keeps the paths ending in `chain` forward scatterings; its roulette
         # keeps a path with probability weight / first weight (the weight never grows: the
         # fixed survival's 1/0.9^k survivors were fireflies of 69 % in a 5-mm bin, dense spray)
         integrator_extra = {"forward_cone_cos": cos_cone, "rr_mode": "albedo",
                             "forward_vertices": forward_chain(inputs), **(integrator_extra or {})}
+        chain = int(integrator_extra["forward_vertices"])
     if method == "volpath" and half_angle > 0:
         raise RenderError(f"{scene.source}: the stock volpath reference models a pinhole camera; "
                           "set camera.lens = \"pinhole\" to compare with it")
@@ -180,7 +183,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
         image = image + light_trace(inputs.medium, inputs.sheet, cam, n_photons=n_photons,
                                     seed=pass_seed(seed, LIGHT_PASS), max_order=order,
                                     cos_cut=cos_cone, variant=variant,
-                                    forward_chain=int(integrator_extra["forward_vertices"]))
+                                    forward_chain=chain)
         t_light = time.perf_counter() - t2
     seconds = time.perf_counter() - t1
     if not np.isfinite(image).all():
@@ -196,8 +199,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
                      roulette_order=rr, sheet_lobe_fraction=frac, lens=lens,
                      half_angle=half_angle, estimator=estimator if hybrid else "camera",
                      light_photons=n_photons if hybrid else 0,
-                     forward_cone_deg=getattr(isp, "forward_cone_deg", 10.0) if hybrid else None,
-                     forward_chain=int(integrator_extra["forward_vertices"]) if hybrid else None,
+                     forward_cone_deg=cone_deg if hybrid else None, forward_chain=chain,
                      light_seconds=t_light)
     geom = inputs.geometry
     if resolution is not None:

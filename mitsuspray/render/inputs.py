@@ -216,21 +216,17 @@ def inputs_from_arrays(geometry, scene, sigma_t, sigma_s_k, lower_m, voxel_m, op
         half_extent=sp.half_extent_m / u, axis_origin=to_mi(geometry.origin),
         axial_lo=lo_a / u, axial_hi=hi_a / u,
         far=float(10 * np.linalg.norm(shape * h) / u + 10 * geometry.camera_distance_m / u))
-    tau_max = float((sig_t.astype(np.float64) * h[2]).sum(axis=2).max())
+    tau_n = (sig_t.astype(np.float64) * h[2]).sum(axis=2)  # across the grid toward the camera
+    tau_max = float(tau_n.max())
     info = {"shape": [int(v) for v in sig_t.shape], "voxel_m": [float(v) for v in h],
             "lower_frame_m": [float(v) for v in lo], "n_classes": int(optics.n_bins),
             "max_optical_depth_normal": tau_max,
             "max_optical_depth_sheet": float((sig_t.astype(np.float64) * h[0]).sum(axis=0).max()),
-            "p99_optical_depth_normal": _p99_depth(sig_t, h[2]),
+            # a robust "how dense does the camera look through": the columns holding droplets
+            "p99_optical_depth_normal": float(np.percentile(tau_n[tau_n > 0], 99))
+            if (tau_n > 0).any() else 0.0,
             }
     return RenderInputs(cloud=cloud, scene=scene, geometry=geometry, optics=optics,
                         medium=medium, sheet=sheet, grid_center_m=center_m, rotation=R,
                         grid_info=info, seconds={})
 
-
-def _p99_depth(sig_t, h_normal) -> float:
-    """99th percentile of the optical depth across the grid along e_normal (toward the camera),
-    over the columns that hold droplets (a robust "how dense does the camera look through")."""
-    tau = (sig_t.astype(np.float64) * float(h_normal)).sum(axis=2)
-    tau = tau[tau > 0]
-    return float(np.percentile(tau, 99)) if tau.size else 0.0

@@ -252,9 +252,9 @@ class IntegratorSpec:
         direction about the direction toward the sheet's source (the rest follows the local
         phase function); 0 = plain phase sampling.
     estimator : how the sheet integrator estimates orders >= 2: ``"hybrid"`` (light tracing
-        from the sheet for every path whose last or second-to-last scattering leaves the
-        camera's forward cone, the camera-side walk for the rest) or ``"camera"`` (the
-        camera-side walk for every path).
+        from the sheet for every path with a scattering outside the camera's forward cone
+        among its last ``forward_chain``, the camera-side walk for the rest) or ``"camera"``
+        (the camera-side walk for every path).
     light_photons_per_sample : photons the hybrid estimator traces from the sheet per camera
         sample (pixels x ``spp`` x this many in all, at least 1024 x ``spp``), so that the time of the two
         parts keeps its ratio at any resolution: the camera part's noise in an axial profile
