@@ -132,3 +132,35 @@ def test_hybrid_with_thin_lens_matches_camera_walk(projection, chain):
 def test_bad_estimator_keys_name_the_key(key, value):
     with pytest.raises(SceneError, match=f"integrator.{key}"):
         scene_from_dict({"name": "bad", "integrator": {key: value}})
+
+
+def test_one_kernel_serves_grids_of_any_shape_and_placement():
+    """The render's kernels take the grid's sizes, corner, voxel edges, class weights and the
+    sheet's placement as opaque values: a second medium of another shape, corner, voxel size
+    and class mix reuses the first one's compiled kernels (literals recompiled them, ~5-7 s
+    per new snapshot). Checked on Dr.Jit's kernel history: the second render's kernels of
+    more than 500 operations have the first one's hashes."""
+    from mitsuspray._llvm import configure
+
+    configure()  # picks the libLLVM before drjit loads
+    import drjit as dr
+
+    sc, geo = _scene("telecentric", estimator="hybrid")
+    sig_a, sig_sa = _random_medium(n=16, albedo=0.9, seed=1)
+    sig_b, sig_sb = _random_medium(n=12, sigma=90.0, albedo=0.7, seed=2)
+    a = render.inputs_from_arrays(geo, sc, sig_a, sig_sa, [-8e-3] * 3, 1e-3, _hg([0.0, 0.5], M=2001))
+    b = render.inputs_from_arrays(geo, sc, sig_b[:, :10], sig_sb[:, :, :10], [-7e-3, -6e-3, -7.5e-3],
+                                  1.2e-3, _hg([0.0, 0.5], M=2001))
+
+    def big_kernels(inp):
+        dr.kernel_history()  # clears the history
+        render.render_snapshot(None, inputs=inp, spp=2, seed=0, max_scattering_order=8)
+        return {k["hash"] for k in dr.kernel_history() if k.get("operation_count", 0) > 500}
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        ka, kb = big_kernels(a), big_kernels(b)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert len(ka) >= 2  # the camera pass and the light tracer
+    assert kb == ka

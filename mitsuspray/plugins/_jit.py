@@ -30,6 +30,15 @@ class JitMedium:
         self.frame = [mi.ScalarVector3f(*map(float, f[i])) for i in range(3)]
         self.corner = mi.ScalarPoint3f(*map(float, data.corner))
         self.h = [float(v) for v in data.voxel]
+        # The grid's sizes, corner, voxel edges and per-grid constants enter the kernels as
+        # opaque values, not literals: one compiled kernel then serves every snapshot of a
+        # scene (a literal per grid recompiled the render, ~5-7 s, for each new snapshot).
+        op = dr.opaque
+        self._n_i = [op(mi.Int32, int(v)) for v in self.n]
+        self._n_f = [op(mi.Float, float(v)) for v in self.n]
+        self._n_vox = op(mi.UInt32, int(self.n_vox))
+        self._corner = mi.Point3f(*[op(mi.Float, float(v)) for v in data.corner])
+        self._h = [op(mi.Float, v) for v in self.h]
         self.sigma_t = mi.Float(data.sigma_t.ravel().astype(np.float32))
         self.sigma_s_k = mi.Float(data.sigma_s_k.reshape(self.K, -1).ravel().astype(np.float32))
         sig_s = data.sigma_s
@@ -44,6 +53,7 @@ class JitMedium:
         self.norm_k = cdf[:, -1].copy()  # \u222b p d mu of the interpolated table (1/(2 pi) if exact)
         if np.any(self.norm_k <= 0):
             raise ValueError("a size class has an all-zero phase table")
+        self._norm_k = [op(mi.Float, float(v)) for v in self.norm_k]
         cdf = cdf / cdf[:, -1:]
         self.cdf = mi.Float(cdf.ravel())
         # Exact per-droplet single-scattering coefficient on the sheet slab (or None).
@@ -53,6 +63,8 @@ class JitMedium:
             self.beta_grid = mi.Float(data.beta.ravel())
             self.beta_P, self.beta_nk, self.beta_k0 = int(P), int(nk), int(data.beta_k0)
             self.beta_n_slab = n0 * n1 * int(nk)
+            self._beta_k0, self._beta_nk = op(mi.Int32, self.beta_k0), op(mi.Int32, self.beta_nk)
+            self._beta_n_slab = op(mi.UInt32, self.beta_n_slab)
             th = np.arccos(np.clip(np.asarray(data.beta_mu, float), -1.0, 1.0))  # descending
             self.beta_th0 = float(th[0])
             self.beta_dth = float((th[0] - th[-1]) / (P - 1)) if P > 1 else 1.0
@@ -65,16 +77,16 @@ class JitMedium:
     def to_voxel(self, p):
         """World point -> continuous voxel coordinates (Vector3f)."""
         mi, dr = self.mi, self.dr
-        rel = p - self.corner
-        return mi.Vector3f(dr.dot(rel, self.frame[0]) / self.h[0],
-                           dr.dot(rel, self.frame[1]) / self.h[1],
-                           dr.dot(rel, self.frame[2]) / self.h[2])
+        rel = p - self._corner
+        return mi.Vector3f(dr.dot(rel, self.frame[0]) / self._h[0],
+                           dr.dot(rel, self.frame[1]) / self._h[1],
+                           dr.dot(rel, self.frame[2]) / self._h[2])
 
     def dir_to_voxel(self, d):
         mi, dr = self.mi, self.dr
-        return mi.Vector3f(dr.dot(d, self.frame[0]) / self.h[0],
-                           dr.dot(d, self.frame[1]) / self.h[1],
-                           dr.dot(d, self.frame[2]) / self.h[2])
+        return mi.Vector3f(dr.dot(d, self.frame[0]) / self._h[0],
+                           dr.dot(d, self.frame[1]) / self._h[1],
+                           dr.dot(d, self.frame[2]) / self._h[2])
 
     def flat_index(self, u, active=True):
         """Flat index of the voxel holding voxel coordinates ``u`` and an inside mask."""
@@ -82,7 +94,7 @@ class JitMedium:
         i = mi.Int32(dr.floor(u.x))
         j = mi.Int32(dr.floor(u.y))
         k = mi.Int32(dr.floor(u.z))
-        n0, n1, n2 = self.n
+        n0, n1, n2 = self._n_i
         inside = (i >= 0) & (i < n0) & (j >= 0) & (j < n1) & (k >= 0) & (k < n2) & active
         flat = mi.UInt32(dr.select(inside, (i * n1 + j) * n2 + k, 0))
         return flat, inside
@@ -92,14 +104,14 @@ class JitMedium:
         mi, dr = self.mi, self.dr
         lo = mi.Float(-dr.inf)
         hi = mi.Float(dr.inf)
-        for a, n in zip(("x", "y", "z"), self.n):
+        for a, n in zip(("x", "y", "z"), self._n_f):
             o = getattr(p0, a)
             v = getattr(dv, a)
             zero = dr.abs(v) < 1e-30
             inv = dr.select(zero, 0.0, dr.rcp(dr.select(zero, 1.0, v)))
             t1 = (0.0 - o) * inv
-            t2 = (float(n) - o) * inv
-            inside_slab = (o >= 0.0) & (o <= float(n))
+            t2 = (n - o) * inv
+            inside_slab = (o >= 0.0) & (o <= n)
             lo = dr.select(zero, dr.select(inside_slab, lo, dr.inf), dr.maximum(lo, dr.minimum(t1, t2)))
             hi = dr.select(zero, dr.select(inside_slab, hi, -dr.inf), dr.minimum(hi, dr.maximum(t1, t2)))
         return lo, hi
@@ -111,7 +123,7 @@ class JitMedium:
         mi, dr = self.mi, self.dr
         u = p0 + dv * t
         idx, t_next, t_delta, step = [], [], [], []
-        for a, n in zip(("x", "y", "z"), self.n):
+        for a, n in zip(("x", "y", "z"), self._n_i):
             o, v, c = getattr(p0, a), getattr(dv, a), getattr(u, a)
             zero = dr.abs(v) < 1e-30
             i = dr.clip(mi.Int32(dr.floor(c)), 0, n - 1)
@@ -136,13 +148,13 @@ class JitMedium:
         new_idx = [idx[a] + dr.select(masks[a], step[a], 0) for a in range(3)]
         new_next = [t_next[a] + dr.select(masks[a], t_delta[a], 0.0) for a in range(3)]
         inside = mi.Bool(True)
-        for a, n in enumerate(self.n):
+        for a, n in enumerate(self._n_i):
             inside &= (new_idx[a] >= 0) & (new_idx[a] < n)
         return t_cross, new_idx, new_next, inside
 
     def flat_of(self, idx):
         mi = self.mi
-        n0, n1, n2 = self.n
+        n0, n1, n2 = self._n_i
         return mi.UInt32((idx[0] * n1 + idx[1]) * n2 + idx[2])
 
     def optical_depth(self, p0, dv, t0, t1, active):
@@ -254,12 +266,12 @@ class JitMedium:
         v = self.dir_to_voxel(d)
         best_t = mi.Float(dr.inf)
         face = mi.UInt32(0)
-        for a, (name, n) in enumerate(zip(("x", "y", "z"), self.n)):
+        for a, (name, n) in enumerate(zip(("x", "y", "z"), self._n_f)):
             c, va = getattr(p, name), getattr(v, name)
             zero = dr.abs(va) < 1e-30
             pos = va > 0
             t = dr.select(zero, dr.inf,
-                          (dr.select(pos, float(n), 0.0) - c) / dr.select(zero, 1.0, va))
+                          (dr.select(pos, n, 0.0) - c) / dr.select(zero, 1.0, va))
             better = t < best_t
             best_t = dr.select(better, t, best_t)
             face = dr.select(better, mi.UInt32(2 * a) + dr.select(pos, mi.UInt32(1), mi.UInt32(0)), face)
@@ -302,7 +314,7 @@ class JitMedium:
         f1 = dr.gather(mi.Float, self.phase, base + b + 1, active)
         norm = mi.Float(0.0)
         for k in range(self.K):
-            norm = dr.select(k_sel == k, float(self.norm_k[k]), norm)
+            norm = dr.select(k_sel == k, self._norm_k[k], norm)
         r = dr.maximum(u - c0, 0.0) * norm / self.dmu  # = f0 t + (f1 - f0) t^2 / 2
         disc = dr.maximum(f0 * f0 + 2.0 * (f1 - f0) * r, 0.0)
         denom = f0 + dr.sqrt(disc)
@@ -313,14 +325,14 @@ class JitMedium:
     def class_pdfs(self, mu):
         """List of K Floats: the sampling pdf (1/sr) of each class's interpolated table at mu."""
         rows = self.phase_rows(mu)
-        return [rows[k] * (1.0 / (2.0 * np.pi * float(self.norm_k[k]))) for k in range(self.K)]
+        return [rows[k] / (2.0 * np.pi * self._norm_k[k]) for k in range(self.K)]
 
     def beta(self, flat, prow, active):
         """sigma_s(x) p(x, mu) = sum_k sigma_s_k(x) p_k(mu) in a voxel (1/(m sr))."""
         mi, dr = self.mi, self.dr
         acc = mi.Float(0.0)
         for k in range(self.K):
-            acc += dr.gather(mi.Float, self.sigma_s_k, k * self.n_vox + flat, active) * prow[k]
+            acc += dr.gather(mi.Float, self.sigma_s_k, k * self._n_vox + flat, active) * prow[k]
         return acc
 
     def beta_weights(self, mu):
@@ -339,15 +351,15 @@ class JitMedium:
         linear interpolation between the two nodes ``jf`` of :meth:`beta_weights`; 0 outside
         the stored slab."""
         mi, dr = self.mi, self.dr
-        n0, n1, n2 = self.n
-        kk = idx[2] - self.beta_k0
-        ok = mi.Bool(active) & (kk >= 0) & (kk < self.beta_nk)
-        flat = mi.UInt32(dr.select(ok, (idx[0] * n1 + idx[1]) * self.beta_nk + kk, 0))
+        n0, n1, n2 = self._n_i
+        kk = idx[2] - self._beta_k0
+        ok = mi.Bool(active) & (kk >= 0) & (kk < self._beta_nk)
+        flat = mi.UInt32(dr.select(ok, (idx[0] * n1 + idx[1]) * self._beta_nk + kk, 0))
         j, f = jf
-        b0 = dr.gather(mi.Float, self.beta_grid, j * self.beta_n_slab + flat, ok)
+        b0 = dr.gather(mi.Float, self.beta_grid, j * self._beta_n_slab + flat, ok)
         if self.beta_P == 1:
             return b0
-        b1 = dr.gather(mi.Float, self.beta_grid, (j + 1) * self.beta_n_slab + flat, ok)
+        b1 = dr.gather(mi.Float, self.beta_grid, (j + 1) * self._beta_n_slab + flat, ok)
         return dr.fma(f, b1 - b0, b0)
 
     def tau_to_sheet_entry(self, u, flat, active):
@@ -357,22 +369,27 @@ class JitMedium:
         cum = dr.gather(mi.Float, self.tau_sheet, flat, active)
         sig = dr.gather(mi.Float, self.sigma_t, flat, active)
         frac = dr.clip(u.x - dr.floor(u.x), 0.0, 1.0)
-        return cum + sig * frac * self.h[0]
+        return cum + sig * frac * self._h[0]
 
 
 class JitSheet:
     """Dr.Jit evaluation of a :class:`SheetData` profile."""
 
     def __init__(self, mi, sheet):
+        import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
+
         self.mi, self.s = mi, sheet
         v = lambda a: mi.ScalarVector3f(*map(float, a))  # noqa: E731
-        self.center = mi.ScalarPoint3f(*map(float, sheet.center))
-        self.axis_origin = mi.ScalarPoint3f(*map(float, sheet.axis_origin))
+        # the sheet's placement follows the snapshot's grid: opaque, not literals (one kernel
+        # for every snapshot, see JitMedium); its directions are the scene's frame
+        op = lambda a: dr.opaque(mi.Float, float(a))  # noqa: E731
+        self.center = mi.Point3f(*map(op, sheet.center))
+        self.axis_origin = mi.Point3f(*map(op, sheet.axis_origin))
         self.e_sheet = v(sheet.e_sheet)
         self.e_normal = v(sheet.e_normal)
         self.e_axis = v(sheet.e_axis)
-        self.E0 = float(sheet.irradiance_w_m2)
-        self.W = float(sheet.slab_half_width)
+        self.E0 = op(sheet.irradiance_w_m2)
+        self.W = op(sheet.slab_half_width)
 
     def irradiance(self, p):
         import drjit as dr  # noqa: PLC0415  (heavy optional dependency)

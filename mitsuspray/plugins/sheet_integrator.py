@@ -150,12 +150,12 @@ def integrator_class(mi):
                 raise ValueError(f"forward_vertices must be >= 1, got {self.forward_vertices}")
             # studies: split the estimate into AOVs by order and next-event component
             self.diagnostics = bool(props.get("diagnostics", False))
-            self.reach = float(np.linalg.norm(self.med.data.extent))
+            self.reach = dr.opaque(mi.Float, float(np.linalg.norm(self.med.data.extent)))
             S = np.asarray(self.med.data.sigma_s_k, np.float64).reshape(self.med.K, -1).sum(axis=1)
             S = S / S.sum() if S.sum() > 0 else np.full(self.med.K, 1.0 / self.med.K)
             # class weights of the source-lobe component: half uniform (so that any class's
             # peak is covered to within a factor 2K), half by the grid's total sigma_s_k
-            self.global_class_weights = [float(v) for v in 0.5 / self.med.K + 0.5 * S]
+            self.global_class_weights = [dr.opaque(mi.Float, float(v)) for v in 0.5 / self.med.K + 0.5 * S]
             self.phase = None
             if self.max_depth > 2:
                 props_phase = mi.Properties("size_phase")

@@ -32,12 +32,13 @@ def phase_class(mi):
             self.key = props["data_key"]
             self.med = JitMedium(mi, get_data(self.key))
             self.m_flags = mi.PhaseFunctionFlags.Anisotropic
-            self.inv_norm = [1.0 / (2.0 * dr.pi * float(v)) for v in self.med.norm_k]
+            # opaque (not literals): one kernel for every snapshot (see JitMedium)
+            self.inv_norm = [dr.opaque(mi.Float, 1.0 / (2.0 * dr.pi * float(v))) for v in self.med.norm_k]
 
         def class_weights(self, p, active):
             med = self.med
             flat, inside = med.flat_index(med.to_voxel(p), active)
-            w = [dr.gather(mi.Float, med.sigma_s_k, k * med.n_vox + flat, inside) for k in range(med.K)]
+            w = [dr.gather(mi.Float, med.sigma_s_k, k * med._n_vox + flat, inside) for k in range(med.K)]
             total = mi.Float(0.0)
             for wk in w:
                 total += wk
