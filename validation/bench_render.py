@@ -25,8 +25,9 @@ is shared):
    spray in <= 30 s: the noise-time curves of the default, the camera-side walk and single
    scattering at 512 x 512 in the same run, the time to 1 % (measured or extrapolated as
    1/sqrt(t)) for four definitions of "noise in the spray": per pixel (RMS over the spray
-   pixels), per 8 x 8-pixel block (0.9 mm; blocks at least half spray pixels), in the worst
-   5-mm axial bin and of the spray total.
+   pixels), per 8 x 8-pixel block (blocks at least half spray pixels), in the worst
+   5-mm axial bin and of the spray total (four seeds per point, the scene's own lens), and the
+   spread of the measured tip penetration.
 
 Writes validation/results/bench_render.json and bench_render.md and prints the tables.
 Run:  PYTHONPATH=. python validation/bench_render.py [--quick]
@@ -61,31 +62,39 @@ def _snapshot():
 
 def _noise(inputs, cfg, spp, mask, seeds=(1, 2)):
     """(relative per-pixel noise, seconds per render, mean over mask, error of that mean,
-    relative noise of the spray total) from two independent renders."""
-    imgs, secs = [], []
+    relative noise of the spray total, per 8 x 8 block, in the worst 5-mm bin, of the
+    penetration) from independent renders (one per seed; sample variances over the seeds)."""
+    from mitsuspray.analysis import analyse_image
+
+    imgs, secs, pens = [], [], []
     for s in seeds:
         r_last = render.render_snapshot(None, inputs=inputs, spp=spp, seed=s, **cfg)
         imgs.append(r_last.image)
         secs.append(r_last.seconds)
-    a, b = imgs
-    var = 0.5 * (a - b) ** 2  # unbiased per-pixel variance estimate from two samples
-    mean = 0.5 * (a + b)
+        pens.append(analyse_image(r_last.image, r_last.geometry).penetration_m)
+    imgs = np.asarray(imgs)
+    var = imgs.var(axis=0, ddof=1)  # unbiased per-pixel variance over the seeds
+    mean = imgs.mean(axis=0)
     rel = float(np.sqrt(var[mask].mean()) / mean[mask].mean())
-    tot = float(abs(a[mask].sum() - b[mask].sum()) / np.sqrt(2) / mean[mask].sum())
+    tots = imgs[:, mask].sum(axis=1)
+    tot = float(tots.std(ddof=1) / tots.mean())
     # 8 x 8-pixel blocks holding at least half spray pixels
     n = 8
-    r, c = (a.shape[0] // n) * n, (a.shape[1] // n) * n
+    r, c = (mean.shape[0] // n) * n, (mean.shape[1] // n) * n
     blk = lambda x: x[:r, :c].reshape(r // n, n, c // n, n).sum(axis=(1, 3))  # noqa: E731
     keep = blk(mask.astype(float)) >= 0.5 * n * n
-    ba, bb = blk(a)[keep], blk(b)[keep]
-    block = float(np.sqrt((0.5 * (ba - bb) ** 2).mean()) / (0.5 * (ba + bb)).mean()) if keep.any() else float("nan")
+    bs = np.array([blk(a)[keep] for a in imgs])
+    block = float(np.sqrt(bs.var(axis=0, ddof=1).mean()) / bs.mean(axis=0).mean()) if keep.any() else float("nan")
     # 5-mm axial bins of the spray pixels (the issue's unit), worst bin holding >= 1 % of the light
-    pa, pb = _axial_bins(a * mask, r_last.geometry), _axial_bins(b * mask, r_last.geometry)
-    sel = (pa + pb) > 0.01 * (pa + pb).sum()
-    bin5 = float(np.max(np.abs(pa - pb)[sel] / np.sqrt(2) / (0.5 * (pa + pb))[sel])) if sel.any() else float("nan")
+    pb = np.array([_axial_bins(a * mask, r_last.geometry) for a in imgs])
+    mb = pb.mean(axis=0)
+    sel = mb > 0.01 * mb.sum()
+    bin5 = float(np.max(pb.std(axis=0, ddof=1)[sel] / mb[sel])) if sel.any() else float("nan")
+    pens = np.asarray(pens, float)
+    pen = float(pens.std(ddof=1) / pens.mean()) if np.isfinite(pens).all() else float("nan")
     # seconds of the warm render (the first render at a new sample count may compile kernels)
     return (rel, float(min(secs)), float(mean[mask].mean()),
-            float(np.sqrt(var[mask].mean() / 2) / np.sqrt(mask.sum())), tot, block, bin5)
+            float(np.sqrt(var[mask].mean() / len(seeds)) / np.sqrt(mask.sum())), tot, block, bin5, pen)
 
 
 def _axial_bins(img, geo, bin_mm=5.0):
@@ -97,18 +106,19 @@ def _axial_bins(img, geo, bin_mm=5.0):
                        minlength=int(idx[keep].max()) + 1 if keep.any() else 0)
 
 
-def _curve(inputs, name, cfg, spps, mask):
+def _curve(inputs, name, cfg, spps, mask, seeds=(1, 2)):
     rows = []
     for spp in spps:
-        rel, sec, mean, err, tot, block, bin5 = _noise(inputs, cfg, spp, mask)
+        rel, sec, mean, err, tot, block, bin5, pen = _noise(inputs, cfg, spp, mask, seeds)
         eff = 1.0 / (rel**2 * sec)
         rows.append({"spp": spp, "seconds": sec, "rel_noise": rel, "efficiency": eff,
                      "mean": mean, "mean_err": err, "total_rel_noise": tot,
                      "block8_rel_noise": block, "bin5_rel_noise": bin5,
+                     "penetration_rel_noise": pen, "seeds": len(seeds),
                      "efficiency_total": 1.0 / (tot**2 * sec)})
         print(f"  {name:8s} spp={spp:6d}  t={sec:8.3f} s  noise={100 * rel:7.2f} %  "
               f"8x8={100 * block:6.2f} %  5mm={100 * bin5:6.2f} %  total={100 * tot:6.2f} %  "
-              f"1/(var t)={eff:10.4g}  "
+              f"penetration={100 * pen:6.3f} %  1/(var t)={eff:10.4g}  "
               f"mean={mean:.5g}", flush=True)
     return rows
 
@@ -138,6 +148,11 @@ CONFIGS = {
     "nomis": ({}, {"lens": "pinhole", "sheet_lobe_fraction": 0.0}),
     "volpath": ({}, {"lens": "pinhole", "method": "volpath"}),
 }
+
+
+#: The four readings of "noise in the spray" of the 512^2 goal: (curve key, label).
+GOAL_DEFINITIONS = (("rel_noise", "pixel"), ("block8_rel_noise", "block8"),
+                    ("bin5_rel_noise", "bin5"), ("total_rel_noise", "total"))
 
 
 def _t_to_1pct(curve, key="rel_noise"):
@@ -186,38 +201,50 @@ def main(argv=None):
         print(f"efficiency default / {k} = {v:.3g}")
 
     # ---------------------------------------------------------------- 2. 512^2 speed goal
+    # the scene's own lens here (the reference as rendered), not the pinhole of section 1
     inp512, t_prep512 = _inputs(cloud, 512)
+    out["lens_512"] = inp512.scene.camera.lens
+    out["block8_mm_512"] = 8 * inp512.geometry.pixel_size_m * 1e3
     t1 = time.perf_counter()
     render.render_snapshot(None, inputs=inp512, spp=1, seed=0)
-    t_compile = time.perf_counter() - t1
+    t_compile = time.perf_counter() - t1  # the first render of the scene at 512^2
     ref512 = render.render_snapshot(None, inputs=inp512, spp=16, seed=77, max_scattering_order=1).image
     mask512 = ref512 > 0.05 * ref512.max()
     print(f"512^2 speed goal: {int(mask512.sum())} spray pixels")
     goal = {}
-    for name, cfg, sp in (("default", {}, [4, 16, 64]),
+    seeds512 = (1, 2, 3, 4)
+    for name, cfg, sp in (("default", {}, [16, 64, 128]),
                           ("camera", CAMERA, [4, 16, 64]),
                           ("single", {"max_scattering_order": 1}, [4, 16, 64])):
         if args.quick:
             sp = sp[:2]
-        c = _curve(inp512, name, cfg, sp, mask512)
+        c = _curve(inp512, name, cfg, sp, mask512, seeds512)
         t_1pc, spp_1pc, how = _t_to_1pct(c)
-        goal[name] = {"curve": c, "seconds_to_1pct_render": t_1pc, "spp_at_1pct": spp_1pc, "how": how,
-                      "seconds_to_1pct_block8": _t_to_1pct(c, "block8_rel_noise")[0],
-                      "seconds_to_1pct_bin5": _t_to_1pct(c, "bin5_rel_noise")[0],
-                      "seconds_to_1pct_total": _t_to_1pct(c, "total_rel_noise")[0]}
-        print(f"512^2 {name}: 1 % noise in the spray after {t_1pc:.1f} s of rendering ({how}); "
+        goal[name] = {"curve": c, "seconds_to_1pct_render": t_1pc, "spp_at_1pct": spp_1pc, "how": how}
+        for key, label in GOAL_DEFINITIONS[1:]:
+            t, _, how_k = _t_to_1pct(c, key)
+            goal[name][f"seconds_to_1pct_{label}"] = t
+            goal[name][f"how_{label}"] = how_k
+        print(f"512^2 {name}: 1 % noise per pixel after {t_1pc:.1f} s of rendering ({how}); "
               f"8x8 blocks {goal[name]['seconds_to_1pct_block8']:.1f} s, worst 5-mm bin "
-              f"{goal[name]['seconds_to_1pct_bin5']:.1f} s, total "
+              f"{goal[name]['seconds_to_1pct_bin5']:.1f} s ({goal[name]['how_bin5']}), total "
               f"{goal[name]['seconds_to_1pct_total']:.2f} s")
-    total = goal["default"]["seconds_to_1pct_render"] + t_prep512 + t_compile
+    overhead = t_prep512 + t_compile
+    verdict = {label: {"seconds": goal["default"][f"seconds_to_1pct_{label}" if label != "pixel" else
+                                                  "seconds_to_1pct_render"] + overhead}
+               for _, label in GOAL_DEFINITIONS}
+    for v in verdict.values():
+        v["met"] = bool(v["seconds"] <= 30.0)
     out["speed_goal_512"] = {**goal, "spray_pixels": int(mask512.sum()), "prepare_seconds": t_prep512,
-                             "compile_seconds": t_compile, "seconds_to_1pct_total": total,
+                             "compile_seconds": t_compile, "seeds": len(seeds512),
+                             "verdict": verdict,
                              "ratio_default_over_single_time_to_1pct":
                                  goal["default"]["seconds_to_1pct_render"] / goal["single"]["seconds_to_1pct_render"],
-                             "goal_seconds": 30.0, "goal_met": bool(total <= 30.0)}
+                             "goal_seconds": 30.0, "goal_met": verdict["pixel"]["met"]}
     out["load_average_end"] = list(__import__("os").getloadavg())
-    print(f"512^2 default: {total:.1f} s with preparation and compilation (goal 30 s: "
-          f"{'met' if total <= 30 else 'NOT met'})")
+    for label, v in verdict.items():
+        print(f"512^2 default, 1 % {label}: {v['seconds']:.1f} s with preparation and compilation "
+              f"(goal 30 s: {'met' if v['met'] else 'NOT met'})")
     RESULTS.mkdir(parents=True, exist_ok=True)
     img = render.render_snapshot(None, inputs=inp512, spp=64, seed=78).image
     png, white = render.tone_map(img)
@@ -266,29 +293,40 @@ def _write_md(out):
               "Means over the spray (W m^-2 sr^-1, last point): " + ", ".join(
         f"{k} {c[-1]['mean']:.4g}" for k, c in e["curves"].items()) + ".", "",
               "## Speed goal: 512 x 512 to <= 1 % relative noise in the spray in <= 30 s", "",
-              "Noise in the spray, four definitions: per pixel (RMS over the spray pixels), per "
-              "8 x 8-pixel block (0.9 mm), in the worst 5-mm axial bin of the spray pixels (bins "
-              "with >= 1 % of the light; the unit of the issue's noise targets), of the spray total.", "",
-              "| physics | spp | seconds | per pixel | 8x8 blocks | worst 5-mm bin | total |",
-              "|---|---:|---:|---:|---:|---:|---:|"]
+              f"The scene's own lens ({out.get('lens_512', 'thin')}); {g.get('seeds', 2)} seeds per "
+              "point, standard deviations over the seeds. Noise in the spray, four definitions: per "
+              f"pixel (RMS over the spray pixels), per 8 x 8-pixel block ({out['block8_mm_512']:.2f} mm), "
+              "in the worst 5-mm "
+              "axial bin of the spray pixels (bins with >= 1 % of the light; the unit of the issue's "
+              "noise targets), of the spray total; and the spread of the measured tip penetration "
+              "(`analyse_image`, the default threshold).", "",
+              "| physics | spp | seconds | per pixel | 8x8 blocks | worst 5-mm bin | total | penetration |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for name in ("default", "camera", "single"):
         for r in g[name]["curve"]:
             lines.append(f"| {name} | {r['spp']} | {r['seconds']:.3f} | {100 * r['rel_noise']:.2f} % | "
                          f"{100 * r['block8_rel_noise']:.2f} % | {100 * r['bin5_rel_noise']:.2f} % | "
-                         f"{100 * r['total_rel_noise']:.2f} % |")
-    lines += ["", "| physics | s to 1 % per pixel | s to 1 % per 8x8 block | s to 1 % per 5-mm bin | "
-              "s to 1 % in total |", "|---|---:|---:|---:|---:|"]
+                         f"{100 * r['total_rel_noise']:.2f} % | {100 * r['penetration_rel_noise']:.3f} % |")
+    lines += ["", "Rendering seconds to 1 % (measured where a point reached it, else extrapolated as "
+              "1/sqrt(t) from the last point):", "",
+              "| physics | per pixel | per 8x8 block | per 5-mm bin | in total |", "|---|---:|---:|---:|---:|"]
     for name in ("default", "camera", "single"):
         x = g[name]
         lines.append(f"| {name} | {x['seconds_to_1pct_render']:.4g} | {x['seconds_to_1pct_block8']:.4g} | "
                      f"{x['seconds_to_1pct_bin5']:.4g} | {x['seconds_to_1pct_total']:.3g} |")
     d = g["default"]
-    lines += ["", f"default: 1 % per pixel after {d['seconds_to_1pct_render']:.1f} s of rendering ({d['how']}); "
-              f"preparation (optics + voxels) {g['prepare_seconds']:.2f} s, kernel compilation "
-              f"{g['compile_seconds']:.2f} s; total {g['seconds_to_1pct_total']:.1f} s: goal "
-              f"{'met' if g['goal_met'] else 'NOT met'}. Single scattering: 1 % after "
-              f"{g['single']['seconds_to_1pct_render']:.2f} s ({g['single']['how']}); the default "
-              f"needs {g['ratio_default_over_single_time_to_1pct']:.3g}x as long.", ""]
+    lines += ["", f"Overhead of the default: preparation (optics + voxels) {g['prepare_seconds']:.2f} s, "
+              f"first render of the scene (kernel compilation; later snapshots of the scene reuse the "
+              f"kernels) {g['compile_seconds']:.2f} s.", "",
+              "| default, 1 % ... | seconds with the overhead | goal 30 s |", "|---|---:|---|"]
+    names = {"pixel": "per pixel", "block8": "per 8x8 block", "bin5": "in the worst 5-mm bin",
+             "total": "of the spray total"}
+    for label, v in g["verdict"].items():
+        lines.append(f"| {names[label]} ({d['how'] if label == 'pixel' else d['how_' + label]}) | "
+                     f"{v['seconds']:.4g} | {'met' if v['met'] else 'NOT met'} |")
+    lines += ["", f"Single scattering: 1 % per pixel after {g['single']['seconds_to_1pct_render']:.2f} s "
+              f"({g['single']['how']}); the default needs {g['ratio_default_over_single_time_to_1pct']:.3g}x "
+              "as long.", ""]
     (RESULTS / "bench_render.md").write_text("\n".join(lines))
 
 
