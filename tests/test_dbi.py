@@ -377,3 +377,31 @@ def test_multiple_scattering_transmission_matches_a_1d_slab_monte_carlo(tau, alb
     # MC noise: ~1.5e-3 (render, 65536 paths) and ~8e-4 (reference)
     assert float(res.transmission.mean()) == pytest.approx(ref, abs=6e-3)
     assert ref > math.exp(-tau) + 0.05  # the scattered light matters here
+
+
+def test_dbi_kernels_serve_every_snapshot():
+    """The backlight's and the grid's placement enter the DBI kernels as opaque values: the
+    bundled sample's 0.25 ms and 1 ms snapshots (grids of different shape and corner) render
+    with the same compiled kernels (Dr.Jit's kernel history; literals compiled one per
+    snapshot)."""
+    from mitsuspray._llvm import configure
+    from mitsuspray.io import sample_snapshot
+    from mitsuspray.report.validation import VALIDATE_BACKLIGHT
+    from mitsuspray.scene import default_scene, with_overrides
+
+    configure()  # picks the libLLVM before drjit loads
+    import drjit as dr
+
+    sc = with_overrides(default_scene(), VALIDATE_BACKLIGHT)
+
+    def big_kernels(t):
+        dr.kernel_history()  # clears the history
+        dbi.render_dbi(sample_snapshot(t), sc, spp=2, seed=0)
+        return {k["hash"] for k in dr.kernel_history() if k.get("operation_count", 0) > 300}
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        ka, kb = big_kernels(0.00025), big_kernels(0.001)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert ka and kb == ka

@@ -69,13 +69,16 @@ def integrator_class(mi):
             self.med = JitMedium(mi, get_data(props["medium_key"]))
             b = get_data(props["backlight_key"])
             v = lambda a: mi.ScalarVector3f(*map(float, a))  # noqa: E731
-            self.focus = mi.ScalarPoint3f(*map(float, b.focus_point))
+            # placements that follow the snapshot's grid are opaque, not literals: one kernel
+            # for every snapshot (see JitMedium)
+            op = lambda a: dr.opaque(mi.Float, float(a))  # noqa: E731
+            self.focus = mi.Point3f(*map(op, b.focus_point))
             self.axis = v(b.axis)
-            self.src = mi.ScalarPoint3f(*map(float, b.source_center))
-            self.R2 = float(b.source_radius) ** 2
+            self.src = mi.Point3f(*map(op, b.source_center))
+            self.R2 = op(float(b.source_radius) ** 2)
             self.cos_em = float(b.cos_emission)
             self.cos_lens = float(b.cos_lens)
-            self.far = float(b.far)
+            self.far = op(b.far)
             self.max_order = int(b.max_order)
             pp = mi.Properties("size_phase")
             pp["data_key"] = props["medium_key"]
