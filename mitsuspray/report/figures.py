@@ -164,7 +164,7 @@ def figure_pareto(summary: dict, path, reference: str | None = None) -> Path:
     reference = _models.reference() if reference is None else reference
     models = [m for m in summary if m != reference and np.isfinite(summary[m]["seconds"])
               and not summary[m].get("liquid_length")]  # ECN liquid lengths are no image model
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.8))
     for ax, key, lab in zip(axes, ("abs_dev_mean", "nrmse_mean", "one_minus_ssim"),
                             ("mean |penetration deviation| (%)", "image NRMSE (max-normalised)", "1 - SSIM")):
         xs, ys, names = [], [], []
@@ -184,18 +184,20 @@ def figure_pareto(summary: dict, path, reference: str | None = None) -> Path:
         if xs:
             k = _pareto_front(np.array(xs), np.array(ys))
             ax.plot(np.array(xs)[k], np.array(ys)[k], color="0.6", lw=1, zorder=0, label="Pareto front")
+        ax.set_xscale("log")
+        ax.margins(x=0.25, y=0.15)  # room for the point labels at the top and the right
         if reference in summary and np.isfinite(summary[reference]["seconds"]):
             ax.axvline(summary[reference]["seconds"], color="k", lw=0.8, ls=":")
             ax.annotate(_models.get(reference).label, (summary[reference]["seconds"], ax.get_ylim()[1]), fontsize=7,
                         rotation=90, va="top", ha="right")
-        ax.set_xscale("log")
-        ax.margins(x=0.25)
         ax.set_xlabel("time per snapshot (s, 2-core CPU)")
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3, which="both")
-    axes[0].legend(fontsize=7, loc="center right")
+    # below the panels: inside one it hid points
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=7, frameon=False)
     fig.suptitle("speed against error, relative to the converged render (dotted: its own time)", fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.tight_layout(rect=(0, 0.12, 1, 0.94))
     return _savefig(fig, Path(path))
 
 
