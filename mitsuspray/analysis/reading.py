@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -65,7 +66,11 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     import skimage.io  # noqa: PLC0415  (heavy optional dependency)
 
     try:
-        data = skimage.io.imread(str(path))
+        with warnings.catch_warnings():
+            # imageio imports its legacy DICOM plugin while it looks for a reader and warns
+            # that the plugin is deprecated: nothing a caller of read_image can act on
+            warnings.filterwarnings("ignore", message="The legacy `DICOM` plugin", category=DeprecationWarning)
+            data = skimage.io.imread(str(path))
     except Exception as exc:  # imageio raises many types for unreadable files
         raise ImageAnalysisError(f"{path}: cannot read as an image ({type(exc).__name__}: {exc})") from None
     return as_image(data, str(path))
