@@ -80,7 +80,8 @@ def test_light_tracing_alone_matches_volpath(projection):
 
 
 @pytest.mark.parametrize("cone, chain, projection", [(3.0, 2, "telecentric"),
-                                                     (30.0, 3, "perspective")])
+                                                     (30.0, 3, "perspective"),
+                                                     (30.0, 4, "telecentric")])
 def test_hybrid_matches_volpath_for_any_cone(cone, chain, projection):
     """The hybrid split (light tracing for the paths with a scattering outside the forward
     cone among their last ``chain``, connected through up to ``chain - 1`` forward
@@ -127,7 +128,7 @@ def test_hybrid_with_thin_lens_matches_camera_walk(projection, chain):
 
 @pytest.mark.parametrize("key, value", [("estimator", "bidirectional"), ("light_photons_per_sample", 0),
                                         ("forward_cone_deg", 0.0), ("forward_cone_deg", 90.0),
-                                        ("forward_chain", 4), ("forward_chain", "yes"),
+                                        ("forward_chain", 5), ("forward_chain", "yes"),
                                         ("forward_chain", True)])
 def test_bad_estimator_keys_name_the_key(key, value):
     with pytest.raises(SceneError, match=f"integrator.{key}"):

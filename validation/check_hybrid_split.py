@@ -10,9 +10,16 @@
    difference per 5-mm bin (relative to the whole image's bin).
 3. The sample at 1 ms: order 1 alone under delta-M 1 deg against the full table, per 5-mm bin,
    and order 1's share of each bin (the truncation study's +10 % bin is 35-40 mm).
+4. The dense synthetic spray at its default N = 3: the walk's and the light tracer's parts
+   alone, four seeds each: their share, their standard deviation per 5-mm bin over the seeds
+   and their seconds (where N = 3's per-bin noise came from: the walk's part).
+5. The dense synthetic spray, whole renders at N = 3 and N = 4, four seeds each: the standard
+   deviation of the total and per 5-mm bin over the seeds, the mean and the seconds (what made
+   "auto" take N = 4 there).
 
-Run:  PYTHONPATH=. python validation/check_hybrid_split.py [--only 1,2,3]
-Writes hybrid_split.json / .md in validation/results (about 15 minutes on 2 cores).
+Run:  PYTHONPATH=. python validation/check_hybrid_split.py [--only 1,2,3,4,5]
+Writes hybrid_split.json / .md in validation/results (about 30 minutes on 2 cores); a run of
+some parts keeps the other parts' results from the file.
 """
 
 from __future__ import annotations
@@ -98,6 +105,86 @@ def _dense(out):
     print(out["dense"], flush=True)
 
 
+def _dense3(out, seeds=(1, 2, 3, 4)):
+    import time
+
+    from study_ms_truncation import _axial_bins, _snapshots
+
+    from mitsuspray import render
+    from mitsuspray import scene as S
+    from mitsuspray._checks import pass_seed
+    from mitsuspray.plugins.light_tracer import light_trace
+    from mitsuspray.render.camera import camera_data
+    from mitsuspray.render.driver import LIGHT_PASS
+
+    sc = S.default_scene()
+    cloud = [c for label, c in _snapshots(20000) if label == "dense synthetic"][0]
+    inp = render.prepare(cloud, sc, acceptance_half_angle_rad=render.lens_half_angle_rad(sc))
+    chain = 3  # the default there before N = 4 (part 5)
+    cos_c = math.cos(math.radians(sc.integrator.forward_cone_deg))
+    rows, cols = inp.geometry.image_shape
+    cam = camera_data(inp, rows, cols, math.tan(render.lens_half_angle_rad(sc)))
+    n_ph = round(256 * rows * cols * sc.integrator.light_photons_per_sample)
+    walk, light, t_walk, t_light = [], [], [], []
+    for seed in seeds:
+        t0 = time.perf_counter()
+        r = render.render_snapshot(None, inputs=inp, spp=256, seed=seed, estimator="camera",
+                                   single_scattering=False,
+                                   integrator_extra={"forward_cone_cos": cos_c, "rr_mode": "albedo",
+                                                     "forward_vertices": chain})
+        t_walk.append(time.perf_counter() - t0)
+        walk.append(_axial_bins(r.image, r.geometry))
+        t0 = time.perf_counter()
+        img = light_trace(inp.medium, inp.sheet, cam, seed=pass_seed(seed, LIGHT_PASS), n_photons=n_ph,
+                          max_order=sc.integrator.max_scattering_order, cos_cut=cos_c, forward_chain=chain)
+        t_light.append(time.perf_counter() - t0)
+        light.append(_axial_bins(img, r.geometry))
+    o1 = render.render_snapshot(None, inputs=inp, spp=256, seed=1, max_scattering_order=1)
+    single = _axial_bins(o1.image, o1.geometry)
+    walk, light = np.array(walk), np.array(light)
+    tot = walk.mean(0) + light.mean(0) + single
+    sel = tot > 0.01 * tot.sum()
+    sd = lambda a: [float(v) for v in (a.std(0, ddof=1) / np.where(tot > 0, tot, 1.0))[sel]]  # noqa: E731
+    out["dense3"] = {"forward_chain": chain, "seeds": len(seeds), "photons": n_ph,
+                     "walk_share_total": float(walk.mean(0).sum() / tot.sum()),
+                     "order1_share_total": float(single.sum() / tot.sum()),
+                     "walk_sd_bins": sd(walk), "light_sd_bins": sd(light), "sum_sd_bins": sd(walk + light),
+                     "walk_seconds": float(np.median(t_walk)), "light_seconds": float(np.median(t_light))}
+    print(out["dense3"], flush=True)
+
+
+def _dense_n34(out, seeds=(1, 2, 3, 4)):
+    import time
+
+    from study_ms_truncation import _axial_bins, _snapshots
+
+    from mitsuspray import render
+    from mitsuspray import scene as S
+
+    cloud = [c for label, c in _snapshots(20000) if label == "dense synthetic"][0]
+    res = {}
+    for chain in (3, 4):
+        sc = S.with_overrides(S.default_scene(), {"integrator.forward_chain": chain})
+        inp = render.prepare(cloud, sc, acceptance_half_angle_rad=render.lens_half_angle_rad(sc))
+        bins, secs = [], []
+        for seed in seeds:
+            t0 = time.perf_counter()
+            r = render.render_snapshot(None, inputs=inp, spp=256, seed=seed)
+            secs.append(time.perf_counter() - t0)
+            bins.append(_axial_bins(r.image, r.geometry))
+        bins = np.array(bins)
+        mb = bins.mean(0)
+        sel = mb > 0.01 * mb.sum()
+        tot = bins.sum(1)
+        res[chain] = {"seconds": float(np.median(secs)), "mean_total": float(tot.mean()),
+                      "total_sd": float(tot.std(ddof=1) / tot.mean()),
+                      "bin_sd": [float(v) for v in bins.std(0, ddof=1)[sel] / mb[sel]]}
+    se = math.hypot(res[3]["total_sd"], res[4]["total_sd"]) / math.sqrt(len(seeds))
+    out["dense_n34"] = {"seeds": len(seeds), "N3": res[3], "N4": res[4],
+                        "n4_over_n3": res[4]["mean_total"] / res[3]["mean_total"], "ratio_se": se}
+    print(out["dense_n34"], flush=True)
+
+
 def _tail(out):
     from study_ms_truncation import _axial_bins, _snapshots
 
@@ -147,6 +234,26 @@ def _write_md(out, path):
               f"of the light; per 5-mm bin {', '.join(f'{x:.1%}' for x in d['walk_share_bins'])}.",
               f"Seed-to-seed difference per bin, relative to the whole bin: walk part {f(d['walk_seed_diff_bins'])}; "
               f"light-tracer part {f(d['light_seed_diff_bins'])}.", ""]
+    if "dense3" in out:
+        d = out["dense3"]
+        f = lambda v: ", ".join(f"{x:.2%}" for x in v)  # noqa: E731
+        L += [f"## Dense synthetic spray, N = {d['forward_chain']}: each part's noise per 5-mm bin", "",
+              f"Walk's share {d['walk_share_total']:.1%}, order 1's {d['order1_share_total']:.1%}, the light "
+              f"tracer's the rest ({d['photons']} photons). Standard deviation over {d['seeds']} seeds per bin, "
+              "relative to the whole bin (two seeds differ by ~1.13x this on average):", "",
+              f"- walk part ({d['walk_seconds']:.1f} s per render): {f(d['walk_sd_bins'])}",
+              f"- light-tracer part ({d['light_seconds']:.1f} s): {f(d['light_sd_bins'])}",
+              f"- both: {f(d['sum_sd_bins'])}", ""]
+    if "dense_n34" in out:
+        d = out["dense_n34"]
+        L += [f"## Dense synthetic spray: whole renders at N = 3 and N = 4, {d['seeds']} seeds each", "",
+              "| N | s / render | total sd | worst bin sd | per-bin sd (5-mm bins) |", "|---:|---:|---:|---:|---|"]
+        for n in (3, 4):
+            r = d[f"N{n}"]
+            L.append(f"| {n} | {r['seconds']:.1f} | {r['total_sd']:.2%} | {max(r['bin_sd']):.2%} | "
+                     + ", ".join(f"{v:.2%}" for v in r["bin_sd"]) + " |")
+        L += ["", f"Mean total, N = 4 / N = 3: {d['n4_over_n3']:.4f} (standard error from the seeds "
+              f"{d['ratio_se']:.4f}).", ""]
     if "tail_1ms" in out:
         t = out["tail_1ms"]
         L += ["## Sample 1 ms: order 1 under delta-M 1 deg, per 5-mm bin", "",
@@ -161,18 +268,27 @@ def _write_md(out, path):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--only", default="1,2,3", help="comma-separated parts (1 box, 2 dense, 3 tail)")
+    ap.add_argument("--only", default="1,2,3,4,5",
+                    help="comma-separated parts (1 box, 2 dense N = 2, 3 tail, 4 dense N = 3 split, "
+                         "5 dense N = 3 / 4)")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args(argv)
     parts = set(args.only.split(","))
-    out = {"box": []}
+    outdir = Path(args.out)
+    old = outdir / "hybrid_split.json"
+    out = json.loads(old.read_text()) if old.is_file() else {}  # the parts not run stay
+    out.setdefault("box", [])
     if "1" in parts:
+        out["box"] = []
         _box(out)
     if "2" in parts:
         _dense(out)
     if "3" in parts:
         _tail(out)
-    outdir = Path(args.out)
+    if "4" in parts:
+        _dense3(out)
+    if "5" in parts:
+        _dense_n34(out)
     (outdir / "hybrid_split.json").write_text(json.dumps(out, indent=2))
     _write_md(out, outdir / "hybrid_split.md")
     return 0

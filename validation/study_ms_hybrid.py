@@ -3,7 +3,7 @@
 For each snapshot (the bundled sample at 0.25, 0.5 and 1 ms and the dense synthetic spray of
 study_ms_truncation.py) the default render (thin lens f/2.8, full Mie phase, every order) is
 made with ``[integrator] estimator = "camera"`` and with the hybrid at both
-``forward_chain`` values (2 and 3; the table marks the one "auto" takes), two seeds each, at
+``forward_chain`` values (2, 3 and 4; the table marks the one "auto" takes), two seeds each, at
 ``--res`` (default: the scene's own pixels) and ``--spp`` (and ``--photons`` for the hybrid,
 default: the scene's photons per camera sample): the seed-to-seed spread of the total, of the
 worst 5-mm axial bin and of the penetration, the seconds per render, and the ratio of the
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
         inp = render.prepare(cloud, sc, acceptance_half_angle_rad=render.lens_half_angle_rad(sc))
         out = {}
         auto = render.driver.forward_chain(inp)  # the default ("auto") for this snapshot
-        for est in ("camera", "hybrid N=2", "hybrid N=3"):
+        for est in ("camera", "hybrid N=2", "hybrid N=3", "hybrid N=4"):
             imgs, secs = [], []
             inp_e = inp if est == "camera" else dataclasses.replace(
                 inp, scene=S.with_overrides(sc, {"integrator.forward_chain": int(est[-1])}))
@@ -82,7 +82,8 @@ def main(argv=None) -> int:
         res["rows"].append({"label": label, **out, "hybrid_over_camera": ratio,
                             "hybrid_over_camera_se": se, "auto_chain": auto,
                             "p99_optical_depth_normal": inp.grid_info["p99_optical_depth_normal"],
-                            "n2_over_n3": out["hybrid N=2"]["total"] / out["hybrid N=3"]["total"]})
+                            "n2_over_n3": out["hybrid N=2"]["total"] / out["hybrid N=3"]["total"],
+                            "n4_over_n3": out["hybrid N=4"]["total"] / out["hybrid N=3"]["total"]})
         print(label, "hybrid / camera", ratio, "+-", se, flush=True)
     outdir = Path(args.out)
     (outdir / "ms_hybrid.json").write_text(json.dumps(res, indent=2))
@@ -107,10 +108,10 @@ def main(argv=None) -> int:
                      f"{o['total_ratio']:.4f} | {o['worst_bin_dev']:+.2%} | "
                      f"{o['penetration_dev']:+.2%} | {e_t:.3g} / {e_b:.3g} |")
     L += ["", "| snapshot | default hybrid / camera (means of two seeds) | expected spread | "
-          "hybrid N=2 / N=3 |", "|---|---:|---:|---:|"]
+          "hybrid N=2 / N=3 | hybrid N=4 / N=3 |", "|---|---:|---:|---:|---:|"]
     for r in res["rows"]:
         L.append(f"| {r['label']} | {r['hybrid_over_camera']:.4f} | {r['hybrid_over_camera_se']:.4f} | "
-                 f"{r['n2_over_n3']:.4f} |")
+                 f"{r['n2_over_n3']:.4f} | {r['n4_over_n3']:.4f} |")
     (outdir / "ms_hybrid.md").write_text("\n".join(L) + "\n")
     return 0
 

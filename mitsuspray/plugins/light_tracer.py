@@ -27,6 +27,9 @@ telecentric camera along d2 itself), and "-d2" below means that ray's reverse at
     ``w p(x, d . w1) / q(w1) albedo(y) p(y, w1 . w2) / m(w2) albedo(y2) p(y2, w2 . (-d2))
     T_cam(y2)`` is splatted for w1 . w2 >= ``cos_cut`` and w2 . (-d2) >= ``cos_cut`` (both
     forward; w1 itself may lie outside the camera's cone) and a side scattering at x.
+(d) (``forward_chain = 4``) one step further in the same way: from y2 a direction w3 from
+    the mixture about -d2 and y2's phase function about w2, y3 by free flight, splatted for
+    three forward scatterings (y, y2 and y3 toward the camera) after x's side scattering.
 
 The remaining paths, whose last ``forward_chain`` scatterings are all forward, are the sheet
 integrator's (``forward_cone_cos``, ``forward_vertices``): its camera-side walk follows
@@ -181,7 +184,7 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
     rr_order, rr_survival : Russian roulette from this order on, survival probability.
     cos_cut : count only connections whose scattering toward the camera has cosine below this
         (None: every angle; see the module docstring).
-    forward_chain : 2 (connections (a), (b)) or 3 (also (c)); the sheet integrator's
+    forward_chain : 2 (connections (a), (b)), 3 (also (c)) or 4 (also (d)); the sheet integrator's
         ``forward_vertices`` must be the same, so that each path is counted once.
     variant : Mitsuba variant.
 
@@ -193,8 +196,8 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
         raise ValueError(f"light_trace max_order must be >= 2, got {max_order}")
     if int(n_photons) < 1:
         raise ValueError(f"light_trace n_photons must be >= 1, got {n_photons}")
-    if int(forward_chain) not in (2, 3):
-        raise ValueError(f"light_trace forward_chain must be 2 or 3, got {forward_chain}")
+    if int(forward_chain) not in (2, 3, 4):
+        raise ValueError(f"light_trace forward_chain must be 2, 3 or 4, got {forward_chain}")
     chain = int(forward_chain)
     if not 0 < rr_survival <= 1:
         raise ValueError(f"light_trace rr_survival must be in (0, 1], got {rr_survival}")
@@ -370,38 +373,44 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
             splat(y, d2y, value, act_b)
             if chain < 3:
                 return
-            # (c): y scatters forward once more, to y2, which scatters forward to the camera.
-            # The direction w2 at y from a one-sample MIS mixture of the camera lobe (which
-            # follows y2's diffraction peak) and y's own phase function about w1 (which follows
-            # y's): each of p(y) / m and p(y2) / q stays bounded where its proposal is used.
-            # (w1 itself may leave the camera's cone: only y's and y2's scatterings count)
-            act_c = act_y & (order + 1 < max_order)
-            pick_cam = rng.next_float32(act_c) < MIX_CAMERA
-            w2_cam, _ = lobe_sample(rng, to_cam, act_c)
-            mei = dr.zeros(mi.MediumInteraction3f)
-            mei.p = y
-            mei.wi = -w1
-            mei.sh_frame = mi.Frame3f(-w1)
-            s1 = rng.next_float32(act_c)
-            s2 = mi.Point2f(rng.next_float32(act_c), rng.next_float32(act_c))
-            w2_loc, _, _ = phase.sample(ctx, mei, s1, s2, act_c & ~pick_cam)
-            w2 = dr.normalize(dr.select(pick_cam, w2_cam, w2_loc))
-            mu_y = dr.dot(w1, w2)
-            q2 = lobe_pdf(dr.dot(w2, to_cam))  # about the camera-lobe proposal's own axis
-            val_yy, pdf_yy = phase.value_pdf(wy, ty, mu_y)
-            m = MIX_CAMERA * q2 + (1.0 - MIX_CAMERA) * pdf_yy
-            act_c &= (mu_y >= cut) & (m > 0)
-            if tele:
-                act_c &= dr.dot(w2, to_cam) >= cut
-            hit2, y2 = med.free_flight(y, w2, rng.next_float32(act_c), act_c)
-            d2y2 = ray_to(y2)
-            mu_cam2 = dr.dot(w2, -d2y2)
-            act_c &= hit2 & (mu_cam2 >= cut)
-            wy2, ty2 = phase.class_weights(y2, act_c)
-            val_y2, _ = phase.value_pdf(wy2, ty2, mu_cam2)
-            value2 = (wq * med.albedo(y, act_c) * val_yy / dr.select(m > 0, m, 1.0)
-                      * med.albedo(y2, act_c) * val_y2)
-            splat(y2, d2y2, value2, act_c)
+            # (c), (d): the chain goes on through forward scatterings, one vertex per step
+            # (forward_chain - 2 steps), each vertex v seen by the camera when it scatters
+            # forward to it. The direction at v from a one-sample MIS mixture of the camera
+            # lobe (which follows the next vertex's diffraction peak) and v's own phase
+            # function about the incoming direction (which follows v's): each of p(v) / m and
+            # p(next) / q stays bounded where its proposal is used. (w1 itself may leave the
+            # camera's cone: only the chain's forward scatterings count)
+            v, w_in, wv, tv, wt, act_v = y, w1, wy, ty, wq, act_y
+            for step in range(1, chain - 1):
+                last = step == chain - 2
+                act_n = act_v & (order + step < max_order)
+                pick_cam = rng.next_float32(act_n) < MIX_CAMERA
+                w_cam, _ = lobe_sample(rng, to_cam, act_n)
+                mei = dr.zeros(mi.MediumInteraction3f)
+                mei.p = v
+                mei.wi = -w_in
+                mei.sh_frame = mi.Frame3f(-w_in)
+                s1 = rng.next_float32(act_n)
+                s2 = mi.Point2f(rng.next_float32(act_n), rng.next_float32(act_n))
+                w_loc, _, _ = phase.sample(ctx, mei, s1, s2, act_n & ~pick_cam)
+                w_nx = dr.normalize(dr.select(pick_cam, w_cam, w_loc))
+                mu_v = dr.dot(w_in, w_nx)
+                q2 = lobe_pdf(dr.dot(w_nx, to_cam))  # about the camera-lobe proposal's own axis
+                val_vv, pdf_vv = phase.value_pdf(wv, tv, mu_v)
+                m = MIX_CAMERA * q2 + (1.0 - MIX_CAMERA) * pdf_vv
+                act_n &= (mu_v >= cut) & (m > 0)
+                if tele and last:  # the chain's end must scatter forward toward the camera
+                    act_n &= dr.dot(w_nx, to_cam) >= cut
+                hit_n, v_nx = med.free_flight(v, w_nx, rng.next_float32(act_n), act_n)
+                act_n &= hit_n
+                wt = wt * med.albedo(v, act_n) * val_vv / dr.select(m > 0, m, 1.0)
+                d2n = ray_to(v_nx)
+                mu_cam = dr.dot(w_nx, -d2n)
+                act_s = act_n & (mu_cam >= cut)
+                wn, tn = phase.class_weights(v_nx, act_n)
+                val_n, _ = phase.value_pdf(wn, tn, mu_cam)
+                splat(v_nx, d2n, wt * med.albedo(v_nx, act_s) * val_n, act_s)
+                v, w_in, wv, tv, act_v = v_nx, w_nx, wn, tn, act_n
 
         ctx_sampler = mi.load_dict({"type": "independent"})
         ctx = mi.PhaseFunctionContext(ctx_sampler)

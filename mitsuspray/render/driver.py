@@ -209,14 +209,15 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
                         geometry=geom)
 
 
-#: ``[integrator] forward_chain = "auto"`` takes 3 (the light tracer's connection through two
-#: forward scatterings) where the 99th percentile of the grid's optical depth toward the camera
-#: (``grid_info["p99_optical_depth_normal"]``, the columns holding droplets) is at least this,
-#: else 2: the light reaching the camera through forward chains grows with the depth it looks
-#: through. Measured on two kinds of scene only, the bundled sample (3.3-6.8: N = 3 cost more
-#: time for no less noise per 5-mm bin) and the dense spray (22-23: N = 3 cut that noise
-#: several-fold at the same time; validation/results/ms_hybrid.md); the threshold lies between.
-CHAIN3_CAMERA_DEPTH = 12.0
+#: ``[integrator] forward_chain = "auto"`` takes 4 (the light tracer's connections through up
+#: to three forward scatterings) where the 99th percentile of the grid's optical depth toward
+#: the camera (``grid_info["p99_optical_depth_normal"]``, the columns holding droplets) is at
+#: least this, else 2: the light reaching the camera through forward chains grows with the
+#: depth it looks through. Measured on two kinds of scene only, the bundled sample (3.3-6.8:
+#: N = 3 cost more time for no less noise per 5-mm bin) and the dense spray (22-23: per 5-mm
+#: bin N = 3 cut the noise several-fold against N = 2, N = 4 halved it again for 25 % more
+#: time; validation/results/ms_hybrid.md); the threshold lies between.
+LONG_CHAIN_CAMERA_DEPTH = 12.0
 
 
 def forward_chain(inputs) -> int:
@@ -224,7 +225,7 @@ def forward_chain(inputs) -> int:
     chain = getattr(inputs.scene.integrator, "forward_chain", "auto")
     if chain == "auto":
         tau = float(inputs.grid_info.get("p99_optical_depth_normal", 0.0) or 0.0)
-        return 3 if tau >= CHAIN3_CAMERA_DEPTH else 2
+        return 4 if tau >= LONG_CHAIN_CAMERA_DEPTH else 2
     return int(chain)
 
 

@@ -371,8 +371,8 @@ def _parse_integrator(sec: Section) -> IntegratorSpec:
     cone = sec.number("forward_cone_deg", d.forward_cone_deg, gt=0, lt=90)
     chain = sec.get("forward_chain", d.forward_chain)
     if chain != "auto":
-        if isinstance(chain, bool) or not isinstance(chain, (int, float)) or chain not in (2, 3):
-            raise sec.err("forward_chain", f"must be \"auto\", 2 or 3, got {chain!r}")
+        if isinstance(chain, bool) or not isinstance(chain, (int, float)) or chain not in (2, 3, 4):
+            raise sec.err("forward_chain", f"must be \"auto\", 2, 3 or 4, got {chain!r}")
         chain = int(chain)
     sec.done()
     return IntegratorSpec(method=method, spp=int(spp), seed=int(seed),

@@ -261,11 +261,11 @@ class IntegratorSpec:
         falls with its total sample count, the light part's with its photon count.
     forward_cone_deg : half angle, deg, of the forward cone that splits the paths between the
         two estimators of ``"hybrid"`` (each path is counted once: unbiased for any angle).
-    forward_chain : 2, 3 or ``"auto"``: the hybrid leaves to the camera-side walk the paths
+    forward_chain : 2, 3, 4 or ``"auto"``: the hybrid leaves to the camera-side walk the paths
         whose last ``forward_chain`` scatterings all lie in the forward cone (the light tracer
         connects the rest through up to ``forward_chain - 1`` forward scatterings). ``"auto"``:
-        3 where the 99th percentile of the grid's optical depth toward the camera reaches
-        :data:`mitsuspray.render.driver.CHAIN3_CAMERA_DEPTH`, else 2 (the cheaper one where
+        4 where the 99th percentile of the grid's optical depth toward the camera reaches
+        :data:`mitsuspray.render.driver.LONG_CHAIN_CAMERA_DEPTH`, else 2 (the cheaper one where
         little light reaches the camera through forward chains).
     """
 
