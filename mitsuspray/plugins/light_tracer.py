@@ -321,6 +321,20 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
             s_phi, c_phi = dr.sincos(2.0 * dr.pi * rng.next_float32(active))
             return mi.Frame3f(axis).to_world(mi.Vector3f(sin_t * c_phi, sin_t * s_phi, mu_s)), mu_s
 
+        def phase_sample(rng, p, d_in, active, draw=None):
+            """A direction from the phase function at p for light arriving along d_in, and
+            its sampling weight (value / pdf); the random numbers are drawn on the lanes
+            ``draw`` (default ``active``)."""
+            draw = active if draw is None else draw
+            mei = dr.zeros(mi.MediumInteraction3f)
+            mei.p = p
+            mei.wi = -d_in
+            mei.sh_frame = mi.Frame3f(-d_in)
+            s1 = rng.next_float32(draw)
+            s2 = mi.Point2f(rng.next_float32(draw), rng.next_float32(draw))
+            wo, pw, _ = phase.sample(ctx, mei, s1, s2, active)
+            return wo, pw
+
         def lobe_pdf(mu):
             """Density (1/sr) of :func:`lobe_sample` at cosine ``mu`` to its axis."""
             pk = med.class_pdfs(mu)
@@ -386,13 +400,7 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
                 act_n = act_v & (order + step < max_order)
                 pick_cam = rng.next_float32(act_n) < MIX_CAMERA
                 w_cam, _ = lobe_sample(rng, to_cam, act_n)
-                mei = dr.zeros(mi.MediumInteraction3f)
-                mei.p = v
-                mei.wi = -w_in
-                mei.sh_frame = mi.Frame3f(-w_in)
-                s1 = rng.next_float32(act_n)
-                s2 = mi.Point2f(rng.next_float32(act_n), rng.next_float32(act_n))
-                w_loc, _, _ = phase.sample(ctx, mei, s1, s2, act_n & ~pick_cam)
+                w_loc, _ = phase_sample(rng, v, w_in, act_n & ~pick_cam, draw=act_n)
                 w_nx = dr.normalize(dr.select(pick_cam, w_cam, w_loc))
                 mu_v = dr.dot(w_in, w_nx)
                 q2 = lobe_pdf(dr.dot(w_nx, to_cam))  # about the camera-lobe proposal's own axis
@@ -435,13 +443,7 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
                 rr = alive & (order >= rr_order)
                 alive &= ~rr | (rng.next_float32(rr) < p_rr)
                 w = dr.select(rr, w / p_rr, w)
-            mei = dr.zeros(mi.MediumInteraction3f)
-            mei.p = x
-            mei.wi = -d
-            mei.sh_frame = mi.Frame3f(-d)
-            s1 = rng.next_float32(alive)
-            s2 = mi.Point2f(rng.next_float32(alive), rng.next_float32(alive))
-            wo, pw, _ = phase.sample(ctx, mei, s1, s2, alive)
+            wo, pw = phase_sample(rng, x, d, alive)
             w = dr.select(alive, w * pw.x, w)
             d = dr.select(alive, wo, d)
             alive &= w > 0
