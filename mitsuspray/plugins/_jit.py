@@ -14,6 +14,20 @@ from __future__ import annotations
 import numpy as np
 
 
+def opaque_float(mi, v):
+    """``v`` as an opaque Dr.Jit Float: an input of the kernels rather than a literal compiled
+    into them, so that one compiled kernel serves every snapshot of a scene (a literal per
+    grid or placement recompiled the render, ~5-7 s, for each new snapshot)."""
+    import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
+
+    return dr.opaque(mi.Float, float(v))
+
+
+def opaque_point(mi, p):
+    """A Point3f of three :func:`opaque_float` coordinates."""
+    return mi.Point3f(*(opaque_float(mi, v) for v in p))
+
+
 class JitMedium:
     """Dr.Jit copies of a :class:`MediumData` plus lookup helpers (one Mitsuba variant)."""
 
@@ -30,15 +44,13 @@ class JitMedium:
         self.frame = [mi.ScalarVector3f(*map(float, f[i])) for i in range(3)]
         self.corner = mi.ScalarPoint3f(*map(float, data.corner))
         self.h = [float(v) for v in data.voxel]
-        # The grid's sizes, corner, voxel edges and per-grid constants enter the kernels as
-        # opaque values, not literals: one compiled kernel then serves every snapshot of a
-        # scene (a literal per grid recompiled the render, ~5-7 s, for each new snapshot).
+        # the grid's sizes, corner, voxel edges and per-grid constants: opaque (opaque_float)
         op = dr.opaque
         self._n_i = [op(mi.Int32, int(v)) for v in self.n]
-        self._n_f = [op(mi.Float, float(v)) for v in self.n]
+        self._n_f = [opaque_float(mi, v) for v in self.n]
         self._n_vox = op(mi.UInt32, int(self.n_vox))
-        self._corner = mi.Point3f(*[op(mi.Float, float(v)) for v in data.corner])
-        self._h = [op(mi.Float, v) for v in self.h]
+        self._corner = opaque_point(mi, data.corner)
+        self._h = [opaque_float(mi, v) for v in self.h]
         self.sigma_t = mi.Float(data.sigma_t.ravel().astype(np.float32))
         self.sigma_s_k = mi.Float(data.sigma_s_k.reshape(self.K, -1).ravel().astype(np.float32))
         sig_s = data.sigma_s
@@ -53,7 +65,15 @@ class JitMedium:
         self.norm_k = cdf[:, -1].copy()  # \u222b p d mu of the interpolated table (1/(2 pi) if exact)
         if np.any(self.norm_k <= 0):
             raise ValueError("a size class has an all-zero phase table")
-        self._norm_k = [op(mi.Float, float(v)) for v in self.norm_k]
+        self._norm_k = [opaque_float(mi, v) for v in self.norm_k]
+        # 1 / (2 pi norm_k): the class tables' sampling pdf per unit value (1/sr)
+        self.inv_norm_k = [opaque_float(mi, 1.0 / (2.0 * np.pi * float(v))) for v in self.norm_k]
+        S = np.asarray(data.sigma_s_k, np.float64).reshape(self.K, -1).sum(axis=1)
+        S = S / S.sum() if S.sum() > 0 else np.full(self.K, 1.0 / self.K)
+        #: class weights of the lobe proposals (the sheet integrator's source lobe, the light
+        #: tracer's camera lobe): half uniform, so that any class's peak is covered to within a
+        #: factor 2K, half by the grid's total sigma_s_k
+        self.lobe_class_weights = [opaque_float(mi, v) for v in 0.5 / self.K + 0.5 * S]
         cdf = cdf / cdf[:, -1:]
         self.cdf = mi.Float(cdf.ravel())
         # Exact per-droplet single-scattering coefficient on the sheet slab (or None).
@@ -376,20 +396,17 @@ class JitSheet:
     """Dr.Jit evaluation of a :class:`SheetData` profile."""
 
     def __init__(self, mi, sheet):
-        import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
-
         self.mi, self.s = mi, sheet
         v = lambda a: mi.ScalarVector3f(*map(float, a))  # noqa: E731
-        # the sheet's placement follows the snapshot's grid: opaque, not literals (one kernel
-        # for every snapshot, see JitMedium); its directions are the scene's frame
-        op = lambda a: dr.opaque(mi.Float, float(a))  # noqa: E731
-        self.center = mi.Point3f(*map(op, sheet.center))
-        self.axis_origin = mi.Point3f(*map(op, sheet.axis_origin))
+        # the sheet's placement follows the snapshot's grid: opaque (opaque_float); its
+        # directions are the scene's frame
+        self.center = opaque_point(mi, sheet.center)
+        self.axis_origin = opaque_point(mi, sheet.axis_origin)
         self.e_sheet = v(sheet.e_sheet)
         self.e_normal = v(sheet.e_normal)
         self.e_axis = v(sheet.e_axis)
-        self.E0 = op(sheet.irradiance_w_m2)
-        self.W = op(sheet.slab_half_width)
+        self.E0 = opaque_float(mi, sheet.irradiance_w_m2)
+        self.W = opaque_float(mi, sheet.slab_half_width)
 
     def irradiance(self, p):
         import drjit as dr  # noqa: PLC0415  (heavy optional dependency)

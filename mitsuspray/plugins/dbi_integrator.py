@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._data import get_data
-from ._jit import JitMedium
+from ._jit import JitMedium, opaque_float, opaque_point
 from ._variant import per_variant
 from .size_phase import phase_class
 
@@ -69,16 +69,14 @@ def integrator_class(mi):
             self.med = JitMedium(mi, get_data(props["medium_key"]))
             b = get_data(props["backlight_key"])
             v = lambda a: mi.ScalarVector3f(*map(float, a))  # noqa: E731
-            # placements that follow the snapshot's grid are opaque, not literals: one kernel
-            # for every snapshot (see JitMedium)
-            op = lambda a: dr.opaque(mi.Float, float(a))  # noqa: E731
-            self.focus = mi.Point3f(*map(op, b.focus_point))
+            # placements that follow the snapshot's grid: opaque (opaque_float)
+            self.focus = opaque_point(mi, b.focus_point)
             self.axis = v(b.axis)
-            self.src = mi.Point3f(*map(op, b.source_center))
-            self.R2 = op(float(b.source_radius) ** 2)
+            self.src = opaque_point(mi, b.source_center)
+            self.R2 = opaque_float(mi, float(b.source_radius) ** 2)
             self.cos_em = float(b.cos_emission)
             self.cos_lens = float(b.cos_lens)
-            self.far = op(b.far)
+            self.far = opaque_float(mi, b.far)
             self.max_order = int(b.max_order)
             pp = mi.Properties("size_phase")
             pp["data_key"] = props["medium_key"]

@@ -35,7 +35,7 @@ The remaining paths, whose last ``forward_chain`` scatterings are all forward, a
 integrator's (``forward_cone_cos``, ``forward_vertices``): its camera-side walk follows
 forward chains from the camera, while light tracing follows the chains along the sheet (which
 the walk reaches only through its source-lobe mixture). Each path is counted by exactly one of
-(a), (b), (c) and the walk, so the sum is unbiased for any ``cos_cut``; ``cos_cut=None``
+(a), (b), (c), (d) and the walk, so the sum is unbiased for any ``cos_cut``; ``cos_cut=None``
 counts every order >= 2 through (a) alone.
 
 Splat weight: a pixel's value is the mean over its footprint and over the lens disk of the
@@ -61,11 +61,12 @@ import numpy as np
 
 from .._llvm import import_mitsuba
 from ._data import MediumData, SheetData
+from ._jit import opaque_float, opaque_point
 from .size_phase import phase_for
 
 __all__ = ["CameraData", "light_trace"]
 
-#: Share of the camera lobe in the one-sample MIS mixture of connection (c).
+#: Share of the camera lobe in the one-sample MIS mixture of connections (c) and (d).
 MIX_CAMERA = 0.5
 
 
@@ -210,18 +211,14 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
 
     V = mi.ScalarVector3f
 
-    def opaque(v):
-        # a placement that follows the snapshot enters the kernel as an opaque value, not a
-        # literal: one compiled kernel serves every snapshot (see JitMedium)
-        return dr.opaque(mi.Float, float(v))
-
     e_n = V(*map(float, sheet.e_normal))
-    c_sh = mi.Point3f(*map(opaque, sheet.center))
+    # placements that follow the snapshot: opaque (opaque_float)
+    c_sh = opaque_point(mi, sheet.center)
     cam_dir = V(*map(float, camera.camera_dir))
     e_col = V(*map(float, camera.e_col))
     e_row = V(*map(float, camera.e_row))
-    img_o = mi.Point3f(*map(opaque, camera.image_origin))
-    pos = mi.Point3f(*map(opaque, camera.camera_position))
+    img_o = opaque_point(mi, camera.image_origin)
+    pos = opaque_point(mi, camera.camera_position)
     pix = float(camera.pixel_size)
     D = float(camera.camera_distance)
     tele = camera.projection == "telecentric"
@@ -229,15 +226,13 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
     # the principal point (image centre) relative to the pinhole, in the object plane's axes
     c0 = (np.asarray(camera.image_origin, float) - np.asarray(camera.camera_position, float)
           + 0.5 * pix * (cols * np.asarray(camera.e_col, float) + rows * np.asarray(camera.e_row, float)))
-    c0_col, c0_row = opaque(c0 @ np.asarray(camera.e_col, float)), opaque(c0 @ np.asarray(camera.e_row, float))
-    a_pix = opaque(pix * pix)
-    pix, D = opaque(pix), opaque(D)
+    c0_col = opaque_float(mi, c0 @ np.asarray(camera.e_col, float))
+    c0_row = opaque_float(mi, c0 @ np.asarray(camera.e_row, float))
+    a_pix = opaque_float(mi, pix * pix)
+    pix, D = opaque_float(mi, pix), opaque_float(mi, D)
     cut = 2.0 if cos_cut is None else float(cos_cut)
     two_step = cos_cut is not None
-    S = np.asarray(medium.sigma_s_k, np.float64).reshape(medium.n_classes, -1).sum(axis=1)
-    S = S / S.sum() if S.sum() > 0 else np.full(medium.n_classes, 1.0 / medium.n_classes)
-    # class weights of the camera-lobe proposal: half uniform, half by the grid's sigma_s_k
-    gw = [dr.opaque(mi.Float, float(v)) for v in 0.5 / medium.n_classes + 0.5 * S]  # not literals
+    gw = med.lobe_class_weights  # of the camera-lobe proposal
     max_order = int(max_order)
     rr_order = int(rr_order)
     p_rr = float(rr_survival)

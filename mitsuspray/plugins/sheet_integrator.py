@@ -88,7 +88,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._data import get_data
-from ._jit import JitMedium, JitSheet
+from ._jit import JitMedium, JitSheet, opaque_float
 from ._variant import per_variant
 from .size_phase import phase_class
 
@@ -150,12 +150,7 @@ def integrator_class(mi):
                 raise ValueError(f"forward_vertices must be >= 1, got {self.forward_vertices}")
             # studies: split the estimate into AOVs by order and next-event component
             self.diagnostics = bool(props.get("diagnostics", False))
-            self.reach = dr.opaque(mi.Float, float(np.linalg.norm(self.med.data.extent)))
-            S = np.asarray(self.med.data.sigma_s_k, np.float64).reshape(self.med.K, -1).sum(axis=1)
-            S = S / S.sum() if S.sum() > 0 else np.full(self.med.K, 1.0 / self.med.K)
-            # class weights of the source-lobe component: half uniform (so that any class's
-            # peak is covered to within a factor 2K), half by the grid's total sigma_s_k
-            self.global_class_weights = [dr.opaque(mi.Float, float(v)) for v in 0.5 / self.med.K + 0.5 * S]
+            self.reach = opaque_float(mi, np.linalg.norm(self.med.data.extent))
             self.phase = None
             if self.max_depth > 2:
                 props_phase = mi.Properties("size_phase")
@@ -365,7 +360,7 @@ def integrator_class(mi):
             ``frac`` then being the share that component has among the samples."""
             med, phase = self.med, self.phase
             to_light = -mi.Vector3f(self.sheet.e_sheet)
-            gw = self.global_class_weights
+            gw = med.lobe_class_weights
             u_c = sampler.next_1d(active)
             s1 = sampler.next_1d(active)
             s2 = sampler.next_2d(active)

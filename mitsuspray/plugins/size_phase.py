@@ -32,8 +32,6 @@ def phase_class(mi):
             self.key = props["data_key"]
             self.med = JitMedium(mi, get_data(self.key))
             self.m_flags = mi.PhaseFunctionFlags.Anisotropic
-            # opaque (not literals): one kernel for every snapshot (see JitMedium)
-            self.inv_norm = [dr.opaque(mi.Float, 1.0 / (2.0 * dr.pi * float(v))) for v in self.med.norm_k]
 
         def class_weights(self, p, active):
             med = self.med
@@ -53,7 +51,7 @@ def phase_class(mi):
             pdf = mi.Float(0.0)
             for k in range(self.med.K):
                 val += w[k] * rows[k]
-                pdf += w[k] * rows[k] * self.inv_norm[k]
+                pdf += w[k] * rows[k] * self.med.inv_norm_k[k]
             return val / total, pdf / total
 
         def sample(self, ctx, mei, sample1, sample2, active=True):
