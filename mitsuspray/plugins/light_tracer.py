@@ -153,8 +153,8 @@ def _emission(sheet: SheetData, medium: MediumData, n: int, rng: np.random.Gener
     if not total > 0:
         return np.zeros((0, 3)), np.zeros(0)
     # sorted by cell: neighbouring photons (one SIMD packet) start together and read the same
-    # voxels: 14 % faster at 512^2 (2^20 photons, interleaved runs); the order of iid draws is
-    # immaterial
+    # voxels: ~14 % less time at 512^2 (validation/results/kernel_reuse.md); the order of iid
+    # draws is immaterial
     cell = np.sort(rng.choice(Wc.size, size=n, p=(Wc / total).ravel()))
     j, k = np.divmod(cell, n2)
     u = rng.random((n, 2))
