@@ -131,6 +131,13 @@ def main(argv=None) -> int:
     if args.only:
         want = set(args.only.split(","))
         snaps = [s for s in snaps if s[0] in want]
+        prev = out / "ms_truncation.json"
+        if prev.exists():  # rerun those snapshots, keep the others' rows
+            old = json.loads(prev.read_text())
+            if [old["resolution"], old["spp"]] != [results["resolution"], results["spp"]]:
+                raise SystemExit(f"{prev} was made at {old['resolution']} px, {old['spp']} spp; "
+                                 "rerun every snapshot or pass the same --res / --spp")
+            results["snapshots"] = old["snapshots"]
     figs = []
     for label, cloud in snaps:
         print(f"== {label}: {len(cloud)} parcels", flush=True)
@@ -143,6 +150,7 @@ def main(argv=None) -> int:
         entry = {"label": label, "n_parcels": len(cloud), "source": str(cloud.source),
                  "seconds_default": t_ref, "penetration_default_mm": 1e3 * float(pen_ref),
                  "max_optical_depth_sheet": rr.metadata["grid"]["max_optical_depth_sheet"],
+                 "forward_chain": rr.metadata["integrator"]["forward_chain"],
                  "rows": []}
 
         def add(name, img, secs):
@@ -171,7 +179,12 @@ def main(argv=None) -> int:
         img, t, _ = _render(cloud, sc0, args.spp, 1, inputs=inp, max_scattering_order=1)
         add("single scattering", img, t)
         figs.append((label, geo, ref))
-        results["snapshots"].append(entry)
+        snap = results["snapshots"]
+        at = [i for i, e in enumerate(snap) if e["label"] == label]
+        if at:
+            snap[at[0]] = entry
+        else:
+            snap.append(entry)
         (out / "ms_truncation.json").write_text(json.dumps(results, indent=2))
     results["lens_monodisperse_20um_single_scattering"] = lens_on_monodisperse()
     print("lens on 20 um droplets (single scattering, total / pinhole):",
@@ -258,7 +271,8 @@ def _write_md(res, path):
     for e in res["snapshots"]:
         L += [f"## {e['label']} ({e['n_parcels']} parcels, peak sheet optical depth "
               f"{e['max_optical_depth_sheet']:.1f}; default render {e['seconds_default']:.1f} s "
-              "(render passes), "
+              "(render passes)"
+              + (f", forward_chain {e['forward_chain']}" if e.get("forward_chain") else "") + ", "
               f"penetration {e['penetration_default_mm']:.2f} mm)", "",
               "| variant | total ratio | worst 5-mm bin | penetration (mm) | penetration dev. | seconds |",
               "|---|---:|---:|---:|---:|---:|"]
