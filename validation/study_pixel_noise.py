@@ -1,6 +1,6 @@
 """Per-pixel noise of the 512 x 512 reference render, and what image smoothing would cost.
 
-Issue 9's speed goal read per pixel (1 % RMS per-pixel noise over the spray in <= 30 s) is
+The 512 x 512 speed goal read per pixel (1 % RMS per-pixel noise over the spray in <= 30 s) is
 ~190x short in variance (validation/results/bench_render.md). This study asks two questions
 on the bundled 1 ms snapshot at 512 x 512 (the scene's own lens, default render, ``--seeds``
 independent renders at ``--spp``):
@@ -9,8 +9,8 @@ independent renders at ``--spp``):
    variance in the noisiest 1 % / 10 % of the spray pixels, the median relative standard
    deviation per pixel, and the largest |z| over all seeds and spray pixels against the
    largest |z| expected of as many normal draws (no firefly survives when they agree).
-2. *Can smoothing trade the noise for a bias within item 1's tolerances* (1 % in total, 3 %
-   per 5-mm axial bin, 0.2 % in penetration)? For a Gaussian filter of the image and a
+2. *Can smoothing trade the noise for a bias within the reference's tolerances* (1 % in
+   total, 3 % per 5-mm axial bin, 0.2 % in penetration)? For a Gaussian filter of the image and a
    ratio filter guided by a noiseless image of the same spray (``guide * G(image) /
    G(guide)``, guides: single scattering at 256 spp, the ``incoherent_ms`` model), at
    sigma = 1, 2, 4, 6 pixels: the per-pixel noise after filtering, the RMS bias per pixel and
@@ -150,7 +150,7 @@ def main(argv=None) -> int:
                **_stats(np.asarray([fn(im, s) for im in raw]), raw, mask, geo)}
         # 1 % per pixel at spp * (noise / 1 %)^2, the render time in proportion
         row["seconds_to_1pc_per_px"] = float(np.mean(secs) * (row["noise_px"] / 0.01) ** 2)
-        row["within_item1"] = bool(abs(row["total_dev"]) <= 0.01 and row["worst_bin_dev"] <= 0.03
+        row["within_tolerances"] = bool(abs(row["total_dev"]) <= 0.01 and row["worst_bin_dev"] <= 0.03
                                    and abs(row["penetration_mm"] / out["filters"][0]["penetration_mm"] - 1)
                                    <= 0.002) if out["filters"] else True
         out["filters"].append(row)
@@ -190,19 +190,19 @@ def _write_md(o, path):
          "as sqrt(E[d_a d_b]) of two disjoint halves of the seeds (their noise is independent, so "
          "it cancels), per pixel and per 4 x 4 block wholly in the spray. 'seconds to 1 %': the "
          "render time that would bring the filtered per-pixel noise to 1 % (noise^2 x time "
-         "constant), without preparation and compilation. Item 1's tolerances: 1 % in total, "
-         "3 % per 5-mm bin, 0.2 % in penetration.", "",
+         "constant), without preparation and compilation. The reference's tolerances: 1 % in "
+         "total, 3 % per 5-mm bin, 0.2 % in penetration.", "",
          "| filter | sigma (px) | noise per px | bias per px | bias per 4x4 | total | worst 5-mm bin "
-         "| penetration (mm) | s to 1 % per px | within item 1 |",
+         "| penetration (mm) | s to 1 % per px | within tolerances |",
          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in o["filters"]:
         L.append(f"| {r['filter']} | {r['sigma_px']:g} | {100 * r['noise_px']:.2f} % | "
                  f"{100 * r['bias_px']:.1f} % | {100 * r['bias_block4']:.1f} % | "
                  f"{100 * r['total_dev']:+.2f} % | {100 * r['worst_bin_dev']:.1f} % | "
                  f"{r['penetration_mm']:.3f} ({100 * (r['penetration_mm'] / pen0 - 1):+.2f} %) | "
-                 f"{r['seconds_to_1pc_per_px']:.0f} | {'yes' if r['within_item1'] else 'no'} |")
-    ok = [r for r in o["filters"][1:] if r["within_item1"] and r["seconds_to_1pc_per_px"] <= 30]
-    L += ["", "Filters within item 1's tolerances that reach 1 % per pixel in <= 30 s of rendering: "
+                 f"{r['seconds_to_1pc_per_px']:.0f} | {'yes' if r['within_tolerances'] else 'no'} |")
+    ok = [r for r in o["filters"][1:] if r["within_tolerances"] and r["seconds_to_1pc_per_px"] <= 30]
+    L += ["", "Filters within the tolerances that reach 1 % per pixel in <= 30 s of rendering: "
           + (", ".join(f"{r['filter']} sigma {r['sigma_px']:g}" for r in ok) if ok else "none") + "."]
     path.write_text("\n".join(L) + "\n")
 
