@@ -88,6 +88,21 @@ def test_render_bad_inputs_exit_2(tmp_path, snapshot, scene_file, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("frames_dir", ["afile/sub", "x.exr"])
+def test_a_bad_frames_dir_is_refused_before_the_render(tmp_path, snapshot, scene_file, capsys,
+                                                       frames_dir):
+    # used to write the EXR, PNG and JSON and then fail: a traceback (a file among the
+    # folder's parents) or a late error (the folder named like the EXR)
+    case, t = snapshot
+    (tmp_path / "afile").write_text("not a folder")
+    out = tmp_path / "x.exr"
+    assert cli.main(["render", case, "--time", str(t), "--scene", scene_file, "--out", str(out),
+                     "--frames", "2", "--frames-dir", str(tmp_path / frames_dir),
+                     "--no-progress"]) == 2
+    assert "--frames-dir" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
 def test_render_without_usable_libllvm_is_a_clear_error(tmp_path, snapshot, scene_file):
     """A libLLVM Dr.Jit cannot use (here: a path that does not load) -> exit 2 with the
     install hint, before anything is rendered or written (fresh process: Dr.Jit not loaded)."""

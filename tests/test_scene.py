@@ -251,8 +251,40 @@ def test_acceptance_half_angle_of_the_paper_lens():
     ({"optics.forward_truncation_deg": 90.0}, "optics.forward_truncation_deg must be < 90"),
     ({"optics.forward_truncation_deg": -1.0}, "optics.forward_truncation_deg must be >= 0"),
     ({"integrator.sheet_lobe_fraction": 1.0}, "integrator.sheet_lobe_fraction must be < 1"),
+    ({"integrator.method": "foo"}, "integrator.method must be one of 'sheet', 'volpath'"),
+    # float32 ray origins ~1e7 mm away lost the voxels: +54 % brightness, -99 % at 1e8 mm
+    ({"camera.projection": "perspective", "camera.distance_mm": 1e7},
+     "camera.distance_mm = 1e+07 is more than 1000 times the field of view width"),
 ])
 def test_bad_lens_order_and_truncation_name_the_key(overrides, message):
     with pytest.raises(SceneError) as exc:
         with_overrides(default_scene(), overrides)
     assert message in str(exc.value), str(exc.value)
+
+
+def test_integrator_method_is_case_insensitive_like_the_other_choices():
+    # "VOLPATH" used to render with the sheet integrator, silently
+    sc = with_overrides(default_scene(), {"integrator.method": "VOLPATH"})
+    assert sc.integrator.method == "volpath"
+
+
+def test_perspective_camera_within_the_distance_bound_is_accepted():
+    sc = default_scene()
+    width_mm = sc.camera.resolution[0] * sc.camera.pixel_size_m * 1e3
+    far = with_overrides(sc, {"camera.projection": "perspective", "camera.distance_mm": 999 * width_mm})
+    assert far.camera.distance_m == pytest.approx(0.999 * width_mm)
+
+
+def test_fuel_index_equal_to_the_ambient_is_refused_naming_the_key():
+    # m = 1 gave numpy's "invalid value in divide" and an empty-array error at the optics stage
+    sc = default_scene()
+    n_ambient = sc.n_medium()
+    with pytest.raises(SceneError, match=r"fuel.index: the droplets do not scatter"):
+        with_overrides(sc, {"fuel.index": {"n": n_ambient}})
+    with_overrides(sc, {"fuel.index": {"n": n_ambient * 1.01}})  # 1 % contrast: a real scene
+
+
+@pytest.mark.parametrize("index", [{"n": 1e6}, {"n": 1.4, "k": 1e6}])
+def test_index_beyond_the_mie_core_is_refused_at_load(index):
+    with pytest.raises(SceneError, match=r"fuel.index: \|m\| = .* above the Mie core's limit"):
+        with_overrides(default_scene(), {"fuel.index": index})

@@ -116,3 +116,23 @@ def test_batch_takes_render_ss_and_refuses_the_removed_render_ms(tmp_path):
     assert not errors and [t.models for t in tasks] == [("render_ss",)]
     with pytest.raises(batch.BatchError, match="render_ms"):
         batch.plan_tasks([sample_case_path()], models=["render_ms"], times=[0.0005])
+
+
+def test_validate_rerun_into_the_same_folder_leaves_no_file_of_the_earlier_run(tmp_path):
+    # a rerun with other models and times used to keep the first run's regions.csv,
+    # pareto.png and snapshot images next to the new report, which still pointed to them
+    from mitsuspray.io import sample_case_path
+
+    out = tmp_path / "val"
+    common = [str(sample_case_path()), "--out", str(out), "--scene", _small_scene_path(),
+              "--spp", "2", "--quick-spp", "2", "--no-sensitivity"]
+    assert main(["validate", *common, "--models", "raw,render", "--times", "0.0005"]) == 0
+    assert (out / "regions.csv").is_file() and (out / "pareto.png").is_file()
+    assert (out / "snapshots" / "t000500.0us" / "render.npy").is_file()
+    (out / "notes.txt").write_text("the user's own file")
+    assert main(["validate", *common, "--models", "eq12", "--times", "0.00025"]) == 0
+    assert not (out / "regions.csv").exists() and not (out / "pareto.png").exists()
+    assert sorted(p.name for p in (out / "snapshots").iterdir()) == ["t000250.0us"]
+    assert (out / "notes.txt").read_text() == "the user's own file"
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert [(r["model"], float(r["time_s"])) for r in rows] == [("eq12", 0.00025)]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .._checks import check_output_file
+from .._checks import check_output_dir, check_output_file
 from ..io import read_snapshot
 from ..scene import as_scene
 from ..sensor import write_camera_frames
@@ -61,6 +61,11 @@ def run(args) -> int:
         if fdir.exists() and not (fdir / "frames.json").is_file():  # checked before rendering
             raise RenderError(f"--frames-dir {fdir}: exists and is not a frames folder written by "
                               "mitsuspray (no frames.json); choose another folder")
+        check_output_dir(fdir, "--frames-dir")  # a file among its parents: refused now too
+        taken = {t.resolve() for t in (out, out.with_suffix(".png"), out.with_suffix(".json"))}
+        if fdir.resolve() in taken:
+            raise RenderError(f"--frames-dir {fdir}: is one of the render's own files (--out "
+                              f"{out}); choose another folder")
     scene = as_scene(args.scene or None)
     injector = {}
     for name in ("origin", "axis"):

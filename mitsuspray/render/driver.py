@@ -98,7 +98,9 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
     isp = scene.integrator
     spp = int(spp if spp is not None else isp.spp)
     seed = check_seed(seed if seed is not None else isp.seed, "seed")
-    method = method or ("volpath" if isp.method == "volpath" else "sheet")
+    method = method or isp.method
+    if method not in ("sheet", "volpath"):
+        raise RenderError(f"method must be 'sheet' or 'volpath', got {method!r}")
     order = int(max_scattering_order if max_scattering_order is not None else isp.max_scattering_order)
     if spp < 1:
         raise RenderError(f"spp must be >= 1, got {spp}")

@@ -4,6 +4,7 @@ report of :mod:`mitsuspray.report`."""
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,6 +60,36 @@ def _open_case(case):
     if hasattr(case, "times") and hasattr(case, "snapshot"):
         return case
     return read_case(case)
+
+
+#: Files ``validate`` writes at the top of its output folder, and its snapshot folders.
+OUTPUT_FILES = ("report.md", "results.csv", "regions.csv", "eq12_sensitivity.csv", "dbi.csv",
+                "dbi.png", "penetration.png", "images.png", "headline.png", "pareto.png")
+SNAPSHOT_FOLDERS = ("snapshots", "snapshots_dbi")
+
+
+def clear_previous_outputs(out: Path) -> list[Path]:
+    """Remove what an earlier ``validate`` wrote into ``out`` (:data:`OUTPUT_FILES` and the
+    ``t<time>us`` folders under :data:`SNAPSHOT_FOLDERS`), so that a rerun with other models or
+    times leaves no file of the old one beside the new; anything else in ``out`` is kept.
+    Returns the paths removed."""
+    gone = []
+    for name in OUTPUT_FILES:
+        p = out / name
+        if p.is_file():
+            p.unlink()
+            gone.append(p)
+    for name in SNAPSHOT_FOLDERS:
+        d = out / name
+        if not d.is_dir():
+            continue
+        for sub in d.glob("t*us"):
+            if sub.is_dir():
+                shutil.rmtree(sub)
+                gone.append(sub)
+        if not any(d.iterdir()):
+            d.rmdir()
+    return gone
 
 
 def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, times=None,
@@ -118,6 +149,7 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
             models = tuple(m for m in models if m != "dbi")
     side_models = tuple(m for m in models if not (dbi_scene is not None and m == "dbi"))
     reference = _models.reference()
+    clear_previous_outputs(out)  # the inputs are valid: an earlier run's files would mix in
     img_t = all_times[-1] if image_time is None else min(all_times, key=lambda t: abs(t - image_time))
     rows, regions, sens, dbi_rows = [], [], [], []
     keep_result = None

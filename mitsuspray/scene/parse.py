@@ -189,6 +189,13 @@ def _parse_sheet(sec: Section) -> LightSheetSpec:
         offset_m=offset, irradiance_W_m2=irr, polarization=pol)
 
 
+#: Farthest perspective camera, in field-of-view widths: beyond it the rays are parallel to
+#: within 0.03 deg (telecentric is the same camera), and Mitsuba's float32 ray origins lose
+#: the voxels (a hostile test: 1e7 mm from a 77 mm field brightened the image by 54 %, 1e8 mm
+#: darkened it 100-fold; 1e5 mm, 1300 widths, agreed with telecentric).
+MAX_PERSPECTIVE_DISTANCE_FOV = 1000.0
+
+
 def _parse_camera(sec: Section) -> CameraSpec:
     d = CameraSpec()
     angle = sec.number("scattering_angle_deg", 90.0, gt=0, lt=180)
@@ -266,6 +273,11 @@ def _parse_camera(sec: Section) -> CameraSpec:
     if projection == "perspective" and dist < 2 * fov_w:
         raise sec.err("distance_mm", f"= {dist * 1e3:g} is closer than twice the field of view "
                       f"width ({fov_w * 1e3:g} mm); the camera would sit inside the spray")
+    if projection == "perspective" and dist > MAX_PERSPECTIVE_DISTANCE_FOV * fov_w:
+        raise sec.err("distance_mm", f"= {dist * 1e3:g} is more than {MAX_PERSPECTIVE_DISTANCE_FOV:g}"
+                      f" times the field of view width ({fov_w * 1e3:g} mm): the rays are parallel"
+                      " to within 0.03 deg there and single-precision positions so far away lose"
+                      " the voxels; use camera.projection = \"telecentric\"")
     spec = CameraSpec(
         scattering_angle_deg=angle, resolution=(int(res[0]), int(res[1])), pixel_size_m=pixel,
         projection=projection, distance_m=dist, f_number=fnum,
@@ -356,7 +368,7 @@ def _parse_optics(sec: Section) -> OpticsSpec:
 
 def _parse_integrator(sec: Section) -> IntegratorSpec:
     d = IntegratorSpec()
-    method = sec.string("method", d.method)
+    method = sec.choice("method", d.method, ("sheet", "volpath"))
     spp = sec.number("spp", d.spp, ge=1, le=1 << 24, integer=True)
     seed = sec.number("seed", d.seed, ge=0, lt=2**32, integer=True)
     order = sec.get("max_scattering_order", d.max_scattering_order)
@@ -401,6 +413,25 @@ def _check_materials(source: str, wavelength_m: float, fuel: MaterialSpec,
         except (ValueError, KeyError) as exc:
             raise SceneError(f"{source}: {key}.name = {spec.name!r} at {spec.temperature_K:g} K, "
                              f"{wavelength_m * 1e9:g} nm: {exc}") from None
+    n_f = complex(fuel.refractive_index(wavelength_m))
+    n_a = float(np.real(ambient.refractive_index(wavelength_m)))
+    m = n_f / n_a
+    key = "fuel.index" if fuel.index is not None else "fuel.name"
+    def fmt(z):
+        return f"{z.real:.6g}" + (f" + {z.imag:.3g}i" if z.imag else "")
+
+    at = f"at {wavelength_m * 1e9:g} nm: m = n_fuel / n_ambient = {fmt(n_f)} / {n_a:.6g} = {fmt(m)}"
+    if abs(m - 1) < MIN_INDEX_CONTRAST:  # C_sca ~ |m - 1|^2: nothing a camera could record
+        raise SceneError(f"{source}: {key}: the droplets do not scatter {at}, the ambient's own "
+                         "index; check fuel.index / fuel.name against ambient")
+    if abs(m) > 1000:
+        raise SceneError(f"{source}: {key}: |m| = {abs(m):.4g} {at}, above the Mie core's limit "
+                         "|m| <= 1000")
+
+
+#: Smallest |m - 1| of a scene (the droplets' index contrast with the ambient): the scattering
+#: cross section falls as |m - 1|^2, so below this the image is ~1e-12 of a fuel spray's.
+MIN_INDEX_CONTRAST = 1e-6
 
 
 def scene_from_dict(data: dict, source: str = "<dict>") -> SceneSpec:
