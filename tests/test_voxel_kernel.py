@@ -177,3 +177,23 @@ def test_bad_smoothing_length_names_the_key():
         scene_from_dict({"grid": {"smoothing_length_mm": 1.0, "kernel": "ngp"}}, "bad")
     assert scene_from_dict({"grid": {"smoothing_length_mm": 0.8}}, "ok").grid.smoothing_length == \
         pytest.approx(0.8e-3)
+
+
+def test_auto_kernel_without_a_parcel_spacing_warns_naming_the_key():
+    """One parcel (no nearest neighbour): 'auto' has no spacing and spreads it over one voxel,
+    which makes its self-shadowing follow the voxel size (a hostile test: the ``incoherent``
+    total of one parcel was 12 % to 97 % of n dC_sca/dOmega E as the pixel, and with it the
+    voxel, grew from 0.1 to 0.8 mm), so it warns; two distinct parcels do not."""
+    import warnings
+
+    g0 = place(_scene(), None, origin=[0, 0, 0], axis=[0, -1, 0], check=False)
+    p = g0.origin + 0.01 * g0.e_axis
+    one = ParcelCloud(position=[p], diameter=[20e-6], count=[500.0], origin=g0.origin, axis=g0.e_axis)
+    t = build_optics(SRC, one, n_bins=1, n_mu=2001, sub_diameters=2)
+    with pytest.warns(UserWarning, match="grid.smoothing_length_mm = 'auto'"):
+        voxels.voxelize(one, t, place(_scene(), one), voxel_size_m=0.25e-3)
+    two = ParcelCloud(position=[p, p + 1e-3 * g0.e_axis], diameter=[20e-6, 20e-6], count=[500.0, 500.0],
+                      origin=g0.origin, axis=g0.e_axis)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        voxels.voxelize(two, t, place(_scene(), two), voxel_size_m=0.25e-3)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 
 import numpy as np
 
@@ -121,6 +122,13 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
             width = smoothing_lengths(geometry.to_scene(pos), smoothing)
         except ValueError as e:
             raise ValueError(f"{src}: grid.smoothing_length_mm: {e}") from None
+        if width is not None and isinstance(smoothing, str) and width.size and not width.any():
+            # no two distinct positions: no spacing sets the width, and one voxel's width
+            # makes the parcel's self-shadowing (the image total) follow the voxel size
+            warnings.warn(f"{src}: grid.smoothing_length_mm = {smoothing!r}: the snapshot has no two "
+                          "distinct parcel positions, so each parcel is spread over one voxel and "
+                          "the image depends on the voxel size; give grid.smoothing_length_mm (the "
+                          "parcel's physical extent, mm) for such a snapshot", UserWarning, stacklevel=2)
     w_max = float(width.max(initial=0.0)) if width is not None else 0.0
     if resolution is None and voxel_size_m is None:
         if gs.resolution is not None:
