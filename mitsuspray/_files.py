@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import uuid
 from pathlib import Path
@@ -135,3 +136,22 @@ def plain_json(obj: Any) -> Any:
     """``obj`` as plain JSON values (dicts with string keys, lists, numbers, strings), encoded
     as by :func:`json_default_repr`."""
     return json.loads(json.dumps(obj, default=json_default_repr))
+
+
+def finite_or_null(obj: Any) -> Any:
+    """``obj`` (plain JSON values) with every NaN or infinite float replaced by None, so that
+    ``json.dumps(..., allow_nan=False)`` writes standard JSON (``null``): bare ``NaN`` is
+    Python's extension, which strict parsers (JavaScript's ``JSON.parse``, ``jq``) refuse."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_null(v) for v in obj]
+    return obj
+
+
+def strict_json_text(obj: Any, **kw) -> str:
+    """Standard JSON of ``obj`` (encoded as by :func:`json_default_repr`; NaN and infinities
+    as ``null``)."""
+    return json.dumps(finite_or_null(plain_json(obj)), allow_nan=False, **kw)

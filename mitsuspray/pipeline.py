@@ -24,7 +24,6 @@ analysis; the image analysis time is in ``analysis_seconds``.
 from __future__ import annotations
 
 import io
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +37,7 @@ from . import models as _models
 from . import scene as _scene
 from .models import shortcut as _shortcut
 from ._checks import check_count, check_seed
-from ._files import atomic_write_bytes, json_default_repr
+from ._files import atomic_write_bytes, strict_json_text
 from ._llvm import DEFAULT_VARIANT, import_mitsuba
 from .parcels import ParcelCloud
 
@@ -272,6 +271,7 @@ def _write_snapshot(result: SnapshotResult, out_dir: Path, save_images: bool) ->
     if save_images:
         for model, img in result.images.items():
             _atomic_save_npy(d / f"{model}.npy", img)
-    text = json.dumps({"time_s": result.time_s, "rows": result.rows, "metadata": result.metadata},
-                      indent=1, default=json_default_repr, allow_nan=True)
+    # standard JSON: a NaN (no reference, no boundary) is written as null
+    text = strict_json_text({"time_s": result.time_s, "rows": result.rows,
+                             "metadata": result.metadata}, indent=1)
     atomic_write_bytes(d / "rows.json", text.encode())

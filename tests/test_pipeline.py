@@ -73,8 +73,12 @@ def test_shortcut_models_rows_and_files(small_scene, cloud, tmp_path):
     # No render -> no reference -> deviations and image errors are NaN, not zero.
     assert all(np.isnan(r["penetration_dev"]) and np.isnan(r["nrmse"]) for r in res.rows)
     d = pipeline.snapshot_dir(tmp_path, cloud.time)
-    saved = json.loads((d / "rows.json").read_text())
+    def refuse(name):  # a strict parser's view: NaN / Infinity are not JSON
+        raise ValueError(f"rows.json holds {name}")
+
+    saved = json.loads((d / "rows.json").read_text(), parse_constant=refuse)
     assert [r["model"] for r in saved["rows"]] == list(models)
+    assert all(r["penetration_dev"] is None and r["nrmse"] is None for r in saved["rows"])  # NaN -> null
     np.testing.assert_array_equal(np.load(d / "eq12.npy"), res.images["eq12"])
     assert not list(d.glob("*.tmp"))
 

@@ -53,7 +53,10 @@ def test_render_writes_exr_png_sidecar_and_reproduces(tmp_path, snapshot, scene_
     assert img1.shape == (32, 32)
     assert np.isfinite(img1).all() and img1.max() > 0
     assert np.array_equal(img1, img2)  # fixed seed -> identical image
-    side = json.loads(out1.with_suffix(".json").read_text())
+    def refuse(name):  # a strict parser's view: NaN / Infinity are not JSON
+        raise ValueError(f"the sidecar holds {name}")
+
+    side = json.loads(out1.with_suffix(".json").read_text(), parse_constant=refuse)
     assert side["spp"] == 4 and side["seed"] == 9
     assert side["units"].startswith("W m^-2 sr^-1")
     assert "99.5th percentile" in side["png_tone_map"]

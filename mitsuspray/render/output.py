@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 
-from .._files import atomic_paths, plain_json
+from .._files import atomic_paths, strict_json_text
 from ..io import images as _images
 from ..io.images import TONE_MAP, write_exr, write_png_preview
 from .driver import RenderResult
@@ -37,7 +36,7 @@ def save_render(result: RenderResult, out_exr: str | os.PathLike) -> dict:
                      "image_stats": {"mean": float(result.image.mean()),
                                      "max": float(result.image.max()),
                                      "p99_5": white}})
-        tmp_json.write_text(json.dumps(plain_json(side), indent=2))
+        tmp_json.write_text(strict_json_text(side, indent=2))  # NaN -> null (standard JSON)
     return {"exr": str(out), "png": str(png_path), "json": str(json_path)}
 
 
