@@ -252,6 +252,10 @@ def test_acceptance_half_angle_of_the_paper_lens():
     ({"optics.forward_truncation_deg": -1.0}, "optics.forward_truncation_deg must be >= 0"),
     ({"integrator.sheet_lobe_fraction": 1.0}, "integrator.sheet_lobe_fraction must be < 1"),
     ({"integrator.method": "foo"}, "integrator.method must be one of 'sheet', 'volpath'"),
+    # a 1001-point table's last cell spans 0-3.62 deg (cosines uniform on [-1, 1])
+    ({"optics.n_mu": 1001, "optics.forward_truncation_deg": 2.0},
+     "optics.forward_truncation_deg = 2 lies inside the last cell of the optics.n_mu = 1001 table"),
+    ({"sheet.irradiance_W_m2": 1e300}, "sheet.irradiance_W_m2 must be <= 1e+20"),
     # float32 ray origins ~1e7 mm away lost the voxels: +54 % brightness, -99 % at 1e8 mm
     ({"camera.projection": "perspective", "camera.distance_mm": 1e7},
      "camera.distance_mm = 1e+07 is more than 1000 times the field of view width"),

@@ -171,7 +171,8 @@ def _parse_sheet(sec: Section) -> LightSheetSpec:
     center = sec.number("axial_center_mm", None, allow_none=True)
     direction = sec.vector("direction", 3, None, unit=True)
     offset = sec.number("offset_mm", 0.0) * 1e-3
-    irr = sec.number("irradiance_W_m2", d.irradiance_W_m2, gt=0)
+    # <= 1e20 W/m^2 (a 1 J, 10 ns pulse on 1 mm^2 is 1e14): radiance must stay in float32
+    irr = sec.number("irradiance_W_m2", d.irradiance_W_m2, gt=0, le=MAX_IRRADIANCE_W_M2)
     pol = sec.get("polarization", "none")
     if isinstance(pol, str):
         if pol.lower() not in ("none", "perpendicular", "parallel"):
@@ -194,6 +195,11 @@ def _parse_sheet(sec: Section) -> LightSheetSpec:
 #: the voxels (a hostile test: 1e7 mm from a 77 mm field brightened the image by 54 %, 1e8 mm
 #: darkened it 100-fold; 1e5 mm, 1300 widths, agreed with telecentric).
 MAX_PERSPECTIVE_DISTANCE_FOV = 1000.0
+
+
+#: Largest sheet irradiance, W/m^2: far above any pulsed laser sheet, and low enough that the
+#: radiance (float32 in Mitsuba, ~1e-4 of the irradiance per sr and less) cannot overflow.
+MAX_IRRADIANCE_W_M2 = 1e20
 
 
 def _parse_camera(sec: Section) -> CameraSpec:
@@ -362,6 +368,12 @@ def _parse_optics(sec: Section) -> OpticsSpec:
         raise sec.err("forward_truncation_deg", f"must be an angle in degrees or 'none', got {tr!r}")
     else:
         tr = sec.number("forward_truncation_deg", 0.0, ge=0, lt=90)
+    if tr > 0:  # the table's cosines are uniform on [-1, 1]: its last cell ends at 1 - 2/(n-1)
+        smallest = math.degrees(math.acos(1.0 - 2.0 / (int(n_mu) - 1)))
+        if tr <= smallest:
+            raise sec.err("forward_truncation_deg", f"= {tr:g} lies inside the last cell of the "
+                          f"optics.n_mu = {int(n_mu)} table, whose smallest angle is "
+                          f"{smallest:.3g} deg; use a larger angle, 0 for none, or more points")
     sec.done()
     return OpticsSpec(n_mu=int(n_mu), sub_diameters=int(sub), forward_truncation_deg=float(tr))
 
