@@ -424,7 +424,7 @@ def test_zero_droplet_parcels_refused_by_every_reader(tmp_path):
     # rule: nParticle must be > 0 (a parcel of no droplets), in tables and OpenFOAM alike
     p = tmp_path / "zero.csv"
     p.write_text("x,y,z,d,nParticle\n0,0,0,1e-5,0\n")
-    with pytest.raises(SnapshotReadError, match=r"'nParticle' \(nParticle\) must be > 0; row 0"):
+    with pytest.raises(SnapshotReadError, match=r"'nParticle' \(nParticle\) must be > 0; data row 1"):
         read_snapshot(p)
     case = tmp_path / "case"
     make_cloud_dir(case, n=5)

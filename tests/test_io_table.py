@@ -74,11 +74,12 @@ def test_table_bad_input(tmp_path):
     d = D.copy()
     d[4] = np.nan
     f = write_csv(tmp_path / "n.csv", ["x", "y", "z", "d", "nParticle"], np.column_stack([POS, d, NP]))
-    with pytest.raises(SnapshotReadError, match=r"n.csv: column 'd' \(d\) has 1 missing/non-finite.*row 4"):
+    with pytest.raises(SnapshotReadError,
+                       match=r"n.csv: column 'd' \(d\) has 1 missing/non-finite.*data row 5 \(counting from 1"):
         read_snapshot(f)
     d[4] = -1e-6
     f = write_csv(tmp_path / "neg.csv", ["x", "y", "z", "d", "nParticle"], np.column_stack([POS, d, NP]))
-    with pytest.raises(SnapshotReadError, match=r"neg.csv: column 'd' \(d\) must be > 0; row 4"):
+    with pytest.raises(SnapshotReadError, match=r"neg.csv: column 'd' \(d\) must be > 0; data row 5 \(counting from 1"):
         read_snapshot(f)
     f = write_csv(tmp_path / "ok.csv", ["x", "y", "z", "d", "nParticle"], np.column_stack([POS, D, NP]))
     with pytest.raises(SnapshotReadError, match=r"units\['length'\]='inch'"):
@@ -100,3 +101,13 @@ def test_sample_csv_matches_openfoam():
     np.testing.assert_allclose(a.position, b.position, rtol=1e-12)
     np.testing.assert_allclose(a.diameter, b.diameter, rtol=1e-12)
     np.testing.assert_allclose(a.count, b.count, rtol=1e-12)
+
+
+def test_bad_value_names_the_files_data_row_also_when_a_time_is_selected(tmp_path):
+    # rows of other times come first in the file: the message counts the file's data rows
+    p = tmp_path / "two_times.csv"
+    p.write_text("time,x,y,z,d,nParticle\n"
+                 "1e-3,0,0,0,1e-5,3\n1e-3,0,0,1e-3,1e-5,3\n"
+                 "2e-3,0,0,0,1e-5,3\n2e-3,0,0,1e-3,-1e-5,3\n")
+    with pytest.raises(SnapshotReadError, match=r"must be > 0; data row 4 \(counting from 1"):
+        read_snapshot(p, time=2e-3)

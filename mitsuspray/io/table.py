@@ -167,7 +167,7 @@ def read_table(path, columns: dict | None = None, units: dict | None = None, tim
         if bad.any():
             raise SnapshotReadError(
                 f"{path}: column {col!r} ({key}) has {int(bad.sum())} missing/non-finite value(s), "
-                f"first at row {int(np.argmax(bad))}; expected finite numbers")
+                f"first at {_data_row(int(np.argmax(bad)), mask)}; expected finite numbers")
         data[key] = vals
     for group, keys in _UNIT_GROUP.items():
         if group in units:
@@ -182,7 +182,8 @@ def read_table(path, columns: dict | None = None, units: dict | None = None, tim
         if key in data and len(data[key]) and (data[key] <= 0).any():
             i = int(np.argmax(data[key] <= 0))
             raise SnapshotReadError(
-                f"{path}: column {column(key)!r} ({key}) must be > 0; row {i} has {float(data[key][i])!r}")
+                f"{path}: column {column(key)!r} ({key}) must be > 0; {_data_row(i, mask)} has "
+                f"{float(data[key][i])!r}")
     vel = None
     if all(k in data for k in ("Ux", "Uy", "Uz")):
         vel = np.column_stack([data["Ux"], data["Uy"], data["Uz"]])
@@ -206,3 +207,10 @@ def _numeric(tab, col: str, path) -> np.ndarray:
         raise SnapshotReadError(f"{path}: column {col!r} is not numeric (type {arr.type})")
     arr = pc.cast(arr, pa.float64())
     return arr.to_numpy(zero_copy_only=False).astype(np.float64)
+
+
+def _data_row(i: int, mask) -> str:
+    """Row ``i`` of the (time-selected) columns as the table's data row, counted from 1 after
+    the header, so that it can be found in the file."""
+    j = int(np.flatnonzero(mask)[i]) if mask is not None else int(i)
+    return f"data row {j + 1} (counting from 1 after the header)"
