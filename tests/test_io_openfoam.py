@@ -226,6 +226,21 @@ def test_barycentric_to_cartesian_two_cubes(tmp_path):
     np.testing.assert_allclose(got, [exp0, exp1, cc1, pts[f[0]]], atol=1e-15)
 
 
+def test_barycentric_of_another_mesh_is_refused(tmp_path):
+    # a renumbered or foreign mesh used to give positions in the wrong place, silently
+    two_cube_mesh(tmp_path / "constant" / "polyMesh")
+    mesh = PolyMesh.read(tmp_path / "constant" / "polyMesh")
+    w = np.array([[0.1, 0.2, 0.3, 0.4]])
+    f1 = int(np.flatnonzero(mesh.owner == 1)[-1])  # a boundary face of cell 1 only
+    assert f1 >= len(mesh.neighbour)
+    with pytest.raises(SnapshotReadError, match=rf"tetFacei {f1} is not a face of its cell 0"):
+        mesh.barycentric_to_cartesian(w, np.array([0]), np.array([f1]), np.array([1]))
+    mesh.barycentric_to_cartesian(w, np.array([1]), np.array([f1]), np.array([1]))  # its own cell
+    for bad in ([0.5, 0.5, 0.5, 0.5], [1.2, -0.2, 0.0, 0.0]):
+        with pytest.raises(SnapshotReadError, match="are not weights"):
+            mesh.barycentric_to_cartesian(np.array([bad]), np.array([0]), np.array([0]), np.array([1]))
+
+
 def test_barycentric_case_and_missing_mesh(tmp_path):
     case = tmp_path / "case"
     two_cube_mesh(case / "constant" / "polyMesh")

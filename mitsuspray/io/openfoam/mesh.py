@@ -184,6 +184,28 @@ class PolyMesh:
         k = self.face_size[f]
         if len(t) and (t.min() < 1 or np.any(t > k - 2)):
             raise SnapshotReadError(f"{src}: particle tetPti outside 1..nFacePoints-2")
+        nin = len(self.neighbour)
+        own_f = self.owner[f] == celli
+        nei_f = np.zeros_like(own_f)
+        inner = f < nin
+        nei_f[inner] = self.neighbour[f[inner]] == celli[inner]
+        if not (own_f | nei_f).all():  # another mesh, or renumbered cells: positions would be wrong
+            i = int(np.argmin(own_f | nei_f))
+            raise SnapshotReadError(
+                f"{src}: particle {i}: tetFacei {int(f[i])} is not a face of its cell {int(celli[i])}, "
+                f"so the barycentric coordinates do not belong to this mesh ({self.n_cells} cells); "
+                "use the case's own constant/polyMesh (or the positions file)")
+        w = np.asarray(coords, dtype=np.float64)
+        if w.ndim != 2 or w.shape[1] != 4:
+            raise SnapshotReadError(f"{src}: barycentric coordinates must be 4 numbers per particle, "
+                                    f"got shape {w.shape}")
+        off = (w.min(axis=1) < -BARYCENTRIC_TOLERANCE) | (np.abs(w.sum(axis=1) - 1) > BARYCENTRIC_TOLERANCE)
+        if off.any():
+            i = int(np.argmax(off))
+            raise SnapshotReadError(
+                f"{src}: particle {i}: barycentric coordinates {w[i].tolist()} are not weights "
+                f"(each >= 0, sum 1, to {BARYCENTRIC_TOLERANCE:g}); the coordinates file is corrupt "
+                "or not barycentric")
         base = self.tet_base_points[f]
         base = np.where(base < 0, 0, base)
         a_loc = (t + base) % k
@@ -194,8 +216,12 @@ class PolyMesh:
         P1 = self._face_points(f, base)
         P2 = self._face_points(f, a_loc)
         P3 = self._face_points(f, b_loc)
-        w = np.asarray(coords, dtype=np.float64)
         return w[:, 0:1] * P0 + w[:, 1:2] * P1 + w[:, 2:3] * P2 + w[:, 3:4] * P3
+
+
+#: Slack of the barycentric weights (each >= -tol, sum within tol of 1): tracking leaves
+#: round-off of ~1e-15 on them; a corrupt or foreign file misses by far more.
+BARYCENTRIC_TOLERANCE = 1e-6
 
 
 def _tet_quality(a, b, c, d) -> np.ndarray:
