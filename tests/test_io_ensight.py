@@ -116,6 +116,22 @@ def test_ensight_ascii_negative_diameter(tmp_path):
         read_snapshot(casefile)
 
 
+def test_ensight_ascii_values_without_a_decimal_point_are_read(tmp_path):
+    # "2e-05" and "3" used to be skipped: a wrong count error, or with one value fewer
+    # written the values shifted by one parcel
+    casefile = write_case(tmp_path, False, steps=1)
+    casefile.write_text(CASE.replace("number of steps:        2", "number of steps:        1"))
+    d = tmp_path / "data" / "00000000" / "lagrangian" / "sprayCloud"
+    f = d / "d"
+    f.write_text(f.read_text().replace(e12(D[3]), " 2e-05", 1))
+    f = d / "nParticle"
+    f.write_text(f.read_text().replace(e12(NP[4]), " 7", 1))
+    cl = read_snapshot(casefile)
+    assert cl.diameter[3] == pytest.approx(2e-05) and cl.count[4] == 7
+    np.testing.assert_allclose(np.delete(cl.diameter, 3), np.delete(D, 3), rtol=1e-5)
+    np.testing.assert_allclose(np.delete(cl.count, 4), np.delete(NP, 4), rtol=1e-5)
+
+
 @pytest.mark.parametrize("sub", ["EnSight", "EnSight_ascii"])
 def test_sample_foamToEnsight_matches_openfoam(sub):
     """foamToEnsight v1912 exports (C binary float32 / ASCII %12.5e) vs the OpenFOAM fields."""

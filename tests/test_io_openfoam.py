@@ -322,6 +322,26 @@ subModels
     assert inj["position"] == [0.1, 0.2, 0.3] and inj["direction"] == [0, 0, 1]
 
 
+def test_several_injectors_need_the_plume_to_measure(tmp_path):
+    # a multi-hole case used to be measured along its first injector, without a word
+    case = tmp_path / "case"
+    make_cloud_dir(case)
+    write(case / "constant" / "sprayCloudProperties", """
+injectionModels
+{
+    hole1 { type coneNozzleInjection; position (0 0 0); direction (0 -1 0); }
+    hole2 { type coneNozzleInjection; position (0.02 0 0); direction (1 0 0); }
+}
+""")
+    inj = read_injector(case, "sprayCloud")
+    assert [e["position"] for e in inj["injectors"]] == [[0, 0, 0], [0.02, 0, 0]]
+    assert "position" not in inj
+    with pytest.raises(SnapshotReadError, match=r"2 injectors .*position \[0.02, 0.0, 0.0\].*--origin"):
+        read_snapshot(case)
+    cl = read_snapshot(case, origin=(0.02, 0, 0), axis=(1, 0, 0))
+    np.testing.assert_allclose(cl.origin, [0.02, 0, 0])
+
+
 # --------------------------------------------------------------------------- bad input
 
 

@@ -28,12 +28,17 @@ import numpy as np
 from ..parcels import ParcelCloud
 from .common import FIELD_MAP, REQUIRED_FIELDS, SnapshotReadError
 from .openfoam import read_injector
+from .openfoam.injector import several_injectors_error
 from .checks import check_values
 from .times import nearest_time_index
 
 __all__ = ["EnsightCase", "ensight_case", "read_measured_geometry", "read_measured_variable", "injector_near"]
 
-_FLOAT = re.compile(rb"[-+]?(?:\d+\.\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?(?:nan|inf)", re.I)
+# coordinates: numbers with a decimal point or an exponent (the %8d particle ids have neither)
+_FLOAT = re.compile(rb"[-+]?(?:\d+\.\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?\d+[eE][-+]?\d+|[-+]?(?:nan|inf)",
+                    re.I)
+# variable files hold values only: every number counts ("3", "2e-05", "1.5")
+_NUMBER = re.compile(rb"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?(?:nan|inf)", re.I)
 
 
 def injector_near(path: Path) -> tuple[list | None, list | None]:
@@ -52,6 +57,8 @@ def injector_near(path: Path) -> tuple[list | None, list | None]:
                                            for f in (up / "constant").glob("*CloudProperties")]
             for c in names:
                 inj = read_injector(up, c)
+                if inj.get("injectors"):
+                    raise SnapshotReadError(several_injectors_error(inj))
                 if inj.get("position") is not None:
                     return inj["position"], inj.get("direction")
             break
@@ -215,7 +222,7 @@ def read_measured_variable(path, n: int, ncomp: int, binary: bool | None = None)
                 vals = vb
     else:
         nl = raw.find(b"\n")
-        vals = np.array(_FLOAT.findall(raw[nl + 1:]), dtype=np.float64)
+        vals = np.array(_NUMBER.findall(raw[nl + 1:]), dtype=np.float64)
         if vals.size != n * ncomp:
             raise SnapshotReadError(
                 f"{path}: field {path.name!r}: expected {n} x {ncomp} values, found {vals.size} "

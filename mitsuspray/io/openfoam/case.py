@@ -16,7 +16,7 @@ from ..common import FIELD_MAP, SnapshotReadError
 from ..checks import check_values
 from ..times import nearest_time_index
 from .foamfile import find_foam_file, read_field, read_positions
-from .injector import read_cloud_output_properties, read_injector
+from .injector import read_cloud_output_properties, read_injector, several_injectors_error
 from .mesh import PolyMesh
 
 __all__ = ["OpenFOAMCase", "is_openfoam_case", "locate_case_root"]
@@ -207,6 +207,8 @@ class OpenFOAMCase:
         meta.update(read_cloud_output_properties(
             (self.path if not decomposed else regions[0]) / name / "uniform" / "lagrangian" / self.cloud,
             self.cloud))
+        if inj.get("injectors") and (origin is None or axis is None):
+            raise SnapshotReadError(several_injectors_error(inj))
         if origin is None and inj.get("position") is not None:
             origin = inj["position"]
         if axis is None and inj.get("direction") is not None:

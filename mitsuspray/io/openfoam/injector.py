@@ -33,6 +33,10 @@ def read_injector(case: Path, cloud: str) -> dict:
     mt = re.search(rb"\btype\s+([A-Za-z0-9_]+)\s*;", sub)
     if mt:
         out["model"] = mt.group(1).decode()
+    many = _injectors(sub)
+    if len(many) > 1:  # a multi-hole case: which plume to measure is the user's choice
+        out["injectors"] = many
+        return out
     mp = re.search(rb"\bposition\s+" + _VEC + rb"\s*;", sub)
     md = re.search(rb"\bdirection\s+" + _VEC + rb"\s*;", sub)
     if mp is None:
@@ -49,6 +53,30 @@ def read_injector(case: Path, cloud: str) -> dict:
         if m:
             out[key] = float(m.group(1))
     return out
+
+
+def _injectors(sub: bytes) -> list[dict]:
+    """Every distinct injector position (``position`` or ``positionAxis``'s first point)
+    and direction in an ``injectionModels`` text, in file order."""
+    found = []
+    for m in re.finditer(rb"\bposition\s+" + _VEC + rb"\s*;", sub):
+        md = re.search(rb"\bdirection\s+" + _VEC + rb"\s*;", sub[m.end():])
+        found.append(([float(m.group(k)) for k in (1, 2, 3)],
+                      [float(md.group(k)) for k in (1, 2, 3)] if md else None))
+    for m in re.finditer(rb"\bpositionAxis\s*\(\s*\(\s*" + _VEC + rb"\s*" + _VEC, sub):
+        found.append(([float(m.group(k)) for k in (1, 2, 3)], [float(m.group(k)) for k in (4, 5, 6)]))
+    out = []
+    for pos, d in found:
+        if all(pos != e["position"] for e in out):
+            out.append({"position": pos, "direction": d})
+    return out
+
+
+def several_injectors_error(inj: dict) -> str:
+    """The message for a case with several injectors and no origin / axis given."""
+    listed = "; ".join(f"position {e['position']} direction {e['direction']}" for e in inj["injectors"])
+    return (f"{inj['file']}: {len(inj['injectors'])} injectors ({listed}); pass the plume to measure "
+            "as origin= and axis= (CLI: --origin x,y,z --axis x,y,z)")
 
 
 def read_cloud_output_properties(uniform_dir: Path, cloud: str) -> dict:
