@@ -83,6 +83,11 @@ def test_threshold_rules_on_ramp():
     assert 1.0 <= t < 4.0
     m_abs = A.analyse_image(ramp, f, 0.25)
     assert m_abs.rule == "absolute" and m_abs.penetration_m == pytest.approx(75 * PX, abs=1.0 * PX)
+    # Otsu below zero (a background at -5, a spray at 1) used to reach the frame edge, unflagged
+    neg = np.full((20, 20), -5.0)
+    neg[2:12, 8:12] = 1.0
+    with pytest.raises(A.ImageAnalysisError, match="Otsu's threshold .* <= 0"):
+        A.analyse_image(neg, ((0.0, 10.0), (1, 0), 1e-3), threshold="otsu")
 
 
 def test_largest_region_ignores_specks_all_keeps_them():

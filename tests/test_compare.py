@@ -190,6 +190,13 @@ def test_calibration_and_set_errors_name_the_argument(case, small_scene, low_lig
                              bit_depth=12)
     with pytest.raises(compare.CompareError, match="small_bg.tif: background"):
         _run(case, small_scene, pattern, small_bg, compare.Calibration(1.2e-3, (2.5, 32.0)), models=("eq12",))
+    # a background of another ADC range used to be subtracted as it was (tip at the frame edge)
+    shape = frames.read_frames(bg).frames.shape[1:]
+    bg16 = tmp_path / "bg16.tif"
+    frames.write_tiff_frames(bg16, np.full(shape, 100, np.uint16) + np.eye(*shape, dtype=np.uint16),
+                             bit_depth=16)
+    with pytest.raises(compare.CompareError, match="bg16.tif: bit depth 16 differs from the shots' 12"):
+        _run(case, small_scene, pattern, bg16, compare.Calibration(1.2e-3, (2.5, 32.0)), models=("eq12",))
     with pytest.raises(compare.CompareError, match="no image files"):
         compare.measurement_from_pattern(str(tmp_path / "none" / "<time>" / "*.tif"),
                                          compare.Calibration(1.2e-3, (2.5, 32.0)))

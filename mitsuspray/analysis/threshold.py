@@ -169,4 +169,10 @@ def threshold_value(image, rule: str = DEFAULT_RULE, fraction: float | None = No
 
     if float(img.min()) == peak:
         return float("inf")  # uniform image: no two classes
-    return float(threshold_otsu(img))
+    t = float(threshold_otsu(img))
+    if t <= 0.0:  # the boundary step takes everything outside the image as 0: above t
+        raise ImageAnalysisError(
+            f"Otsu's threshold of this image is {t:g} <= 0: its background lies below zero, and a "
+            "threshold <= 0 counts the background as spray; subtract the background so that it "
+            "sits at zero, or use another threshold rule")
+    return t

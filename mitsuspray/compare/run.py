@@ -159,6 +159,10 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         if background is not None and background.shape != shape:
             raise CompareError(f"{bg_name}: background of {background.shape[1]}x{background.shape[0]} px "
                                f"differs from the shots' {shape[1]}x{shape[0]} px ({shots.sources[0]})")
+        if background is not None and bg.bit_depth != shots.bit_depth:
+            # counts of another ADC range: subtracting them is no background subtraction at all
+            raise CompareError(f"{bg_name}: bit depth {bg.bit_depth or 'float'} differs from the shots' "
+                               f"{shots.bit_depth or 'float'} ({shots.sources[0]})")
         frame = cal.frame(shape)
         sub = []
         for k, shot in enumerate(shots.shots):
