@@ -111,3 +111,24 @@ def test_bad_value_names_the_files_data_row_also_when_a_time_is_selected(tmp_pat
                  "2e-3,0,0,0,1e-5,3\n2e-3,0,0,1e-3,-1e-5,3\n")
     with pytest.raises(SnapshotReadError, match=r"must be > 0; data row 4 \(counting from 1"):
         read_snapshot(p, time=2e-3)
+
+
+@pytest.mark.parametrize("name", ["Time", "time_s"])
+def test_time_column_under_other_names_selects_the_snapshot(tmp_path, name):
+    # ParaView's "Add Time" writes "Time": it used to be ignored, every time merged into one cloud
+    p = tmp_path / "t.csv"
+    p.write_text(f"{name},x,y,z,d,nParticle\n"
+                 "1e-3,0,0,0,1e-5,3\n2e-3,0,0,1e-3,2e-5,4\n2e-3,0,0,2e-3,3e-5,5\n")
+    cl = read_snapshot(p, time=2e-3)
+    np.testing.assert_allclose(cl.diameter, [2e-5, 3e-5])
+    with pytest.raises(SnapshotReadError, match=rf"column '{name}' holds 2 times"):
+        read_snapshot(p)
+
+
+def test_a_column_named_t_must_be_named(tmp_path):
+    p = tmp_path / "t.csv"
+    p.write_text("t,x,y,z,d,nParticle\n1e-3,0,0,0,1e-5,3\n2e-3,0,0,1e-3,2e-5,4\n")
+    with pytest.raises(SnapshotReadError, match=r"column 't' may hold times.*columns=\{'time': 't'\}"):
+        read_snapshot(p)
+    cl = read_snapshot(p, time=1e-3, columns={"time": "t"})
+    np.testing.assert_allclose(cl.diameter, [1e-5])

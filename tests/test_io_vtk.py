@@ -139,6 +139,15 @@ def test_series_and_missing_time(tmp_path):
         case.snapshot(0.001)
 
 
+def test_folder_of_files_at_one_time_is_refused(tmp_path):
+    # files without distinct times (no series): the "latest" used to be the last name in
+    # text order (spray_9 before spray_10), silently
+    for name in ("spray_9.vtp", "spray_10.vtp"):
+        (tmp_path / name).write_bytes(vtp("ascii"))
+    with pytest.raises(SnapshotReadError, match=r"2 files at time 0.00075 s \(spray_10.vtp, spray_9.vtp"):
+        read_case(tmp_path)
+
+
 def test_vtp_bad_input(tmp_path):
     good = vtp("binary32_separate")
     f = tmp_path / "t.vtp"

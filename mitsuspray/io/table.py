@@ -30,6 +30,8 @@ from .times import same_time
 
 __all__ = ["read_table", "CANONICAL", "REQUIRED", "ALIASES"]
 
+#: Column names read as the snapshot time, s (ParaView's "Add Time" writes ``Time``).
+TIME_ALIASES = ("time", "Time", "TIME", "time_s", "Time_s", "t_s")
 CANONICAL = ("x", "y", "z", "d", "nParticle", "Ux", "Uy", "Uz", "T", "rho")
 REQUIRED = ("x", "y", "z", "d", "nParticle")
 
@@ -100,8 +102,9 @@ def read_table(path, columns: dict | None = None, units: dict | None = None, tim
     ----------
     columns : {canonical name: column name in the file}, for names not in :data:`ALIASES`.
     units : {group: unit}; groups ``length``, ``d``, ``velocity``, ``T``, ``rho`` (see module doc).
-    time : snapshot time, s. If the table has a ``time`` column, the rows of that time are
-        selected (a time it does not hold is an error); otherwise it is just recorded.
+    time : snapshot time, s. If the table has a time column (a name of :data:`TIME_ALIASES`,
+        or ``columns={"time": name}``), the rows of that time are selected (a time it does
+        not hold is an error); otherwise it is just recorded.
     origin, axis : injector position (m, in the table's length unit converted to m) and
         direction, if known.
     """
@@ -111,8 +114,9 @@ def read_table(path, columns: dict | None = None, units: dict | None = None, tim
     columns = dict(columns or {})
     units = dict(units or {})
     for key in columns:
-        if key not in CANONICAL:
-            raise SnapshotReadError(f"{path}: columns key {key!r} unknown; expected one of {CANONICAL}")
+        if key not in CANONICAL and key != "time":
+            raise SnapshotReadError(f"{path}: columns key {key!r} unknown; expected one of "
+                                    f"{CANONICAL + ('time',)}")
     tab = _load(path, delimiter)
     names = tab.column_names
     seen: dict[str, int] = {}
@@ -132,25 +136,32 @@ def read_table(path, columns: dict | None = None, units: dict | None = None, tim
                 raise SnapshotReadError(
                     f"{path}: column {want!r} (given for {key!r}) not found; the table has {names}")
             return stripped.get(want, want)
-        for alias in ALIASES[key]:
+        for alias in ALIASES.get(key, ()):
             if alias in stripped:
                 return stripped[alias]
         return None
 
     mask = None
-    tcol = stripped.get("time")
+    if "time" in columns:
+        tcol = column("time")
+    else:
+        tcol = next((stripped[a] for a in TIME_ALIASES if a in stripped), None)
+        if tcol is None and "t" in stripped:  # a time or something else: the user says which
+            raise SnapshotReadError(
+                f"{path}: column 't' may hold times (then each time is a snapshot) or another "
+                "quantity; name it: columns={'time': 't'} (CLI: --columns time=t), or rename it")
     if tcol is not None:
         tvals = _numeric(tab, tcol, path)
         if time is None:
             if np.unique(tvals).size > 1:
                 raise SnapshotReadError(
-                    f"{path}: column 'time' holds {np.unique(tvals).size} times; pass time=")
+                    f"{path}: column {tcol!r} holds {np.unique(tvals).size} times; pass time=")
             time = float(tvals[0]) if len(tvals) else 0.0
         else:
             mask = same_time(tvals, time)
             if not mask.any():
                 raise SnapshotReadError(
-                    f"{path}: time {time:g} s not in column 'time' (holds {np.unique(tvals)[:10]})")
+                    f"{path}: time {time:g} s not in column {tcol!r} (holds {np.unique(tvals)[:10]})")
     data: dict[str, np.ndarray] = {}
     for key in CANONICAL:
         col = column(key)

@@ -467,6 +467,14 @@ def vtk_case(path, **options):
 
 def _series_loader(path, entries, options):
     times = [t for t, _ in entries]
+    dup = sorted({t for t in times if times.count(t) > 1})
+    if dup:  # files without a TimeValue all read as t = 0: which is "latest" would be chance
+        names = [f.name for t, f in entries if t == dup[0]]
+        raise SnapshotReadError(
+            f"{path}: {len(names)} files at time {dup[0]:g} s ({', '.join(names[:6])}"
+            f"{', ...' if len(names) > 6 else ''}): which is which time is unknown (a file "
+            "without a TimeValue field reads as t = 0); give a .vtp.series file with their "
+            "times, or read one file at a time")
 
     def load(t):
         if not entries:
