@@ -132,3 +132,18 @@ def test_a_column_named_t_must_be_named(tmp_path):
         read_snapshot(p)
     cl = read_snapshot(p, time=1e-3, columns={"time": "t"})
     np.testing.assert_allclose(cl.diameter, [1e-5])
+
+
+def test_a_table_with_a_time_column_is_a_case_of_those_times(tmp_path):
+    # the CLI reads through read_case: a multi-time table used to say "pass --time" even
+    # when --time was passed, and float noise in the column made every row its own time
+    from mitsuspray.io import read_case
+
+    p = tmp_path / "times.csv"
+    p.write_text("time,x,y,z,d,nParticle\n"
+                 "1e-3,0,0,0,1e-5,3\n1.0000000000004e-3,0,0,1e-3,1e-5,3\n"
+                 "2e-3,0,0,0,2e-5,4\n2.0000000000007e-3,0,0,1e-3,2e-5,4\n2e-3,0,0,2e-3,2e-5,4\n")
+    case = read_case(p)
+    assert case.times == pytest.approx([1e-3, 2e-3], rel=1e-12)
+    assert len(case.snapshot(1e-3)) == 2 and len(case.snapshot(2e-3)) == 3
+    assert len(case.snapshot(None)) == 3  # no time asked: the latest, as for the other formats

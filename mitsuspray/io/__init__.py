@@ -35,7 +35,7 @@ from . import openfoam
 from .common import FIELD_MAP, REQUIRED_FIELDS, SnapshotReadError
 from .ensight import ensight_case
 from .openfoam import OpenFOAMCase
-from .table import read_table
+from .table import read_table, table_times
 from .vtk import read_vtk, vtk_case
 
 FORMATS = ("openfoam", "vtk", "ensight", "table")
@@ -190,6 +190,9 @@ def _read_case(path, cloud: str | None = None, **options) -> Case:
     if fmt == "ensight":
         times, loader = ensight_case(path, cloud=cloud, **options)
         return Case(path, fmt, times, loader)
+    times = table_times(path, **options)
+    if times:  # each time of the time column is a snapshot (no time asked: the latest)
+        return Case(path, fmt, times, lambda t: read_table(path, **{**options, "time": times[-1] if t is None else t}))
     cl = read_table(path, **options)
     # a table without a 'time' column takes the time it is asked for (it is only recorded)
     return Case(path, fmt, [cl.time], lambda t: cl if t is None else read_table(path, time=t, **options))

@@ -142,14 +142,7 @@ def read_table(path, columns: dict | None = None, units: dict | None = None, tim
         return None
 
     mask = None
-    if "time" in columns:
-        tcol = column("time")
-    else:
-        tcol = next((stripped[a] for a in TIME_ALIASES if a in stripped), None)
-        if tcol is None and "t" in stripped:  # a time or something else: the user says which
-            raise SnapshotReadError(
-                f"{path}: column 't' may hold times (then each time is a snapshot) or another "
-                "quantity; name it: columns={'time': 't'} (CLI: --columns time=t), or rename it")
+    tcol = column("time") if "time" in columns else _time_column(path, stripped)
     if tcol is not None:
         tvals = _numeric(tab, tcol, path)
         if time is None:
@@ -225,3 +218,42 @@ def _data_row(i: int, mask) -> str:
     the header, so that it can be found in the file."""
     j = int(np.flatnonzero(mask)[i]) if mask is not None else int(i)
     return f"data row {j + 1} (counting from 1 after the header)"
+
+
+def _time_column(path: Path, stripped: dict) -> str | None:
+    """The table's time column (a :data:`TIME_ALIASES` name), or None."""
+    tcol = next((stripped[a] for a in TIME_ALIASES if a in stripped), None)
+    if tcol is None and "t" in stripped:  # a time or something else: the user says which
+        raise SnapshotReadError(
+            f"{path}: column 't' may hold times (then each time is a snapshot) or another "
+            "quantity; name it: columns={'time': 't'} (CLI: --columns time=t), or rename it")
+    return tcol
+
+
+def table_times(path, columns: dict | None = None, delimiter: str | None = None,
+                **_reader_options) -> list[float]:
+    """The snapshot times of a table's time column, s, ascending; times that are the same
+    by :func:`mitsuspray.io.times.same_time` (float noise) count once; [] without a time
+    column."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    tab = _load(path, delimiter)
+    stripped = {n.strip(): n for n in tab.column_names}
+    want = dict(columns or {}).get("time")
+    if want is not None:
+        if want not in tab.column_names and want not in stripped:
+            raise SnapshotReadError(f"{path}: column {want!r} (given for 'time') not found; the "
+                                    f"table has {tab.column_names}")
+        tcol = stripped.get(want, want)
+    else:
+        tcol = _time_column(path, stripped)
+    if tcol is None:
+        return []
+    vals = np.unique(_numeric(tab, tcol, path))
+    vals = vals[np.isfinite(vals)]
+    out: list[float] = []
+    for v in vals:  # ascending: a time joins the previous one when they are the same time
+        if not out or not same_time(v, out[-1]):
+            out.append(float(v))
+    return out
