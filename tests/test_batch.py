@@ -262,6 +262,15 @@ def test_plan_rejects_bad_requests_with_clear_errors(tmp_path):
                                      group_models=True)
     assert not errors and len(tasks) == 2 and all(t.models == ("eq12", "raw") for t in tasks)
     assert len({t.fingerprint for t in tasks}) == 2
+    # pipeline options are checked here too: each bad task used to fail on a worker
+    for sweep, message in (({"smoth_px": [1, 2]}, "'smoth_px': not an option of the pipeline"),
+                           ({"threshold": ["abc", "otsu"]}, "unknown threshold rule 'abc'"),
+                           ({"fraction": [0.0, 0.05]}, "fraction must be in"),
+                           ({"smooth_px": [-1, 2]}, "smooth_px must be a number >= 0")):
+        with pytest.raises(batch.BatchError, match=message):
+            batch.plan_tasks([case], models=["eq12"], sweep=sweep)
+    tasks, _ = batch.plan_tasks([case], models=["eq12"], sweep={"smooth_px": [0, 2.5], "threshold": ["otsu"]})
+    assert len(tasks) == 2
 
 
 # ------------------------------------------------------------------ the real pipeline

@@ -9,6 +9,7 @@ import importlib
 import itertools
 import json
 import logging
+import math
 import os
 import re
 from pathlib import Path
@@ -264,6 +265,31 @@ def scene_for(base: Any, params: Sequence[tuple[str, Any]]) -> tuple[Any, dict[s
     return scene, kwargs
 
 
+def check_pipeline_options(kwargs: Mapping[str, Any]) -> None:
+    """Refuse, before any task runs, a sweep point whose options
+    :func:`mitsuspray.pipeline.run_snapshot` does not take or would refuse (each bad task used
+    to fail on a worker, a traceback in errors.log per task)."""
+    import inspect  # noqa: PLC0415
+
+    from .. import analysis as _analysis  # noqa: PLC0415
+    from .. import pipeline as _pipeline  # noqa: PLC0415
+
+    allowed = set(inspect.signature(_pipeline.run_snapshot).parameters) - {"cloud", "scene", "models",
+                                                                          "out_dir"}
+    bad = sorted(set(kwargs) - allowed)
+    if bad:
+        raise BatchError(f"sweep parameter(s) {', '.join(map(repr, bad))}: not an option of the pipeline "
+                         f"(choose from {', '.join(sorted(allowed))}, or scene.<key>)")
+    try:
+        _analysis.check_threshold(kwargs.get("threshold", _analysis.DEFAULT_RULE), kwargs.get("fraction"))
+    except ValueError as exc:
+        raise BatchError(f"sweep point {dict(kwargs)}: {exc}") from None
+    sp = kwargs.get("smooth_px")
+    if sp is not None and (isinstance(sp, bool) or not isinstance(sp, (int, float))
+                           or not (math.isfinite(sp) and sp >= 0)):
+        raise BatchError(f"sweep point {dict(kwargs)}: smooth_px must be a number >= 0, got {sp!r}")
+
+
 def _unique_labels(paths: Sequence[Path]) -> list[str]:
     labels: list[str] = []
     seen: dict[str, int] = {}
@@ -334,7 +360,9 @@ def plan_tasks(
         raise BatchError("no cases given")
     points = _sweep_points(sweep)
     for point in points:  # fail early, on the client, on a bad scene field or value
-        scene_for(scene, point)
+        _, kwargs = scene_for(scene, point)
+        if task_fn == DEFAULT_TASK_FN:
+            check_pipeline_options(kwargs)
     opener = resolve_ref(open_case) if open_case is not None else default_open_case
     paths = [Path(c).expanduser().resolve() for c in cases]
     labels = _unique_labels(paths)
