@@ -241,3 +241,16 @@ def test_read_image_reports_a_missing_scikit_image_as_such(tmp_path, monkeypatch
     monkeypatch.setitem(sys.modules, "skimage.io", None)
     with pytest.raises(ModuleNotFoundError, match="skimage"):
         read_image(tmp_path / "a.png")
+
+
+def test_a_spray_detached_from_the_injector_is_flagged():
+    # after the end of injection the cone angle at half penetration is the detached cloud's;
+    # it used to be reported without a word (the sample's 1 ms raw/eq12 rows: 1.6-1.7 deg)
+    attached = cone_image()
+    assert "detached" not in A.analyse_image(attached, frame()).flag
+    detached = attached.copy()
+    rows = np.arange(detached.shape[0])[:, None]
+    detached[rows[:, 0] < 60] = 0.0  # nothing within 50 px of the injector (row 10)
+    m = A.analyse_image(detached, frame())
+    assert "spray detached from the injector" in m.flag
+    assert m.penetration_m == pytest.approx(A.analyse_image(attached, frame()).penetration_m)

@@ -61,6 +61,13 @@ def bilinear(img: np.ndarray, r: np.ndarray, c: np.ndarray) -> np.ndarray:
             + fr * (1 - fc) * img[r1, c0] + fr * fc * img[r1, c1])
 
 
+#: A region whose nearest point lies farther downstream than this share of its penetration
+#: (and :data:`DETACHED_MIN_PX`) is flagged as detached from the injector: a spray after the
+#: end of injection, whose cone angle at half penetration is not the nozzle's spreading.
+DETACHED_FRACTION = 0.2
+DETACHED_MIN_PX = 3.0
+
+
 def nan_measurement(thr: float, rule: str, flag: str) -> SprayMeasurement:
     nan = float("nan")
     return SprayMeasurement(nan, nan, nan, thr, rule, False, flag)
@@ -175,6 +182,11 @@ def analyse_image(image, frame, threshold: str | float = DEFAULT_RULE, *,
     if pen_px <= 0:
         flags.append("spray region lies behind the injector")
     px = fr.pixel_size_m
+    start_px = float(s_px.min())
+    if pen_px > 0 and start_px > max(DETACHED_FRACTION * pen_px, DETACHED_MIN_PX):
+        # after the end of injection: the cone angle is then the detached cloud's, not the nozzle's
+        flags.append(f"spray detached from the injector (its region starts {start_px * px * 1e3:.3g} mm "
+                     "downstream; the cone angle is the detached cloud's)")
     penetration = max(pen_px, 0.0) * px
 
     # Cone angle at axial distance L.
