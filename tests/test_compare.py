@@ -214,8 +214,15 @@ def test_measurement_toml(case, small_scene, low_light, renders, tmp_path):
     assert m.times_s == TIMES and len(m.shots[0]) == N_SHOTS and m.background == bg
     bad = tmp_path / "bad.toml"
     bad.write_text('images = "x/<time>/*.tif"\n[calibration]\npixel_size_mm = 1.2\ninjector_px = [1, 2]\nzoom = 2\n')
-    with pytest.raises(compare.CompareError, match="bad.toml.*calibration.zoom"):
+    with pytest.raises(compare.CompareError, match="bad.toml: unknown measurement key 'calibration.zoom'"):
         compare.load_measurement(bad)
+    # two [[time]] entries of one snapshot time used to become two rows for one CFD snapshot
+    twice = root / "twice.toml"
+    twice.write_text(f"[calibration]\npixel_size_mm = 1.2\ninjector_px = [1, 2]\n"
+                     f"[[time]]\ntime_s = {TIMES[0]!r}\nimages = \"{int(TIMES[0] * 1e6)}us/*.tif\"\n"
+                     f"[[time]]\ntime_s = {TIMES[0] * (1 + 1e-7)!r}\nimages = \"{int(TIMES[0] * 1e6)}us/*.tif\"\n")
+    with pytest.raises(compare.CompareError, match=r"time\[0\] and time\[1\] .* are the same snapshot time"):
+        compare.load_measurement(twice)
 
 
 def test_cli_render_frames_then_compare(tmp_path, capsys):

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import frames as _frames
+from ..io.times import same_time
 from ..scene import SceneError, Section
 from .calibration import Calibration, CompareError
 
@@ -126,8 +127,8 @@ def load_measurement(path) -> Measurement:
     src = str(path)
     base = path.parent
     try:
-        top = Section(data, "", src)
-        cal_sec = Section(data.get("calibration"), "calibration", src)
+        top = Section(data, "", src, "measurement")
+        cal_sec = Section(data.get("calibration"), "calibration", src, "measurement")
         if "calibration" not in data:
             raise CompareError(f"{src}: needs a [calibration] table (pixel_size_mm, injector_px)")
         px = cal_sec.number("pixel_size_mm", None, gt=0)
@@ -167,7 +168,7 @@ def load_measurement(path) -> Measurement:
         raise CompareError(f"{src}: [[time]] must be a non-empty array of tables")
     times, shots = [], []
     for k, item in enumerate(tlist):
-        sec = Section(item, f"time[{k}]", src)
+        sec = Section(item, f"time[{k}]", src, "measurement")
         try:
             t = sec.number("time_s", None, ge=0)
             pat = sec.string("images", "")
@@ -178,7 +179,10 @@ def load_measurement(path) -> Measurement:
             raise CompareError(f"{src}: time[{k}].time_s is missing")
         times.append(float(t))
         shots.append(tuple(_frames.expand_pattern(str(base / pat))))
-    if len(set(times)) != len(times):
-        raise CompareError(f"{src}: a time is listed twice in [[time]]")
+    for i in range(len(times)):  # the readers' same-time rule: 0.001 and 0.0010000001 are one
+        for j in range(i):
+            if same_time(times[i], times[j]):
+                raise CompareError(f"{src}: time[{j}] and time[{i}] ({times[j]:g} and {times[i]:.10g} s) "
+                                   "are the same snapshot time; list each time once in [[time]]")
     order = np.argsort(times)
     return Measurement(tuple(times[i] for i in order), tuple(shots[i] for i in order), cal, bgp, bits, src)

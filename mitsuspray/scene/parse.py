@@ -45,9 +45,10 @@ DEFAULT_SCENE_PATH = scenes_dir() / "paper_isooctane_10MPa.toml"
 class Section:
     """Typed, bounds-checked access to one TOML table; unknown keys are errors."""
 
-    def __init__(self, data: Any, dotted: str, source: str):
+    def __init__(self, data: Any, dotted: str, source: str, kind: str = "scene"):
         self.dotted = dotted
         self.source = source
+        self.kind = kind  # what the file is, for messages ("scene", "measurement")
         if data is None:
             data = {}
         if not isinstance(data, dict):
@@ -137,7 +138,7 @@ class Section:
         if unknown:
             known = sorted(self.used)
             raise SceneError(
-                f"{self.source}: unknown scene key {self._name(unknown[0])!r}"
+                f"{self.source}: unknown {self.kind} key {self._name(unknown[0])!r}"
                 + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else "")
                 + f"; known keys here: {', '.join(known)}")
 
