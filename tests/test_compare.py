@@ -369,3 +369,18 @@ def test_register_names_images_it_cannot_compare():
     bad[10, 10] = np.nan
     with pytest.raises(ValueError, match="model image holds 1 non-finite"):
         compare.register(meas, bad, inj)
+
+
+def test_a_registration_scale_the_tips_do_not_share_is_no_calibration_claim():
+    # a measurement that differs from the model only in brightness (gamma 0.5 of the model's
+    # own image) registered at scale 1.28 with a -12 px shift, and was reported as a wrong
+    # pixel size and injector; a wrong pixel size moves the tip by the same factor
+    from mitsuspray.compare.run import calibration_check
+
+    cal = compare.Calibration(1.5e-3, (4.0, 24.0))
+    row = {"time_s": 1e-3, "scale": 1.28, "shift_px": [-12.2, 0.0], "nrmse_before": 0.3, "nrmse_after": 0.1}
+    brightness = calibration_check([{**row, "tip_ratio": 1.02}], cal, "raw")
+    assert not brightness["suspect"] and brightness["scale_unsupported_by_tip"]
+    assert "no calibration error" in brightness["message"]
+    size = calibration_check([{**row, "tip_ratio": 1.27}], cal, "raw")
+    assert size["scale_suspect"] and "check pixel_size_m" in size["message"]

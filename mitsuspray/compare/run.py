@@ -249,7 +249,9 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                     reg = register(mean_img, img, cal.injector_px, smooth_px=smooth_px)
                     row.update(reg_scale=reg["scale"], reg_shift_row_px=reg["shift_px"][0],
                                reg_shift_col_px=reg["shift_px"][1])
-                    reg_rows.append({"time_s": t, **reg})
+                    tip = (m_avg.penetration_m / mm.penetration_m if m_avg.found and mm.found
+                           and mm.penetration_m > 0 else float("nan"))
+                    reg_rows.append({"time_s": t, **reg, "tip_ratio": tip})
             else:  # raw_mass99 (no image) or a failed model
                 row.update(penetration_m=prow["penetration_m"], cone_angle_deg=prow["cone_angle_deg"],
                            boundary_found=prow["boundary_found"])
@@ -287,6 +289,18 @@ def calibration_check(reg_rows: list[dict], cal: Calibration, reference) -> dict
     bad_shift = float(np.hypot(*shift)) > tol["shift_px"]
     n = cal.names
     parts = []
+    # a wrong pixel size magnifies the whole spray about the injector, its tip included; a
+    # registration scale that the tips do not share comes from the brightness distribution
+    tips = np.array([r.get("tip_ratio", float("nan")) for r in reg_rows], float)
+    tip = float(np.median(tips[np.isfinite(tips)])) if np.isfinite(tips).any() else float("nan")
+    unsupported = bad_scale and np.isfinite(tip) and abs(tip - 1.0) < 0.5 * abs(scale - 1.0)
+    if unsupported:  # the shift is fitted with that scale: neither says anything of calibration
+        bad_scale = bad_shift = False
+        parts_note = (f"; the registration's scale {scale:.3f} and shift are no calibration error: the "
+                      f"measured tip is {tip:.3f} x the {reference} image's, so the images differ in "
+                      "how the light is spread over the spray, not in size")
+    else:
+        parts_note = ""
     if bad_scale:
         parts.append(f"the measured spray is {scale:.3f} x the {reference} image's size about the "
                      f"injector (pixel size {cal.pixel_size_m * 1e3:.4g} mm would be "
@@ -302,8 +316,9 @@ def calibration_check(reg_rows: list[dict], cal: Calibration, reference) -> dict
            "calibration error shows at every time and for every model)") if parts else (
         f"calibration check passed: scale {scale:.3f}, shift ({shift[0]:+.1f}, {shift[1]:+.1f}) px "
         f"(tolerance {tol['scale']:g}, {tol['shift_px']:g} px)")
+    msg += parts_note
     return {"reference": reference, "scale": scale, "shift_px": [float(shift[0]), float(shift[1])],
             "per_time": reg_rows, "suspect": bool(bad_scale or bad_shift), "scale_suspect": bool(bad_scale),
             "shift_suspect": bool(bad_shift), "suggested_pixel_size_m": cal.pixel_size_m / scale,
             "suggested_injector_px": [cal.injector_px[0] + float(shift[0]), cal.injector_px[1] + float(shift[1])],
-            "tolerance": dict(tol), "message": msg}
+            "tolerance": dict(tol), "message": msg, "tip_ratio": tip, "scale_unsupported_by_tip": bool(unsupported)}
