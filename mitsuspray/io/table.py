@@ -74,7 +74,8 @@ def _scale(key: str, unit: str, path) -> tuple[float, float]:
     return table[u], 0.0
 
 
-def _load(path: Path, delimiter: str | None):
+def _load(path: Path, delimiter: str | None, only: str | None = None, names_only: bool = False):
+    """The table (or only its column ``only``, or with ``names_only`` its column names)."""
     import pyarrow as pa  # noqa: PLC0415  (heavy optional dependency)
 
     name = path.name.lower()
@@ -82,13 +83,19 @@ def _load(path: Path, delimiter: str | None):
         if name.endswith((".parquet", ".pq")):
             import pyarrow.parquet as pq  # noqa: PLC0415  (heavy optional dependency)
 
-            return pq.read_table(path)
+            if names_only:
+                return pq.read_schema(path).names
+            return pq.read_table(path, columns=None if only is None else [only])
         import pyarrow.csv as pacsv  # noqa: PLC0415  (heavy optional dependency)
 
         if delimiter is None and name.endswith((".tsv", ".txt")):
             delimiter = "\t" if name.endswith(".tsv") else " "
         parse = pacsv.ParseOptions(delimiter=delimiter or ",")
-        return pacsv.read_csv(path, parse_options=parse)
+        if names_only:  # the header, from the first block of a streaming read
+            with pacsv.open_csv(pa.input_stream(path, compression="detect"), parse_options=parse) as rd:
+                return rd.schema.names
+        conv = pacsv.ConvertOptions(include_columns=None if only is None else [only])
+        return pacsv.read_csv(path, parse_options=parse, convert_options=conv)
     except (pa.ArrowInvalid, OSError) as exc:
         raise SnapshotReadError(f"{path}: cannot read as a table ({exc})") from None
 
@@ -238,19 +245,19 @@ def table_times(path, columns: dict | None = None, delimiter: str | None = None,
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
-    tab = _load(path, delimiter)
-    stripped = {n.strip(): n for n in tab.column_names}
+    names = _load(path, delimiter, names_only=True)  # the header only: most tables have no time
+    stripped = {n.strip(): n for n in names}
     want = dict(columns or {}).get("time")
     if want is not None:
-        if want not in tab.column_names and want not in stripped:
+        if want not in names and want not in stripped:
             raise SnapshotReadError(f"{path}: column {want!r} (given for 'time') not found; the "
-                                    f"table has {tab.column_names}")
+                                    f"table has {names}")
         tcol = stripped.get(want, want)
     else:
         tcol = _time_column(path, stripped)
     if tcol is None:
         return []
-    vals = np.unique(_numeric(tab, tcol, path))
+    vals = np.unique(_numeric(_load(path, delimiter, only=tcol), tcol, path))
     vals = vals[np.isfinite(vals)]
     out: list[float] = []
     for v in vals:  # ascending: a time joins the previous one when they are the same time
