@@ -506,9 +506,13 @@ def draw_frames(radiance, scene, n: int, sensor: SensorSpec | None = None, *,
     out = np.empty((int(n),) + mean_e.shape, dtype=np.uint16)
     sat = np.zeros(int(n), dtype=np.int64)
     seeds = tuple((seed + k) % 2**32 for k in range(int(n)))
+    # a mean far above the full well is clipped there anyway; numpy's Poisson refuses a mean
+    # above ~9e18 ("lam value too large"), so cap it where Poisson(cap) < full well is < 1e-80
+    cap = float(s.full_well_e) + 20.0 * math.sqrt(float(s.full_well_e)) + 100.0
+    lam = np.minimum(mean_e, cap)
     for k, sd in enumerate(seeds):
         rng = np.random.default_rng(sd)
-        e = rng.poisson(mean_e).astype(np.float64)
+        e = rng.poisson(lam).astype(np.float64)
         well = e >= s.full_well_e
         e = np.minimum(e, s.full_well_e)
         if s.read_noise_e > 0:
@@ -538,7 +542,7 @@ def write_camera_frames(render_result, scene, out_dir, n: int, sensor: SensorSpe
     sensor : SensorSpec, optional
         Sensor settings (default: the scene's ``[sensor]`` section, else the defaults).
     seed : int, optional
-        Seed of frame 0 (default the sensor's); the background frame uses ``seed + n``.
+        Seed of frame 0 (default the sensor's); the background frame uses ``(seed + n) mod 2**32``.
 
     Returns
     -------
@@ -565,7 +569,8 @@ def write_camera_frames(render_result, scene, out_dir, n: int, sensor: SensorSpe
                           "mitsuspray (no frames.json); choose another folder")
     seed = int(s.seed if seed is None else seed)
     drawn = draw_frames(render_result.image, scene, n, s, seed=seed)
-    bg = draw_frames(np.zeros_like(np.asarray(render_result.image, float)), scene, 1, s, seed=seed + int(n))
+    bg = draw_frames(np.zeros_like(np.asarray(render_result.image, float)), scene, 1, s,
+                     seed=(seed + int(n)) % 2**32)  # wraps like the frames' seeds
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_name(out)
     tmp.mkdir()

@@ -85,6 +85,11 @@ def test_saturation_clips_at_full_well_and_adc_and_is_counted(small_scene):
     assert (fr.frames[:, :4] == s.adc_max).all()
     assert (fr.saturated_px == 4 * 32).all()
     assert fr.frames.max() <= s.adc_max and fr.frames.dtype == np.uint16
+    # a mean of 1e20 electrons (numpy's Poisson refuses ~9e18: "lam value too large") is a
+    # saturated pixel like any other
+    rad[:4] = 1e20 / Z.electrons_per_radiance(small_scene, s)
+    fr = Z.draw_frames(rad, small_scene, 1, s, seed=0)
+    assert (fr.frames[:, :4] == s.adc_max).all() and fr.saturated_px[0] == 4 * 32
 
 
 def test_frames_reproducible_one_by_one(small_scene):
@@ -145,6 +150,11 @@ def test_write_camera_frames_folder(small_scene, tmp_path):
     with pytest.raises(Z.SensorError, match="mine.*not a frames folder"):
         Z.write_camera_frames(res, small_scene, tmp_path / "mine", 2)
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep"
+    # the last seed: the background frame's seed wraps like the frames' (was refused, late)
+    import json
+
+    Z.write_camera_frames(res, small_scene, tmp_path / "wrap", 2, seed=2**32 - 1)
+    assert json.loads((tmp_path / "wrap" / "frames.json").read_text())["background_seed"] == 1
     # rewriting an earlier frames folder replaces it, leaving no temporary folder behind
     Z.write_camera_frames(res, small_scene, tmp_path / "f", 2)
     assert len(list((tmp_path / "f").glob("frame_*.tif"))) == 2
