@@ -26,7 +26,7 @@ Accuracy is measured against an independent 50-digit mpmath series
 (``validation/mie_reference.py``, stored in ``tests/data/mie_reference.json``); the table of
 largest relative errors per size decade and refractive index is
 ``validation/results/mie_accuracy.md``.
-Supported ranges: ``1e-6 <= x <= 1e5``, ``Re m > 0``, ``0 <= Im m``, ``|m| <= 1000``.
+Supported ranges: ``1e-6 <= x <= 1e5``, ``Re m >= 1e-12``, ``0 <= Im m``, ``|m| <= 1000``.
 
 The paper's eqs. (1)-(8) ([Wang] in :mod:`mitsuspray`) state the same theory; its eqs.
 (5)-(8) contain typos, so the textbook form of [1]_ is implemented.
@@ -78,6 +78,11 @@ ABS_M_MAX: float = float(_mie.ABS_M_MAX)
 
 
 # ----------------------------------------------------------------------------- checks
+
+#: Smallest real part of m the core takes: far below any material's (metals in the visible
+#: reach ~0.03); at ~1e-160 and below the recurrences' products underflow to NaN.
+RE_M_MIN = 1e-12
+
 def _check_m_array(m, name: str = "m") -> np.ndarray:
     try:
         arr = np.asarray(m, dtype=np.complex128)
@@ -91,8 +96,8 @@ def _check_m_array(m, name: str = "m") -> np.ndarray:
             f"{name}: imaginary part k must be >= 0 (m = n + ik, k >= 0 absorbing); got k = {k:g}. "
             "mitsuspray does not conjugate negative k silently."
         )
-    if np.any(arr.real <= 0):
-        raise ValueError(f"{name}: real part n must be > 0, got {float(arr.real.min()):g}")
+    if np.any(arr.real < RE_M_MIN):  # ~1e-160 and below gave NaN silently (products underflow)
+        raise ValueError(f"{name}: real part n must be >= {RE_M_MIN:g}, got {float(arr.real.min()):g}")
     if np.any(np.abs(arr) > ABS_M_MAX):
         raise ValueError(f"{name}: |m| must be <= {ABS_M_MAX:g}, got {float(np.abs(arr).max()):g}")
     return arr

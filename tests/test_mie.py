@@ -276,6 +276,7 @@ def test_random_real_m_no_absorption(n, logx):
         (1.33 - 0.1j, 1.0, "k must be >= 0"),
         (float("nan"), 1.0, "m .*finite"),
         (-1.5, 1.0, "real part"),
+        (1e-160, 1.0, r"real part n must be >= 1e-12"),  # gave NaN, silently
         (2000.0, 1.0, r"\|m\| must be <= 1000"),
     ],
 )
