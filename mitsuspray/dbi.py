@@ -296,6 +296,14 @@ def liquid_length(plv: np.ndarray, geometry, thresholds=ECN_PLV_THRESHOLDS) -> d
     return {float(t): farthest_crossing(prof[keep], x[keep], float(t)) for t in thresholds}
 
 
+def frame_limited(plv: np.ndarray, thresholds=ECN_PLV_THRESHOLDS) -> dict:
+    """``{threshold: True}`` where the PLV image's last row still reaches the threshold: the
+    liquid runs past the frame, and :func:`liquid_length` (the last pixel centre then) is a
+    lower bound."""
+    last = float(np.asarray(plv, float)[-1].max())
+    return {float(t): bool(last >= float(t)) for t in thresholds}
+
+
 def _backlight_data(inputs, bl, rows, cols):
     g = inputs.geometry
     u = SCENE_UNIT_M
@@ -441,6 +449,7 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
         metrics["liquid_length_m"] = {"dbi_render": liquid_length(plv, geom),
                                       "beer_lambert_corrected": liquid_length(
                                           tau(bl_corr) / k_plv, geom)}
+        metrics["liquid_length_frame_limited"] = frame_limited(plv)
         if cfd_plv:
             raw = projected_liquid_volume(inputs.cloud, line_of_sight=geom.camera_dir,
                                           pixel_size_m=geom.pixel_size_m, origin=geom.origin,

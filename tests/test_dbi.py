@@ -405,3 +405,25 @@ def test_dbi_kernels_serve_every_snapshot():
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert ka and kb == ka
+
+
+def test_liquid_running_past_the_frame_is_flagged_as_a_lower_bound():
+    # the liquid length was the last pixel centre, unflagged, when the PLV still reached the
+    # threshold in the last row (a hostile test: 2.6 mm for a 10-mm slab seen over 3 mm)
+    from types import SimpleNamespace
+
+    from mitsuspray.models import builtin
+
+    geom = SimpleNamespace(injector_px=(0.0, 4.0), pixel_size_m=1e-3)
+    plv = np.zeros((8, 8))
+    plv[:, 3:5] = 3.4e-3  # above both ECN levels down to the last row
+    assert dbi.frame_limited(plv) == {0.2e-3: True, 2e-3: True}
+    assert dbi.liquid_length(plv, geom)[0.2e-3] == pytest.approx(7.5e-3)  # the last pixel centre
+    short = plv.copy()
+    short[5:] = 0.0
+    assert dbi.frame_limited(short) == {0.2e-3: False, 2e-3: False}
+    res = SimpleNamespace(metrics={"liquid_length_m": {"dbi_render": dbi.liquid_length(plv, geom)},
+                                   "liquid_length_frame_limited": dbi.frame_limited(plv)})
+    row = builtin._dbi_row("dbi")(None, SimpleNamespace(scene=None), {"dbi_result": res, "dbi_spp": 4})
+    assert row["flag"] == "liquid length at the frame edge (a lower bound)"
+    assert row["penetration_m"] == pytest.approx(7.5e-3)

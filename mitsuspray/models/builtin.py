@@ -181,9 +181,14 @@ def _dbi_length(cloud, geometry, model, ctx):
 def _dbi_row(model):
     def run(cloud, geometry, ctx):
         ll = _dbi_length(cloud, geometry, model, ctx)
-        return {"penetration_m": ll, "boundary_found": bool(np.isfinite(ll)),
-                "threshold": ECN_PLV_THRESHOLD, "threshold_rule": "ecn_plv_mm3_per_mm2",
-                "spp": ctx.get("dbi_spp", 0) if model == "dbi" else 0}
+        row = {"penetration_m": ll, "boundary_found": bool(np.isfinite(ll)),
+               "threshold": ECN_PLV_THRESHOLD, "threshold_rule": "ecn_plv_mm3_per_mm2",
+               "spp": ctx.get("dbi_spp", 0) if model == "dbi" else 0}
+        edge = ctx.get("dbi_result") is not None and ctx["dbi_result"].metrics.get(
+            "liquid_length_frame_limited", {}).get(ECN_PLV_THRESHOLD, False)
+        if model == "dbi" and edge:  # the liquid runs past the frame: the last pixel centre
+            row["flag"] = "liquid length at the frame edge (a lower bound)"
+        return row
     return run
 
 
