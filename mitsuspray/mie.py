@@ -253,6 +253,15 @@ def _amplitude_coefficients(m, x: float, nmax: int | None = None) -> tuple[np.nd
     return _mie.coefficients(mm, xx, int(nmax or 0))
 
 
+def _threads(threads) -> int:
+    """``threads`` for the native core: None (its default, 0) or an integer >= 1."""
+    if threads is None:
+        return 0
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise ValueError(f"threads must be an integer >= 1 (or None: all cores), got {threads!r}")
+    return int(threads)
+
+
 def efficiencies(m, x, *, threads: int | None = None) -> MieEfficiencies:
     """Mie efficiencies of homogeneous spheres.
 
@@ -290,7 +299,7 @@ def efficiencies(m, x, *, threads: int | None = None) -> MieEfficiencies:
         raise ValueError(f"m and x shapes do not broadcast: m {mm.shape}, x {xx.shape}") from None
     shape = xb.shape
     qe, qs, qb, g = _mie.efficiencies(
-        np.ascontiguousarray(mb.ravel()), np.ascontiguousarray(xb.ravel()), int(threads or 0)
+        np.ascontiguousarray(mb.ravel()), np.ascontiguousarray(xb.ravel()), _threads(threads)
     )
     return MieEfficiencies(qe.reshape(shape), qs.reshape(shape), qb.reshape(shape), g.reshape(shape))
 
@@ -318,7 +327,7 @@ def scattering_table(m, x, mu, *, threads: int | None = None) -> ScatteringTable
     mm = _check_m_scalar(m)
     xx = _check_x_1d(x)
     uu = _check_mu(mu)
-    s1, s2, qe, qs, qb, g = _mie.amplitudes(mm, xx, uu, int(threads or 0))
+    s1, s2, qe, qs, qb, g = _mie.amplitudes(mm, xx, uu, _threads(threads))
     return ScatteringTable(mm, xx, uu, s1, s2, qe, qs, qb, g)
 
 

@@ -498,9 +498,10 @@ def draw_frames(radiance, scene, n: int, sensor: SensorSpec | None = None, *,
     s = _sensor_of(scene, sensor)
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise SensorError(f"number of frames must be an integer >= 1, got {n!r}")
-    seed = int(s.seed if seed is None else seed)
-    if not 0 <= seed < 2**32:
-        raise SensorError(f"seed must be in [0, 2**32), got {seed}")
+    seed = s.seed if seed is None else seed
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
+        raise SensorError(f"seed must be an integer in [0, 2**32), got {seed!r}")  # 1.7 was 1
+    seed = int(seed)
     mean_e = expected_electrons(radiance, scene, s)
     k_e = electrons_per_radiance(scene, s)
     out = np.empty((int(n),) + mean_e.shape, dtype=np.uint16)

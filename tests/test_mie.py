@@ -307,3 +307,10 @@ def test_bad_shapes_and_mu():
         mie.size_parameter(-1e-6, 650e-9)
     with pytest.raises(ValueError, match="angles_deg"):
         mie.droplet_report(1.33, 650e-9, 1e-5, angles_deg=[200])
+
+
+@pytest.mark.parametrize("threads", [-5, 0, 1.5, True])
+def test_threads_must_be_a_positive_integer(threads):
+    with pytest.raises(ValueError, match="threads must be an integer >= 1"):
+        mie.efficiencies(1.33, [1.0], threads=threads)
+    assert mie.efficiencies(1.33, [1.0], threads=2).qext[0] == mie.efficiencies(1.33, [1.0]).qext[0]

@@ -256,6 +256,7 @@ def test_acceptance_half_angle_of_the_paper_lens():
     ({"optics.n_mu": 1001, "optics.forward_truncation_deg": 2.0},
      "optics.forward_truncation_deg = 2 lies inside the last cell of the optics.n_mu = 1001 table"),
     ({"sheet.irradiance_W_m2": 1e300}, "sheet.irradiance_W_m2 must be <= 1e+20"),
+    ({"fuel.name": "air"}, "fuel.name = 'air' is a gas: the droplets must be a liquid"),
     # float32 ray origins ~1e7 mm away lost the voxels: +54 % brightness, -99 % at 1e8 mm
     ({"camera.projection": "perspective", "camera.distance_mm": 1e7},
      "camera.distance_mm = 1e+07 is more than 1000 times the field of view width"),
@@ -292,3 +293,11 @@ def test_fuel_index_equal_to_the_ambient_is_refused_naming_the_key():
 def test_index_beyond_the_mie_core_is_refused_at_load(index):
     with pytest.raises(SceneError, match=r"fuel.index: \|m\| = .* above the Mie core's limit"):
         with_overrides(default_scene(), {"fuel.index": index})
+
+
+def test_place_names_an_axis_or_origin_of_the_wrong_length():
+    # numpy's "cannot reshape array of size 2 into shape (3,)" before
+    with pytest.raises(SceneError, match="placement axis must be 3 numbers"):
+        place(default_scene(), None, origin=(0, 0, 0), axis=(0, 1))
+    with pytest.raises(SceneError, match="placement origin must be 3 numbers"):
+        place(default_scene(), None, origin=(0, 0, 0, 0), axis=(0, -1, 0))

@@ -92,6 +92,12 @@ def test_saturation_clips_at_full_well_and_adc_and_is_counted(small_scene):
     assert (fr.frames[:, :4] == s.adc_max).all() and fr.saturated_px[0] == 4 * 32
 
 
+def test_a_seed_that_is_not_an_integer_is_refused(small_scene):
+    rad = np.full((4, 4), 1.0)
+    with pytest.raises(Z.SensorError, match="seed must be an integer"):  # 1.7 used to be 1
+        Z.draw_frames(rad, small_scene, 1, seed=1.7)
+
+
 def test_frames_reproducible_one_by_one(small_scene):
     rad = np.full((16, 16), 2000.0 / Z.electrons_per_radiance(small_scene))  # 2000 e-: mid-range
     all3 = Z.draw_frames(rad, small_scene, 3, seed=5).frames

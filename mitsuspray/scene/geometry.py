@@ -221,8 +221,15 @@ def apply_rotation(v: np.ndarray, m: np.ndarray) -> np.ndarray:
     return out
 
 
+def _vec3(v, what: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.size != 3:
+        raise SceneError(f"{what} must be 3 numbers (x, y, z), got {a.ravel().tolist()}")
+    return a.reshape(3)
+
+
 def _unit(v, what: str) -> np.ndarray:
-    v = np.asarray(v, dtype=float).reshape(3)
+    v = _vec3(v, what)
     n = float(np.linalg.norm(v))
     if not np.isfinite(n) or n == 0:
         raise SceneError(f"{what} must be a finite non-zero vector, got {v.tolist()}")
@@ -255,7 +262,7 @@ def place(scene: SceneSpec | None, cloud=None, *, origin=None, axis=None,
             f"{src_cloud}: the snapshot does not state the injector {missing}; set them in the "
             f"scene file {src_scene} as [placement] origin_m = [x, y, z] (m) and axis = "
             "[ax, ay, az], or pass origin=/axis= to place()")
-    o = np.asarray(o, dtype=float).reshape(3)
+    o = _vec3(o, f"{src_scene}: placement origin")
     if not np.isfinite(o).all():
         raise SceneError(f"{src_scene}: placement origin must be finite, got {o.tolist()}")
     e_axis = _unit(a, f"{src_scene}: placement axis")

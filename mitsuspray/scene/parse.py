@@ -318,7 +318,15 @@ def _parse_material(sec: Section, default: MaterialSpec) -> MaterialSpec:
     if pres is not None and pres > 1e9:
         raise sec.err("pressure_Pa", f"must be <= 1e9, got {pres:g}")
     sec.done(subsections=("index",))
+    if sec.dotted == "fuel" and law is None and name in GAS_MATERIALS:
+        raise sec.err("name", f"= {name!r} is a gas: the droplets must be a liquid "
+                      f"(one of {', '.join(m for m in materials.MATERIALS if m not in GAS_MATERIALS)}, "
+                      "or [fuel.index])")
     return MaterialSpec(name=name, temperature_K=temp, pressure_Pa=pres, index=law)
+
+
+#: Materials of :data:`mitsuspray.materials.MATERIALS` that are gases (ambients only).
+GAS_MATERIALS = ("air", "nitrogen")
 
 
 def _parse_grid(sec: Section) -> GridSpec:
