@@ -221,8 +221,8 @@ def parse_sensor_section(sec, camera=None) -> SensorSpec:
     has_p, has_e = sec.has("laser_power_W"), sec.has("pulse_energy_mJ")
     if has_p and has_e:
         raise sec.err("pulse_energy_mJ", "and laser_power_W are exclusive (pulsed or CW sheet)")
-    power = sec.number("laser_power_W", d.laser_power_W, gt=0)
-    pulse = sec.number("pulse_energy_mJ", None, gt=0, allow_none=True)
+    power = sec.number("laser_power_W", d.laser_power_W, gt=0, le=1e15)
+    pulse = sec.number("pulse_energy_mJ", None, gt=0, le=1e9, allow_none=True)  # 1e300: NaN counts
     if pulse is not None:
         power = None
         pulse = pulse * 1e-3

@@ -54,3 +54,12 @@ def test_errors_exit_2(capsys, tmp_path):
     assert rc == 2 and "fraction" in err
     rc, _, err = run(capsys, "info", str(sample_case_path()), "--time", "0.123")
     assert rc == 2 and "does not exist" in err
+    # an infinite time used to name a snapshot's field as 'not finite'
+    rc, _, err = run(capsys, "info", str(sample_case_path()), "--time", "inf")
+    assert rc == 2 and "argument --time" in err and "finite number >= 0" in err
+
+
+def test_penetration_label_keeps_the_fraction(capsys):
+    # 0.999999999 used to be labelled pen100_m, like --fraction 1
+    rc, out, _ = run(capsys, "penetration", str(sample_case_path()), "--json", "--fraction", "0.999999999")
+    assert rc == 0 and "pen99p9999999_m" in json.loads(out)[0]

@@ -49,6 +49,16 @@ def test_cli_mie_bad_input(capsys):
     assert "outside the supported range [1e-06, 100000]" in capsys.readouterr().err
 
 
+def test_cli_mie_and_figure_name_their_options(tmp_path, capsys):
+    assert cli.main(["mie", "--m", "1.33", "--diameter-um", "2", "--angles-deg", "0,,90"]) == 2
+    assert "empty entry" in capsys.readouterr().err  # was dropped silently
+    for args, message in ((["--out", str(tmp_path / "f1.txt")], "--out"),
+                          (["--wavelength-nm", "nan"], "--wavelength-nm"),
+                          (["--fuel", "air"], "--fuel air: a gas")):
+        assert cli.main(["figure", "mie-intensity", *args]) == 2
+        assert message in capsys.readouterr().err
+
+
 def test_cli_figure_mie_intensity(tmp_path, capsys):
     out = tmp_path / "fig1.png"
     assert cli.main(["figure", "mie-intensity", "--out", str(out)]) == 0

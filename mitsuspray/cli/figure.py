@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 
+from .._checks import check_output_file
 
 __all__ = ["add_parser", "run"]
 
@@ -19,6 +21,16 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from ..figures import figure_mie_intensity  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
 
+    from ..scene.parse import GAS_MATERIALS  # noqa: PLC0415
+
+    # the figure's own checks name its Python arguments (out_png, wavelength_m): say the options
+    if not str(args.out).lower().endswith(".png"):
+        raise ValueError(f"--out {args.out}: the figure is a PNG; the name must end in .png")
+    if not (math.isfinite(args.wavelength_nm) and args.wavelength_nm > 0):
+        raise ValueError(f"--wavelength-nm must be a finite wavelength > 0 nm, got {args.wavelength_nm!r}")
+    if args.fuel.lower() in GAS_MATERIALS:
+        raise ValueError(f"--fuel {args.fuel}: a gas; the droplets must be a liquid")
+    check_output_file(args.out, "--out")
     result = figure_mie_intensity(args.out, fuel=args.fuel, wavelength_m=args.wavelength_nm * 1e-9)
     print(f"wrote {args.out}")
     for key, value in result.items():

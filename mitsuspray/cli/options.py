@@ -16,8 +16,11 @@ __all__ = ["floats", "count", "seed", "fraction", "nonneg", "positive", "mapping
 
 
 def floats(text: str) -> list[float]:
+    parts = text.split(",")
+    if any(not v.strip() for v in parts):  # "0,,90" used to drop the empty entry
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got an empty entry in {text!r}")
     try:
-        out = [float(v) for v in text.split(",") if v.strip()]
+        out = [float(v) for v in parts]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
     if not out or not all(math.isfinite(v) for v in out):
@@ -39,6 +42,17 @@ def seed(text: str) -> int:
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected an integer in [0, 2**32) = [0, 4294967295], got {text!r}") from None
+
+
+def time_s(text: str) -> float:
+    """A snapshot time, s: a finite number >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"expected a time in s, a finite number >= 0, got {text!r}")
+    return v
 
 
 def fraction(text: str) -> float:

@@ -28,7 +28,7 @@ def run(args) -> int:
         if v is not None and len(v) != 3:
             raise ValueError(f"--{name}: expected 3 comma-separated numbers, got {len(v)}")
     case = read_case(args.case, cloud=args.cloud, **reader_options(args, injector=False))
-    tag = f"pen{args.fraction * 100:g}_m".replace(".", "p")
+    tag = f"pen{args.fraction * 100:.10g}_m".replace(".", "p")  # :g made 99.9999999 % "pen100"
     rows = []
     for cloud in case:
         row = {"time_s": cloud.time, "n_parcels": len(cloud), "liquid_mass_kg": cloud.liquid_mass}
