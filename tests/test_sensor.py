@@ -120,7 +120,9 @@ def test_sensor_section_validation(small_scene):
     with pytest.raises(S.SceneError, match="sensor.gain_e_per_count"):
         S.with_overrides(small_scene, {"sensor.gain_e_per_count": "high"})
     with pytest.raises(S.SceneError, match="sensor.pulse_energy_mJ must be <= 1e"):  # NaN counts
-        S.with_overrides(small_scene, {"sensor.pulse_energy_mJ": 1e300})
+        S.scene_from_dict({"sensor": {"pulse_energy_mJ": 1e300}})
+    with pytest.raises(S.SceneError, match="sensor.laser_power_W must be <= 1e"):
+        S.with_overrides(small_scene, {"sensor.laser_power_W": 1e300})
     sc = S.with_overrides(small_scene, {"sensor.bit_depth": 10, "sensor.full_well_e": 10000,
                                         "sensor.dark_level_counts": 23})
     assert sc.sensor.gain == pytest.approx(0.95 * 10000 / (1023 - 23))
