@@ -7,7 +7,7 @@ from dataclasses import replace
 
 from .. import models
 from ..compare import COMPARE_SET, Calibration, CompareError, compare, load_measurement, measurement_from_pattern
-from .options import floats, load_scene_arg, models_help, scene_overrides, time_s
+from .options import floats, load_scene_arg, models_help, nonneg, scene_overrides
 
 __all__ = ["add_parser", "run", "compare_command"]
 
@@ -30,7 +30,7 @@ def add_parser(sub) -> None:
     p.add_argument("--mirrored", action="store_true",
                    help="the light sheet enters from the left of the spray looking along the axis "
                         "(the scene's camera sees it enter from the right)")
-    p.add_argument("--time", type=time_s, default=None, help="time, s, of an --images pattern without placeholder")
+    p.add_argument("--time", type=nonneg, default=None, help="time, s, of an --images pattern without placeholder")
     p.add_argument("--bit-depth", type=int, default=None, help="ADC bits when the files do not say (e.g. 12)")
     p.add_argument("--scene", default=None, help="scene TOML (default: the paper's); its camera is "
                    "replaced by the calibration's")

@@ -44,17 +44,6 @@ def seed(text: str) -> int:
             f"expected an integer in [0, 2**32) = [0, 4294967295], got {text!r}") from None
 
 
-def time_s(text: str) -> float:
-    """A snapshot time, s: a finite number >= 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        v = float("nan")
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"expected a time in s, a finite number >= 0, got {text!r}")
-    return v
-
-
 def fraction(text: str) -> float:
     try:
         v = float(text)

@@ -8,7 +8,7 @@ from .._checks import check_output_dir, check_output_file
 from ..io import read_snapshot
 from ..scene import as_scene
 from ..sensor import write_camera_frames
-from .options import count, floats, reader_arguments, reader_options, seed, time_s
+from .options import count, floats, nonneg, reader_arguments, reader_options, seed
 
 __all__ = ["add_parser", "run"]
 
@@ -20,7 +20,7 @@ def add_parser(sub) -> None:
                    "scenes/paper_isooctane_10MPa.toml)")
     p.add_argument("--out", required=True, help="output .exr (the .png preview and .json sidecar "
                    "are written next to it)")
-    p.add_argument("--time", type=time_s, default=None, help="snapshot time in seconds (case folders)")
+    p.add_argument("--time", type=nonneg, default=None, help="snapshot time in seconds (case folders)")
     p.add_argument("--spp", type=count, default=None, help="samples per pixel (default: the scene's)")
     p.add_argument("--seed", type=seed, default=None,
                    help="random seed, 0 <= seed < 2**32 (default: the scene's)")

@@ -143,13 +143,13 @@ def read_table(path, columns: dict | None = None, units: dict | None = None, tim
                 raise SnapshotReadError(
                     f"{path}: column {want!r} (given for {key!r}) not found; the table has {names}")
             return stripped.get(want, want)
-        for alias in ALIASES.get(key, ()):
+        for alias in ALIASES[key]:
             if alias in stripped:
                 return stripped[alias]
         return None
 
     mask = None
-    tcol = column("time") if "time" in columns else _time_column(path, stripped)
+    tcol = _time_column(path, names, stripped, columns.get("time"))
     if tcol is not None:
         tvals = _numeric(tab, tcol, path)
         if time is None:
@@ -227,8 +227,14 @@ def _data_row(i: int, mask) -> str:
     return f"data row {j + 1} (counting from 1 after the header)"
 
 
-def _time_column(path: Path, stripped: dict) -> str | None:
-    """The table's time column (a :data:`TIME_ALIASES` name), or None."""
+def _time_column(path: Path, names, stripped: dict, want: str | None) -> str | None:
+    """The table's time column: ``want`` (``columns={"time": want}``) or a
+    :data:`TIME_ALIASES` name; None without one."""
+    if want is not None:
+        if want not in names and want not in stripped:
+            raise SnapshotReadError(
+                f"{path}: column {want!r} (given for 'time') not found; the table has {names}")
+        return stripped.get(want, want)
     tcol = next((stripped[a] for a in TIME_ALIASES if a in stripped), None)
     if tcol is None and "t" in stripped:  # a time or something else: the user says which
         raise SnapshotReadError(
@@ -246,15 +252,7 @@ def table_times(path, columns: dict | None = None, delimiter: str | None = None,
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
     names = _load(path, delimiter, names_only=True)  # the header only: most tables have no time
-    stripped = {n.strip(): n for n in names}
-    want = dict(columns or {}).get("time")
-    if want is not None:
-        if want not in names and want not in stripped:
-            raise SnapshotReadError(f"{path}: column {want!r} (given for 'time') not found; the "
-                                    f"table has {names}")
-        tcol = stripped.get(want, want)
-    else:
-        tcol = _time_column(path, stripped)
+    tcol = _time_column(path, names, {n.strip(): n for n in names}, dict(columns or {}).get("time"))
     if tcol is None:
         return []
     vals = np.unique(_numeric(_load(path, delimiter, only=tcol), tcol, path))

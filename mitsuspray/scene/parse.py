@@ -445,9 +445,11 @@ def _check_materials(source: str, wavelength_m: float, fuel: MaterialSpec,
     if abs(m - 1) < MIN_INDEX_CONTRAST:  # C_sca ~ |m - 1|^2: nothing a camera could record
         raise SceneError(f"{source}: {key}: the droplets do not scatter {at}, the ambient's own "
                          "index; check fuel.index / fuel.name against ambient")
-    if abs(m) > 1000:
+    from ..mie import ABS_M_MAX  # noqa: PLC0415  (the native core: loaded when a scene is checked)
+
+    if abs(m) > ABS_M_MAX:
         raise SceneError(f"{source}: {key}: |m| = {abs(m):.4g} {at}, above the Mie core's limit "
-                         "|m| <= 1000")
+                         f"|m| <= {ABS_M_MAX:g}")
 
 
 #: Smallest |m - 1| of a scene (the droplets' index contrast with the ambient): the scattering

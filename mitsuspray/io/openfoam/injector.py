@@ -13,6 +13,7 @@ __all__ = ["read_injector", "read_cloud_output_properties"]
 # --------------------------------------------------------------------------- injector
 
 _VEC = rb"\(\s*([-+0-9.eE]+)\s+([-+0-9.eE]+)\s+([-+0-9.eE]+)\s*\)"
+_DIRECTION = re.compile(rb"\bdirection\s+" + _VEC + rb"\s*;")
 
 
 def read_injector(case: Path, cloud: str) -> dict:
@@ -37,17 +38,10 @@ def read_injector(case: Path, cloud: str) -> dict:
     if len(many) > 1:  # a multi-hole case: which plume to measure is the user's choice
         out["injectors"] = many
         return out
-    mp = re.search(rb"\bposition\s+" + _VEC + rb"\s*;", sub)
-    md = re.search(rb"\bdirection\s+" + _VEC + rb"\s*;", sub)
-    if mp is None:
-        pa = re.search(rb"\bpositionAxis\s*\(\s*\(\s*" + _VEC + rb"\s*" + _VEC, sub)
-        if pa:
-            out["position"] = [float(pa.group(k)) for k in (1, 2, 3)]
-            out["direction"] = [float(pa.group(k)) for k in (4, 5, 6)]
-    else:
-        out["position"] = [float(mp.group(k)) for k in (1, 2, 3)]
-        if md:
-            out["direction"] = [float(md.group(k)) for k in (1, 2, 3)]
+    if many:
+        out["position"] = many[0]["position"]
+        if many[0]["direction"] is not None:
+            out["direction"] = many[0]["direction"]
     for key in ("SOI", "duration"):
         m = re.search(rb"\b" + key.encode() + rb"\s+([-+0-9.eE]+)\s*;", sub)
         if m:
@@ -59,8 +53,13 @@ def _injectors(sub: bytes) -> list[dict]:
     """Every distinct injector position (``position`` or ``positionAxis``'s first point)
     and direction in an ``injectionModels`` text, in file order."""
     found = []
-    for m in re.finditer(rb"\bposition\s+" + _VEC + rb"\s*;", sub):
-        md = re.search(rb"\bdirection\s+" + _VEC + rb"\s*;", sub[m.end():])
+    pos = list(re.finditer(rb"\bposition\s+" + _VEC + rb"\s*;", sub))
+    for i, m in enumerate(pos):
+        # its direction: between it and the next position, else between the previous and it
+        # (a dictionary's entries come in any order, the same in every injector's block)
+        after = sub[m.end():pos[i + 1].start() if i + 1 < len(pos) else len(sub)]
+        before = sub[pos[i - 1].end() if i else 0:m.start()]
+        md = _DIRECTION.search(after) or _DIRECTION.search(before)
         found.append(([float(m.group(k)) for k in (1, 2, 3)],
                       [float(md.group(k)) for k in (1, 2, 3)] if md else None))
     for m in re.finditer(rb"\bpositionAxis\s*\(\s*\(\s*" + _VEC + rb"\s*" + _VEC, sub):
