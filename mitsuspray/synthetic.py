@@ -46,8 +46,9 @@ def synthetic_spray(
     d32_m : size parameter of the parcels' diameters, m: the log-normal (geometric standard
         deviation 1.6, larger drops near the axis and the tip) whose parcel-weighted D32 is
         about ``d32_m``. The parcels carry equal liquid mass, so small ones hold more
-        droplets and the droplets' own D32 (``cloud.d32``) is about 0.53 ``d32_m``; kept so
-        that the sprays of earlier studies stay the same. Give ``droplet_d32_m`` instead for a
+        droplets and the droplets' own D32 (``cloud.d32``, the parcels' harmonic mean
+        diameter) is about ``exp(-3 ln^2 1.6) d32_m``, half of it; kept so that the sprays of
+        earlier studies stay the same. Give ``droplet_d32_m`` instead for a
         spray of a stated droplet D32.
     droplet_d32_m : if given, the parcels' diameters are scaled so that the droplets' Sauter
         mean diameter ``sum n d^3 / sum n d^2`` is this, m (``d32_m`` then only sets the

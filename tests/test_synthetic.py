@@ -14,9 +14,11 @@ def _d32(cloud):  # Sauter mean of the droplets, computed here from the parcels
 def test_droplet_d32_is_the_one_asked_for(want):
     c = synthetic_spray(5000, droplet_d32_m=want, seed=3)
     assert _d32(c) == pytest.approx(want, rel=1e-9)
-    # the older size parameter keeps its spray: the droplets' D32 is ~0.53 of it (equal-mass
-    # parcels weight the small ones up), as a hostile test measured
-    assert _d32(synthetic_spray(5000, d32_m=want, seed=3)) / want == pytest.approx(0.53, abs=0.02)
+    # the older size parameter keeps its spray: equal-mass parcels make the droplets' D32 the
+    # parcels' harmonic mean, exp(-3 ln^2 sigma_g) of the log-normal's parcel D32 (analytic;
+    # the spatial size scaling of +-30 % moves it by a few per cent)
+    ratio = _d32(synthetic_spray(5000, d32_m=want, seed=3)) / want
+    assert ratio == pytest.approx(np.exp(-3 * np.log(1.6) ** 2), rel=0.05)
 
 
 @pytest.mark.parametrize("kw, name", [

@@ -192,9 +192,8 @@ def _parse_sheet(sec: Section) -> LightSheetSpec:
 
 
 #: Farthest perspective camera, in field-of-view widths: beyond it the rays are parallel to
-#: within 0.03 deg (telecentric is the same camera), and Mitsuba's float32 ray origins lose
-#: the voxels (a hostile test: 1e7 mm from a 77 mm field brightened the image by 54 %, 1e8 mm
-#: darkened it 100-fold; 1e5 mm, 1300 widths, agreed with telecentric).
+#: within 0.03 deg (telecentric is the same camera), and far beyond it Mitsuba's float32 ray
+#: origins lose the voxels (the image goes wrong with no error).
 MAX_PERSPECTIVE_DISTANCE_FOV = 1000.0
 
 
