@@ -84,9 +84,10 @@ def _seed(sc, ctx) -> int:
     return int(sc.integrator.seed if seed is None else seed)
 
 
-def _render(cloud, geometry, ctx, *, spp: int, seed: int, grid, opt, meta_key: str, extra_meta=None):
+def _render(cloud, geometry, ctx, *, spp: int, seed: int, grid, opt, meta_key: str, extra_meta=None,
+            **kw):
     res = render.render_snapshot(cloud, geometry.scene, spp=int(spp), seed=seed, geometry=geometry,
-                                 grid=grid, optics=opt)
+                                 grid=grid, optics=opt, **kw)
     ctx.setdefault("render_meta", {})[meta_key] = {**res.metadata, **(extra_meta or {})}
     return np.asarray(res.image, dtype=np.float64), int(res.spp)
 
@@ -95,9 +96,13 @@ def _run_render_quick(cloud, geometry, ctx):
     sc = geometry.scene
     spp = ctx.get("quick_spp")
     opt, grid = optics_and_grid(cloud, geometry, ctx)
+    spp = sc.render.quick_spp if spp is None else spp
+    # the field estimator's photons cut in the same ratio as the samples
+    photons = max(1, round(sc.integrator.field_photons * spp / max(sc.integrator.spp, 1)))
     # seed + 1: independent of the reference's samples, so its error is not understated
-    return _render(cloud, geometry, ctx, spp=sc.render.quick_spp if spp is None else spp,
-                   seed=(_seed(sc, ctx) + 1) % SEED_LIMIT, grid=grid, opt=opt, meta_key="quick")
+    return _render(cloud, geometry, ctx, spp=spp, seed=(_seed(sc, ctx) + 1) % SEED_LIMIT, grid=grid,
+                   opt=opt, meta_key="quick",
+                   **({"light_photons": photons} if sc.integrator.estimator == "field" else {}))
 
 
 def _run_render(cloud, geometry, ctx):
@@ -106,6 +111,14 @@ def _run_render(cloud, geometry, ctx):
     opt, grid = optics_and_grid(cloud, geometry, ctx)  # the same grid as ``incoherent``
     return _render(cloud, geometry, ctx, spp=sc.integrator.spp if spp is None else spp,
                    seed=_seed(sc, ctx), grid=grid, opt=opt, meta_key="full")
+
+
+def _run_render_unbiased(cloud, geometry, ctx):
+    sc = geometry.scene
+    spp = ctx.get("full_spp")
+    opt, grid = optics_and_grid(cloud, geometry, ctx)
+    return _render(cloud, geometry, ctx, spp=sc.integrator.spp if spp is None else spp,
+                   seed=_seed(sc, ctx), grid=grid, opt=opt, meta_key="unbiased", estimator="hybrid")
 
 
 def _run_render_ss(cloud, geometry, ctx):
@@ -234,9 +247,15 @@ for _spec in (
               marker="v", parcels=_VOXEL_PARCELS, headline=False),
     ModelSpec("render", _run_render, ABSOLUTE, "render", "render (converged)",
               "Mitsuba render of the voxelised medium (sheet-sampling integrator): every scattering "
-              "order, full Mie phase function, the scene's camera lens, many samples per pixel (scene "
-              "key integrator.spp): the reference", sets=_DEFAULTS, reference=True,
+              "order, full Mie phase function, the scene's camera lens; single scattering exact per "
+              "droplet, orders >= 2 as a field estimated once (integrator.field_photons) and imaged "
+              "deterministically: the reference", sets=_DEFAULTS, reference=True,
               color="black", marker="D", parcels=_VOXEL_PARCELS),
+    ModelSpec("render_unbiased", _run_render_unbiased, ABSOLUTE, "render", "render (unbiased hybrid)",
+              "the render's physics estimated without a field: light tracing from the sheet and the "
+              "camera-side walk, unbiased, noisy per pixel (the check the field estimator is held "
+              "against; integrator.estimator = \"hybrid\")", sets=set(), color="tab:gray", marker="d",
+              parcels=_VOXEL_PARCELS, headline=False),
     ModelSpec("eq12_n", _run_eq12_n, RELATIVE, "shortcut", "eq. 12 with n scaling",
               "eq. 12 with I = gamma P(D) n (incoherent count scaling), all else equal",
               sets={"validate", "demo"}, color="tab:pink", marker="o", linestyle=":",

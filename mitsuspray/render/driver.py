@@ -19,6 +19,7 @@ from ..plugins import release_data
 from ..plugins.light_tracer import light_trace
 from .camera import camera_data, lens_half_angle_rad, rescaled_geometry
 from .inputs import RADIANCE_UNIT, RenderError, RenderInputs, prepare
+from .ms_field import FieldSettings, field_image
 from .scene_dict import mitsuba_scene
 
 __all__ = ["RenderResult", "render_snapshot", "FILM_BYTES_PER_PIXEL"]
@@ -115,9 +116,9 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
         raise RenderError(f"integrator.sheet_lobe_fraction must be in [0, 1), got {frac:g}")
     lens = lens or scene.camera.lens
     half_angle = lens_half_angle_rad(scene, lens)
-    estimator = estimator or getattr(isp, "estimator", "camera")
-    if estimator not in ("hybrid", "camera"):
-        raise RenderError(f"integrator.estimator must be 'hybrid' or 'camera', got {estimator!r}")
+    estimator = estimator or isp.estimator
+    if estimator not in ("field", "hybrid", "camera"):
+        raise RenderError(f"integrator.estimator must be 'field', 'hybrid' or 'camera', got {estimator!r}")
     rows_, cols_ = resolution if resolution is not None else inputs.geometry.image_shape
     n_photons = int(light_photons if light_photons is not None else
                     max(MIN_PHOTONS_PER_SPP * spp,
@@ -125,6 +126,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
     if n_photons < 1:
         raise RenderError(f"light_photons must be >= 1, got {n_photons}")
     hybrid = estimator == "hybrid" and method == "sheet" and order > 1
+    field_ms = estimator == "field" and method == "sheet" and order > 1
     cone_deg = float(getattr(isp, "forward_cone_deg", 10.0))
     cos_cone = math.cos(math.radians(cone_deg))
     chain = None
@@ -150,7 +152,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
                        scene)
     t0 = time.perf_counter()
     mi, mscene, keys = mitsuba_scene(inputs, method=method, spp=counts[0],
-                                     max_scattering_order=order, variant=variant,
+                                     max_scattering_order=1 if field_ms else order, variant=variant,
                                      resolution=resolution, single_scattering=single_scattering,
                                      sampler=sampler, roulette_order=rr, sheet_lobe_fraction=frac,
                                      lens_tan_half_angle=math.tan(half_angle),
@@ -165,7 +167,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
         bar = tqdm(total=spp, unit="spp", desc="render", leave=False)
     t1 = time.perf_counter()
     try:
-        for i, n in enumerate(counts):
+        for i, n in enumerate(counts if (single_scattering or not field_ms) else []):
             img = mi.render(mscene, seed=pass_seed(seed, i), spp=n)
             arr = np.array(img, dtype=np.float64)[..., 0] * n  # img is the mean of n samples
             acc = arr if acc is None else acc + arr
@@ -176,8 +178,19 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
             bar.close()
         for k in keys:
             release_data(k)
-    image = acc / spp
+    rows_f, cols_f = resolution if resolution is not None else inputs.geometry.image_shape
+    image = acc / spp if acc is not None else np.zeros((int(rows_f), int(cols_f)))
     t_light = 0.0
+    field_info = None
+    if field_ms:  # orders >= 2 as a field, imaged deterministically (mitsuspray.render.ms_field)
+        t2 = time.perf_counter()
+        ms, field_info = field_image(
+            inputs, inputs.grid, image.shape[0], image.shape[1], math.tan(half_angle),
+            FieldSettings(photons=int(light_photons if light_photons is not None else isp.field_photons),
+                          forward_cone_deg=cone_deg, band_deg=float(isp.field_band_deg),
+                          seed=pass_seed(seed, LIGHT_PASS), max_order=order))
+        image = image + ms
+        t_light = time.perf_counter() - t2
     if hybrid:  # the paths the camera-side walk left out, traced from the sheet (no roulette:
         # a photon's weight only falls, by the albedo, and a survivor's 1/0.9^k is a heavy tail)
         t2 = time.perf_counter()
@@ -201,8 +214,11 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
                      roulette_order=rr, sheet_lobe_fraction=frac, lens=lens,
                      half_angle=half_angle, estimator=estimator if hybrid else "camera",
                      light_photons=n_photons if hybrid else 0,
-                     forward_cone_deg=cone_deg if hybrid else None, forward_chain=chain,
+                     forward_cone_deg=cone_deg if (hybrid or field_ms) else None, forward_chain=chain,
                      light_seconds=t_light)
+    if field_ms:
+        meta["integrator"]["estimator"] = "field"
+        meta["integrator"]["field"] = field_info
     geom = inputs.geometry
     if resolution is not None:
         geom = rescaled_geometry(geom, image.shape[0], image.shape[1],

@@ -43,6 +43,7 @@ class RenderInputs:
     rotation: np.ndarray  # (3,3) world -> Mitsuba axes (rows e_sheet, e_axis, e_normal)
     grid_info: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
+    grid: object = None  # the voxels.VoxelGrid the medium was made from (None: from arrays)
 
     def to_scene_units(self, points_m) -> np.ndarray:
         """World points (N, 3) in m -> Mitsuba scene coordinates (mm, grid-centred)."""
@@ -157,6 +158,7 @@ def prepare(cloud: ParcelCloud, scene=None, *, geometry=None, grid=None, optics=
         raise RenderError(f"{cloud.source}: the droplets scatter nothing (sum of sigma_s is 0)")
 
     inp = inputs_from_arrays(geometry, scene, sig_t, sig_s_k, lo, h, optics, cloud=cloud)
+    inp.grid = grid
     beta = getattr(grid, "beta", None)
     if beta is not None:
         # (P, nk, ny, nx) -> render layout (P, s, a, n-slab), per scene unit like sigma_t

@@ -398,7 +398,7 @@ def _parse_integrator(sec: Section) -> IntegratorSpec:
                        integer=True)
     rr = sec.number("roulette_order", d.roulette_order, ge=1, integer=True)
     frac = sec.number("sheet_lobe_fraction", d.sheet_lobe_fraction, ge=0, lt=1)
-    est = sec.choice("estimator", d.estimator, ("hybrid", "camera"))
+    est = sec.choice("estimator", d.estimator, ("field", "hybrid", "camera"))
     photons = sec.number("light_photons_per_sample", d.light_photons_per_sample, gt=0, le=1 << 20)
     cone = sec.number("forward_cone_deg", d.forward_cone_deg, gt=0, lt=90)
     chain = sec.get("forward_chain", d.forward_chain)
@@ -406,12 +406,15 @@ def _parse_integrator(sec: Section) -> IntegratorSpec:
         if isinstance(chain, bool) or not isinstance(chain, (int, float)) or chain not in (2, 3, 4):
             raise sec.err("forward_chain", f"must be \"auto\", 2, 3 or 4, got {chain!r}")
         chain = int(chain)
+    f_photons = sec.number("field_photons", d.field_photons, ge=1, le=1 << 34, integer=True)
+    f_band = sec.number("field_band_deg", d.field_band_deg, ge=0.05, le=10)
     sec.done()
     return IntegratorSpec(method=method, spp=int(spp), seed=int(seed),
                           max_scattering_order=int(order), roulette_order=int(rr),
                           sheet_lobe_fraction=float(frac), estimator=est,
                           light_photons_per_sample=float(photons), forward_cone_deg=float(cone),
-                          forward_chain=chain)
+                          forward_chain=chain, field_photons=int(f_photons),
+                          field_band_deg=float(f_band))
 
 
 def _check_materials(source: str, wavelength_m: float, fuel: MaterialSpec,

@@ -251,7 +251,10 @@ class IntegratorSpec:
     sheet_lobe_fraction : share of the one-sample MIS mixture that samples each new path
         direction about the direction toward the sheet's source (the rest follows the local
         phase function); 0 = plain phase sampling.
-    estimator : how the sheet integrator estimates orders >= 2: ``"hybrid"`` (light tracing
+    estimator : how orders >= 2 are estimated: ``"field"`` (the default: the light scattered
+        more than once as a field over the voxels, estimated once by light tracing and imaged by
+        a deterministic camera pass, :mod:`mitsuspray.render.ms_field`), ``"hybrid"`` (the
+        unbiased check, light tracing
         from the sheet for every path with a scattering outside the camera's forward cone
         among its last ``forward_chain``, the camera-side walk for the rest) or ``"camera"``
         (the camera-side walk for every path).
@@ -260,7 +263,13 @@ class IntegratorSpec:
         parts keeps its ratio at any resolution: the camera part's noise in an axial profile
         falls with its total sample count, the light part's with its photon count.
     forward_cone_deg : half angle, deg, of the forward cone that splits the paths between the
-        two estimators of ``"hybrid"`` (each path is counted once: unbiased for any angle).
+        two estimators of ``"hybrid"`` (each path is counted once: unbiased for any angle); for
+        ``"field"``, the cone about the camera direction whose scattering is kept in the camera
+        ray instead of being banded (see :mod:`mitsuspray.render.ms_field`).
+    field_photons : photons the ``"field"`` estimator traces from the sheet (its noise falls
+        as 1/sqrt of this, independent of the pixel count).
+    field_band_deg : width of the angular bands of the ``"field"`` estimator's last
+        scattering toward the camera, deg.
     forward_chain : 2, 3, 4 or ``"auto"``: the hybrid leaves to the camera-side walk the paths
         whose last ``forward_chain`` scatterings all lie in the forward cone (the light tracer
         connects the rest through up to ``forward_chain - 1`` forward scatterings). ``"auto"``:
@@ -275,10 +284,12 @@ class IntegratorSpec:
     max_scattering_order: int = 256
     roulette_order: int = 16
     sheet_lobe_fraction: float = 0.5
-    estimator: str = "hybrid"
+    estimator: str = "field"
     light_photons_per_sample: float = 0.0625
     forward_cone_deg: float = 10.0
     forward_chain: int | str = "auto"
+    field_photons: int = 1 << 21
+    field_band_deg: float = 1.0
 
     @property
     def max_depth(self) -> int:
