@@ -63,3 +63,30 @@ def test_penetration_label_keeps_the_fraction(capsys):
     # 0.999999999 used to be labelled pen100_m, like --fraction 1
     rc, out, _ = run(capsys, "penetration", str(sample_case_path()), "--json", "--fraction", "0.999999999")
     assert rc == 0 and "pen99p9999999_m" in json.loads(out)[0]
+
+
+def _strict(text):
+    """json.loads that refuses NaN / Infinity (what jq or JavaScript's JSON.parse do)."""
+    def refuse(name):
+        raise ValueError(f"not standard JSON: {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_json_output_is_standard_json_without_nan(capsys, tmp_path):
+    # a header-only CSV used to give "d32_m": NaN; a threshold the spray never reaches "NaN"
+    empty = tmp_path / "empty.csv"
+    empty.write_text("x,y,z,d,nParticle\n")
+    rc, out, _ = run(capsys, "info", str(empty), "--json")
+    assert rc == 0
+    info = _strict(out)
+    assert info["n_parcels"] == 0 and info["d32_m"] is None and info["d_max_m"] is None
+    rc, out, _ = run(capsys, "penetration", str(empty), "--json")
+    assert rc == 0 and _strict(out)[0]["pen99_m"] is None
+    one = tmp_path / "one.csv"  # a single 10 um parcel: far below either PLV threshold
+    one.write_text("x,y,z,d,nParticle\n0,0,0.001,1e-5,1\n")
+    rc, out, _ = run(capsys, "penetration", str(one), "--json", "--origin", "0,0,0", "--axis", "0,0,1")
+    assert rc == 0
+    row = _strict(out)[0]
+    assert row["pen99_m"] == pytest.approx(0.001)
+    assert row["plv_pen_0.0002_m"] is None and row["plv_pen_0.002_m"] is None

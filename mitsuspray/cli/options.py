@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import tomllib
 
 from .. import models, scene
 from .._checks import check_count, check_seed
+from .._files import strict_json_text
 
 __all__ = ["floats", "count", "seed", "fraction", "nonneg", "positive", "mapping",
            "reader_arguments", "reader_options", "cli_phrasing", "print_json", "models_help",
@@ -134,7 +134,9 @@ def cli_phrasing(text: str) -> str:
 
 
 def print_json(obj) -> None:
-    print(json.dumps(obj, indent=2, sort_keys=False))
+    """Print ``obj`` as standard JSON: NaN and infinities (an empty snapshot's diameters, a
+    threshold the spray never reaches) as ``null``, which strict parsers accept."""
+    print(strict_json_text(obj, indent=2, sort_keys=False))
 
 
 
