@@ -461,3 +461,38 @@ def test_sharing_cores_warns_only_for_a_lost_connection(caplog):
     assert "Stream is closed" in caplog.text
     with pytest.raises(NameError, match="undefined_name"):
         driver._share_cores(Client(NameError("name 'undefined_name' is not defined")))
+
+
+def _rewrite_keeping_size_and_mtime(path: Path, data: bytes) -> None:
+    st = path.stat()
+    assert len(data) == st.st_size
+    path.write_bytes(data)
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))  # as cp -p, rsync -a, tar x do
+    assert path.stat().st_mtime_ns == st.st_mtime_ns and path.stat().st_size == st.st_size
+
+
+def test_fingerprint_follows_content_not_size_and_mtime(tmp_path):
+    # resume used to key on (size, mtime): a CSV whose diameters changed under a kept mtime
+    # served the old task's results
+    csv = tmp_path / "spray.csv"
+    csv.write_bytes(b"x,y,z,d,nParticle\n0,0,0.001,1.75e-05,1\n")
+    before = batch.input_fingerprint(csv, None)
+    (task_before,), _ = batch.plan_tasks([csv], models=["raw"])
+    _rewrite_keeping_size_and_mtime(csv, b"x,y,z,d,nParticle\n0,0,0.001,1.26e-05,1\n")
+    assert batch.input_fingerprint(csv, None) != before
+    (task_after,), _ = batch.plan_tasks([csv], models=["raw"])
+    assert task_after.key == task_before.key and task_after.fingerprint != task_before.fingerprint
+    # the same bytes again (a fresh copy with a new mtime): the finished task still counts
+    csv.write_bytes(b"x,y,z,d,nParticle\n0,0,0.001,1.75e-05,1\n")
+    assert batch.input_fingerprint(csv, None) == before
+    # an OpenFOAM field of one time, rewritten in place
+    case = write_case(tmp_path / "foam", times=TIMES[:2], n=20)
+    fp = {t: batch.input_fingerprint(case, t) for t in TIMES[:2]}
+    d = case / f"{TIMES[0]:g}" / "lagrangian" / "sprayCloud" / "d"
+    raw = d.read_bytes()
+    i = raw.index(b"e-")  # a digit before the first exponent: same length, another diameter
+    j = i - 1
+    new = raw[:j] + (b"1" if raw[j:j + 1] != b"1" else b"2") + raw[j + 1:]
+    _rewrite_keeping_size_and_mtime(d, new)
+    assert batch.input_fingerprint(case, TIMES[0]) != fp[TIMES[0]]
+    assert batch.input_fingerprint(case, TIMES[1]) == fp[TIMES[1]]

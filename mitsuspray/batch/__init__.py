@@ -27,7 +27,7 @@ Safety: every file is written under a temporary name in its final folder and ren
 :func:`os.replace` once complete, so an interrupted batch never leaves a half-written file
 under a final name. A rerun skips every task whose done-file exists and whose fingerprint (a
 hash of the case path, time, model, scene, sweep point, task function, case opener, mitsuspray
-version and the size and modification time of every input file of the snapshot, see
+version and the content (SHA-256) of every input file of the snapshot, see
 :func:`input_fingerprint`) matches; everything else (never finished, failed, asked for with
 other settings, or whose input files changed) is run.
 A task that raises is caught on its worker: its row gets the error, the traceback goes to

@@ -141,7 +141,7 @@ def _time_of_dir(name: str) -> float | None:
 
 
 def input_fingerprint(path: str | os.PathLike, time_s: float | None) -> str:
-    """Hash of the (relative path, size, mtime) of every file a snapshot may be read from.
+    """Hash of the (relative path, content) of every file a snapshot may be read from.
 
     ``path`` a file: that file, plus the folder it sits in for index files (``.series``,
     ``.case``) that name others. An OpenFOAM case: the files of the time directory of
@@ -176,8 +176,17 @@ def input_fingerprint(path: str | os.PathLike, time_s: float | None) -> str:
                 files.append(q)
     h = hashlib.sha256()
     for q in files:
-        st = q.stat()
-        h.update(f"{q.relative_to(base)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+        h.update(f"{q.relative_to(base)}\0{_content_digest(q)}\n".encode())
+    return h.hexdigest()
+
+
+def _content_digest(path: Path) -> str:
+    """SHA-256 of a file's bytes (read in 1 MiB blocks). Not its size and mtime: ``cp -p``,
+    ``rsync -a`` and ``tar x`` keep both while changing the content."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
     return h.hexdigest()
 
 
