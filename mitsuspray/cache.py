@@ -8,7 +8,13 @@ and :data:`CACHE_FORMAT`), and hands them back to any process on the same file s
 
 Layout: ``<root>/<namespace>/<key[:2]>/<key>.npz``; each file holds the arrays plus the
 canonical key JSON (checked on load, so a hash collision or a foreign file is recomputed,
-never returned).
+never returned) and a manifest of the arrays (name, dtype, shape, SHA-256 of the bytes).
+
+Checks on load: besides the key, every entry must match its manifest, hold only finite
+numbers, and pass the checks of its namespace (:func:`register_check`; mitsuspray's own Mie
+namespaces check shapes against the key, signs, and the phase tables' normalisation). An entry
+that fails is recomputed and rewritten, with a warning naming the file and what was wrong; a
+fresh result that fails them is returned but not stored.
 
 Concurrency: a result is written to a unique temporary file in the target folder and moved
 into place with :func:`os.replace` (atomic on POSIX), so a reader sees either nothing or a
@@ -52,14 +58,16 @@ from ._files import json_default, json_object_hook
 
 __all__ = ["CACHE_FORMAT", "CacheKeyError", "default_root", "cache_root", "configured_root", "cache_enabled",
            "configure", "settings", "stats", "clear_memory", "canonical_value", "canonical_key", "key_digest",
-           "entry_path", "code_version", "cached_arrays", "clear", "cached_dataclass"]
+           "entry_path", "code_version", "cached_arrays", "clear", "cached_dataclass", "register_check",
+           "check_entry"]
 
 log = logging.getLogger(__name__)
 
-#: Bump when the on-disk layout or the key canonicalisation changes.
-CACHE_FORMAT = 1
+#: Bump when the on-disk layout or the key canonicalisation changes (2: the array manifest).
+CACHE_FORMAT = 2
 
 _KEY_FIELD = "__mitsuspray_cache_key__"
+_MANIFEST_FIELD = "__mitsuspray_cache_manifest__"
 
 
 class CacheKeyError(TypeError):
@@ -259,7 +267,7 @@ def _check_arrays(namespace: str, result: Any) -> dict[str, np.ndarray]:
                         f"got {type(result).__name__}")
     out: dict[str, np.ndarray] = {}
     for name, value in result.items():
-        if not isinstance(name, str) or not name or name == _KEY_FIELD:
+        if not isinstance(name, str) or not name or name in _RESERVED:
             raise TypeError(f"cache {namespace!r}: invalid array name {name!r}")
         arr = np.asarray(value)
         if arr.dtype == object:
@@ -274,7 +282,46 @@ def _check_arrays(namespace: str, result: Any) -> dict[str, np.ndarray]:
 _UNREADABLE = (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile, zlib.error)
 
 
-def _read_entry(path: Path, canonical: str) -> dict[str, np.ndarray] | None:
+_RESERVED = (_KEY_FIELD, _MANIFEST_FIELD)
+
+#: Namespace -> check(key, arrays) returning None (fine) or what is wrong (see register_check).
+_CHECKS: dict[str, Callable[[Mapping[str, Any], Mapping[str, np.ndarray]], str | None]] = {}
+
+
+def register_check(namespace: str,
+                   check: Callable[[Mapping[str, Any], Mapping[str, np.ndarray]], str | None]) -> None:
+    """Check the entries of ``namespace`` on load (and fresh results before they are stored).
+
+    ``check(key, arrays)`` gets the caller's key dict and the arrays and returns None when they
+    are usable, else a short phrase saying what is wrong ("phase row 3 integrates to 3.0, not
+    1"); such an entry is recomputed with a warning naming its file. Replaces an earlier check.
+    """
+    _CHECKS[namespace] = check
+
+
+def _manifest(arrays: Mapping[str, np.ndarray]) -> dict[str, list]:
+    return {name: [a.dtype.str, list(a.shape), hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()]
+            for name, a in arrays.items()}
+
+
+def check_entry(namespace: str, key: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> str | None:
+    """What is wrong with ``arrays`` as the entry of (namespace, key), or None: any float or
+    complex array holding NaN or an infinity, then the namespace's :func:`register_check`."""
+    for name, a in arrays.items():
+        if a.dtype.kind in "fc" and not np.isfinite(a).all():
+            bad = int(a.size - np.count_nonzero(np.isfinite(a)))
+            return f"array {name!r} holds {bad} NaN or infinite value(s)"
+    check = _CHECKS.get(namespace)
+    if check is None:
+        return None
+    try:
+        return check(key, arrays)
+    except (KeyError, IndexError, ValueError, TypeError) as exc:  # an array missing or misshapen
+        return f"not the arrays of a {namespace!r} entry ({type(exc).__name__}: {exc})"
+
+
+def _read_entry(path: Path, canonical: str, namespace: str = "",
+                key: Mapping[str, Any] | None = None) -> dict[str, np.ndarray] | None:
     try:
         npz = np.load(path, allow_pickle=False)
         if not isinstance(npz, np.lib.npyio.NpzFile):  # a foreign .npy at the entry's path
@@ -285,13 +332,37 @@ def _read_entry(path: Path, canonical: str) -> dict[str, np.ndarray] | None:
                 log.warning("cache entry %s holds another key; recomputing", path)
                 _stats["corrupt"] += 1
                 return None
-            return {name: npz[name] for name in npz.files if name != _KEY_FIELD}
+            manifest = json.loads(str(npz[_MANIFEST_FIELD][()])) if _MANIFEST_FIELD in npz.files else None
+            arrays = {name: npz[name] for name in npz.files if name not in _RESERVED}
     except (FileNotFoundError, NotADirectoryError):  # no entry (or no usable cache folder)
         return None
     except _UNREADABLE as exc:
         log.warning("cache entry %s unreadable (%s: %s); recomputing", path, type(exc).__name__, exc)
         _stats["corrupt"] += 1
         return None
+    why = _manifest_mismatch(manifest, arrays)
+    if why is None:
+        why = check_entry(namespace, key or {}, arrays)
+    if why is not None:
+        log.warning("cache entry %s is not usable (%s); recomputing it", path, why)
+        _stats["corrupt"] += 1
+        return None
+    return arrays
+
+
+def _manifest_mismatch(manifest: Any, arrays: Mapping[str, np.ndarray]) -> str | None:
+    if not isinstance(manifest, dict):
+        return "no manifest of its arrays"
+    if set(manifest) != set(arrays):
+        return (f"arrays {sorted(arrays)} differ from those it was written with {sorted(manifest)}")
+    now = _manifest(arrays)
+    for name, (dtype, shape, digest) in now.items():
+        want = manifest[name]
+        if [dtype, shape] != list(want[:2]):
+            return f"array {name!r} is {dtype} {tuple(shape)}, written as {want[0]} {tuple(want[1])}"
+        if digest != want[2]:
+            return f"array {name!r} differs from what was written (SHA-256 mismatch)"
+    return None
 
 
 _unwritable_warned: set[str] = set()
@@ -302,7 +373,8 @@ def _write_entry(path: Path, canonical: str, arrays: Mapping[str, np.ndarray]) -
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with open(tmp, "wb") as fh:
-            np.savez(fh, **{_KEY_FIELD: np.array(canonical)}, **arrays)
+            np.savez(fh, **{_KEY_FIELD: np.array(canonical),
+                            _MANIFEST_FIELD: np.array(json.dumps(_manifest(arrays)))}, **arrays)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -321,6 +393,67 @@ def _write_entry(path: Path, canonical: str, arrays: Mapping[str, np.ndarray]) -
     finally:
         with contextlib.suppress(OSError):  # not there, or no usable folder at all
             tmp.unlink()
+
+
+# ------------------------------------------------------------------ checks of mitsuspray's namespaces
+# Entries written by mitsuspray.optics (keys and arrays as its cross_sections, per_droplet and
+# build modules store them). Tolerances are far above round-off and far below any damage that
+# would change an image: Q_sca <= Q_ext to 1e-6, |g| <= 1, phase rows normalised to 1e-6.
+_TOL = 1e-6
+
+
+def _check_mie_xs(key: Mapping[str, Any], a: Mapping[str, np.ndarray]) -> str | None:
+    log_d, qe, qs, g = (np.asarray(a[k], float) for k in ("log_d", "qext", "qsca", "g"))
+    n = log_d.size
+    if log_d.ndim != 1 or any(v.shape != log_d.shape for v in (qe, qs, g)):
+        return (f"log_d, qext, qsca, g of shapes {log_d.shape}, {qe.shape}, {qs.shape}, {g.shape}; "
+                "expected one length")
+    lo_n, hi_n = int(key.get("min_points", 2)), int(key.get("max_points", n))
+    if not lo_n <= n <= hi_n:
+        return f"{n} sizes, outside the key's {lo_n}..{hi_n}"
+    lo, hi = float(key.get("lo", log_d[0])), float(key.get("hi", log_d[-1]))
+    if abs(log_d[0] - lo) > 1e-12 * max(1.0, abs(lo)) or abs(log_d[-1] - hi) > 1e-12 * max(1.0, abs(hi)):
+        return f"log_d spans {log_d[0]:.9g}..{log_d[-1]:.9g}, the key {lo:.9g}..{hi:.9g}"
+    if n > 1 and not (np.diff(log_d) > 0).all():
+        return "log_d is not increasing"
+    if (qe < 0).any() or (qs < 0).any():
+        return "negative efficiencies"
+    if (qs > qe * (1 + _TOL) + 1e-12).any():
+        return "Q_sca above Q_ext"
+    if (np.abs(g) > 1 + _TOL).any():
+        return "|g| above 1"
+    return None
+
+
+def _check_mie_dcs(key: Mapping[str, Any], a: Mapping[str, np.ndarray]) -> str | None:
+    dcs = np.asarray(a["dcs"])
+    want = (int(key["n"]), len(key["mu"]))
+    if dcs.shape != want:
+        return f"dcs of shape {dcs.shape}, expected {want}"
+    if (dcs < 0).any():
+        return "negative differential cross sections"
+    return None
+
+
+def _check_optics_phase(key: Mapping[str, Any], a: Mapping[str, np.ndarray]) -> str | None:
+    phase, err = np.asarray(a["phase"], float), np.asarray(a["norm_error"], float)
+    k, m = len(np.asarray(key["sub_diameter_m"])), int(key["n_mu"])
+    if phase.shape != (k, m) or err.shape != (k,):
+        return f"phase {phase.shape} and norm_error {err.shape}, expected {(k, m)} and {(k,)}"
+    if (phase < 0).any() or (err < 0).any():
+        return "negative phase-function values"
+    # each row is stored normalised to 2 pi int p dmu = 1 (trapezoid rule on the uniform grid)
+    mu = np.linspace(-1.0, 1.0, m)
+    norm = 2.0 * np.pi * np.sum(0.5 * (phase[:, 1:] + phase[:, :-1]) * np.diff(mu), axis=1)
+    bad = np.flatnonzero(np.abs(norm - 1.0) > _TOL)
+    if bad.size:
+        return f"phase row {int(bad[0])} integrates to {norm[bad[0]]:.6g} over the sphere, not 1"
+    return None
+
+
+register_check("mie-xs", _check_mie_xs)
+register_check("mie-dcs", _check_mie_dcs)
+register_check("optics-phase", _check_optics_phase)
 
 
 def _remember(digest: str, arrays: dict[str, np.ndarray]) -> None:
@@ -365,13 +498,17 @@ def cached_arrays(namespace: str, key: Mapping[str, Any],
         _stats["memory_hits"] += 1
         return dict(hit)
     path = cache_root() / namespace / digest[:2] / f"{digest}.npz"
-    arrays = _read_entry(path, canonical)
+    arrays = _read_entry(path, canonical, namespace, key)
     if arrays is not None:
         _stats["hits"] += 1
     else:
         _stats["misses"] += 1
         arrays = _check_arrays(namespace, compute())
-        _write_entry(path, canonical, arrays)
+        why = check_entry(namespace, key, arrays)
+        if why is None:
+            _write_entry(path, canonical, arrays)
+        else:  # what would be refused on load is not stored (and not warned about on every run)
+            log.debug("not caching %s: the fresh result fails the entry checks (%s)", path, why)
     for arr in arrays.values():
         arr.setflags(write=False)
     _remember(digest, arrays)

@@ -297,3 +297,92 @@ def test_a_bug_while_reading_an_entry_is_not_taken_for_corruption(root, monkeypa
     with pytest.raises(TypeError, match="unexpected keyword"):
         cache.cached_arrays("mie-test", KEY, compute)
     assert len(calls) == 1
+
+
+# ------------------------------------------------------------------ damaged values in well-formed entries
+def _rewrite_entry(path: Path, change, *, new_manifest: bool) -> None:
+    """Change the arrays of an entry, keeping its key; with ``new_manifest`` the manifest is
+    rewritten to match (a deliberate edit), else the old one stays (a stray edit)."""
+    import json
+
+    with np.load(path) as z:
+        stored = {k: z[k] for k in z.files}
+    data = {k: v for k, v in stored.items() if k not in cache._RESERVED}
+    change(data)
+    if new_manifest:
+        stored[cache._MANIFEST_FIELD] = np.array(json.dumps(cache._manifest(data)))
+    np.savez(path, **{k: stored[k] for k in cache._RESERVED}, **data)
+
+
+def _nan_first(a):
+    a = np.array(a, float)
+    a.flat[0] = np.nan
+    return a
+
+
+DAMAGE = {
+    "phase x3": ("optics-phase", lambda d: d.update(phase=3 * d["phase"]), True, "integrates to 3 "),
+    "phase x3, old manifest": ("optics-phase", lambda d: d.update(phase=3 * d["phase"]), False, "SHA-256"),
+    "phase NaN": ("optics-phase", lambda d: d.update(phase=_nan_first(d["phase"])), True, "NaN"),
+    "phase negated": ("optics-phase", lambda d: d.update(phase=-d["phase"]), True, "negative"),
+    "phase truncated": ("optics-phase", lambda d: d.update(phase=d["phase"][:, :100]), True,
+                        "expected (3, 201)"),
+    "qext NaN": ("mie-xs", lambda d: d.update(qext=_nan_first(d["qext"])), True, "NaN"),
+    "qsca x3": ("mie-xs", lambda d: d.update(qsca=3 * d["qsca"]), True, "Q_sca above Q_ext"),
+    "qsca negated": ("mie-xs", lambda d: d.update(qsca=-d["qsca"]), True, "negative"),
+    "qext truncated": ("mie-xs", lambda d: d.update(qext=d["qext"][:-5]), True, "expected one length"),
+    "g dropped": ("mie-xs", lambda d: d.pop("g"), True, "'g'"),
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_damaged_mie_entries_are_recomputed_with_a_warning(root, damage, caplog):
+    # A well-formed entry with the right key used to be trusted: a phase table x3 gave an image
+    # 1e4 x too bright, NaN a wrong image, negated or truncated arrays tracebacks.
+    from mitsuspray import optics
+    from mitsuspray.optics import cross_sections
+
+    namespace, change, new_manifest, reason = DAMAGE[damage]
+    d = np.geomspace(2e-6, 60e-6, 50)
+    source = (1.3915 / 1.00027, 650e-9, 1.00027)
+    cross_sections._XS_CACHE.clear()
+    good = optics.build_optics(source, d, n_bins=3, n_mu=201)
+    assert 2 * np.pi * np.trapezoid(good.phase[0], good.mu) == pytest.approx(1.0, abs=1e-9)
+    (path,) = (root / namespace).rglob("*.npz")
+    _rewrite_entry(path, change, new_manifest=new_manifest)
+    cache.clear_memory()
+    cross_sections._XS_CACHE.clear()
+    with caplog.at_level("WARNING", logger="mitsuspray.cache"):
+        back = optics.build_optics(source, d, n_bins=3, n_mu=201)
+    warned = [r.getMessage() for r in caplog.records if r.name == "mitsuspray.cache"]
+    assert len(warned) == 1 and str(path) in warned[0] and "recomputing" in warned[0], warned
+    assert reason in warned[0], warned
+    np.testing.assert_array_equal(back.phase, good.phase)
+    np.testing.assert_array_equal(back.xs.qext, good.xs.qext)
+    np.testing.assert_array_equal(back.xs.qsca, good.xs.qsca)
+    # the entry was rewritten: the next process reads it without a warning
+    caplog.clear()
+    cache.clear_memory()
+    cross_sections._XS_CACHE.clear()
+    before = cache.stats()["hits"]
+    with caplog.at_level("WARNING", logger="mitsuspray.cache"):
+        optics.build_optics(source, d, n_bins=3, n_mu=201)
+    assert not [r for r in caplog.records if r.name == "mitsuspray.cache"]
+    assert cache.stats()["hits"] >= before + 2  # mie-xs and optics-phase from disk
+
+
+def test_entry_checks_of_the_namespaces(root):
+    # fresh results that fail the checks are returned but not stored
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return {"x": np.array([1.0, np.inf])}
+
+    out = cache.cached_arrays("mie-test", KEY, compute)
+    assert np.isinf(out["x"][1]) and not cache.entry_path("mie-test", KEY).exists()
+    assert cache.check_entry("mie-dcs", {"n": 2, "mu": [0.0, 1.0, 0.5]}, {"dcs": np.ones((2, 2))}) \
+        == "dcs of shape (2, 2), expected (2, 3)"
+    assert cache.check_entry("mie-dcs", {"n": 1, "mu": [0.0]}, {"dcs": -np.ones((1, 1))}) \
+        == "negative differential cross sections"
+    assert cache.check_entry("mie-dcs", {"n": 1, "mu": [0.0]}, {"dcs": np.ones((1, 1))}) is None
