@@ -13,6 +13,8 @@ import dataclasses
 import json
 import math
 import os
+import re
+import shutil
 import uuid
 from pathlib import Path
 from typing import Any
@@ -21,13 +23,55 @@ import numpy as np
 
 from ._checks import check_output_file
 
-__all__ = ["temporary_name", "atomic_path", "atomic_write_bytes", "atomic_write_text",
+__all__ = ["temporary_name", "remove_dead_temporaries", "atomic_path", "atomic_write_bytes", "atomic_write_text",
            "json_default", "json_default_repr", "json_object_hook", "plain_json"]
 
 
 def temporary_name(path: Path) -> Path:
     """Hidden name next to ``path`` ending in ``.tmp`` (unique per process and call)."""
     return path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+
+
+#: A name made by :func:`temporary_name`: ``.<name>.<pid>.<8 hex>.tmp``.
+_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.tmp$")
+
+
+def _process_running(pid: int) -> bool:
+    """Whether a process of this id runs on this host (unknown counts as running)."""
+    if pid <= 0:
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # PermissionError: another user's process
+        return True
+    return True
+
+
+def remove_dead_temporaries(folder: str | os.PathLike, name: str | None = None) -> list[Path]:
+    """Remove the temporaries in ``folder`` (files or folders named by :func:`temporary_name`,
+    for the target ``name`` only when given) whose process no longer runs: what a run killed
+    by SIGKILL (or a power cut) leaves behind. Those of running processes are kept, also when
+    their pid was reused. On a file system shared between hosts, a temporary of another host's
+    running process whose pid is free here would be removed: give such runs their own folders.
+    Returns the paths removed."""
+    gone: list[Path] = []
+    try:
+        entries = list(Path(folder).iterdir())
+    except OSError:  # not there (yet), or not readable: nothing to clean
+        return gone
+    for p in entries:
+        m = _TEMPORARY.match(p.name)
+        if m is None or (name is not None and m["name"] != name) or _process_running(int(m["pid"])):
+            continue
+        with contextlib.suppress(OSError):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+            gone.append(p)
+    return gone
 
 
 @contextlib.contextmanager

@@ -2,6 +2,8 @@
 
 import csv
 import json
+import os
+from pathlib import Path
 
 import pytest
 
@@ -136,3 +138,113 @@ def test_validate_rerun_into_the_same_folder_leaves_no_file_of_the_earlier_run(t
     assert (out / "notes.txt").read_text() == "the user's own file"
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert [(r["model"], float(r["time_s"])) for r in rows] == [("eq12", 0.00025)]
+
+
+def _failing_model(name):
+    """A model whose run raises a ValueError (the pipeline turns it into an error row), as
+    the DBI row does for a scene with the diffuser inside the grid."""
+    from mitsuspray import models
+
+    def run(cloud, geometry, ctx):
+        raise ValueError(f"{name}: the back-light diffuser lies inside the voxel grid\n(test)")
+
+    return models.register(models.ModelSpec(name, run, models.RELATIVE, "shortcut", name,
+                                            "always fails (test model)"))
+
+
+@pytest.fixture
+def failing_models():
+    from mitsuspray import models
+
+    names = ("fails_a", "fails_b")
+    for n in names:
+        _failing_model(n)
+    try:
+        yield names
+    finally:
+        for n in names:
+            models.unregister(n)
+
+
+def _results(out):
+    return [(r["model"], r["flag"][:6]) for r in csv.DictReader((out / "results.csv").open())]
+
+
+def test_failed_models_are_reported_and_all_failed_is_an_error(tmp_path, capsys, failing_models):
+    # every requested model failing used to exit 0 with nothing on stderr
+    from mitsuspray.io import sample_case_path
+
+    out = tmp_path / "val"
+    common = [str(sample_case_path()), "--out", str(out), "--scene", _small_scene_path(),
+              "--times", "0.00025,0.0005", "--no-sensitivity"]
+    assert main(["validate", *common, "--models", "raw,fails_a"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["mitsuspray validate: warning: model fails_a failed on 2 of 2 snapshot(s) (its row "
+                   "in results.csv is empty): t = 0.00025 s: ValueError: fails_a: the back-light "
+                   "diffuser lies inside the voxel grid (test)"]
+    first = _results(out)
+    assert first == [("raw", ""), ("fails_a", "error:")] * 2
+    report_text = (out / "report.md").read_text()
+    rc = main(["validate", *common, "--models", "fails_a,fails_b"])
+    cap = capsys.readouterr()
+    assert rc == 2
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        "mitsuspray validate: error: every model failed (fails_a, fails_b); fails_a at t = 0.00025 s: "
+        "ValueError: fails_a: the back-light diffuser"), lines
+    assert f"{out} is left as it was" in lines[0]
+    # ... and the earlier run's report is still there, unchanged
+    assert _results(out) == first and (out / "report.md").read_text() == report_text
+    assert not list(out.glob(".*.tmp"))
+
+
+def test_a_failing_rerun_keeps_the_earlier_outputs(tmp_path, monkeypatch):
+    # validate used to delete the previous report first, then fail: --out was left empty
+    from mitsuspray import report
+    from mitsuspray.io import sample_case_path
+
+    out = tmp_path / "val"
+    kw = {"times": [0.0005], "sensitivity_study": False}
+    report.validate(sample_case_path(), out, _small_scene_path(), ("raw", "eq12"), **kw)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert Path("results.csv") in before and Path("snapshots/t000500.0us/raw.npy") in before
+
+    def crash(*a, **k):
+        raise RuntimeError("disk full while drawing the figure")
+
+    monkeypatch.setattr(report.validation, "figure_penetration", crash)
+    with pytest.raises(RuntimeError, match="disk full"):
+        report.validate(sample_case_path(), out, _small_scene_path(), ("raw",),
+                        times=[0.00025], sensitivity_study=False)
+    after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before  # nothing removed, nothing of the failed run mixed in
+    monkeypatch.undo()
+    # a successful rerun replaces them (the files of the earlier run are gone), and the
+    # report's paths point into --out, not into the staging folder
+    rep = report.validate(sample_case_path(), out, _small_scene_path(), ("raw",),
+                          times=[0.00025], sensitivity_study=False)
+    assert rep.out_dir == out and rep.files["results"] == out / "results.csv"
+    assert [r["model"] for r in csv.DictReader((out / "results.csv").open())] == ["raw"]
+    assert sorted(p.name for p in (out / "snapshots").iterdir()) == ["t000250.0us"]
+    assert not list(out.glob(".*"))
+
+
+def test_a_killed_runs_staging_folder_is_removed_by_the_next_run(tmp_path):
+    import subprocess
+    import sys
+
+    from mitsuspray import report
+    from mitsuspray.io import sample_case_path
+
+    out = tmp_path / "val"
+    out.mkdir()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # a pid that no longer runs
+    stale = out / f".validate.{dead.pid}.0123abcd.tmp"
+    (stale / "snapshots").mkdir(parents=True)
+    (stale / "results.csv").write_text("half written")
+    alive = out / f".validate.{os.getpid()}.89abcdef.tmp"  # a run still going on
+    alive.mkdir()
+    report.validate(sample_case_path(), out, _small_scene_path(), ("raw",), times=[0.0005],
+                    sensitivity_study=False)
+    assert not stale.exists() and alive.is_dir()

@@ -68,6 +68,10 @@ def run_validation(args, case, out, command) -> int:
         if k in rep.files:
             print(f"{k}: {rep.files[k]}")
     print(f"done in {rep.seconds:.0f} s")
+    for m, (n_failed, n_run, first) in rep.failed.items():
+        text = " ".join(first.split())  # one line, whatever the message holds
+        print(f"mitsuspray {args.command}: warning: model {m} failed on {n_failed} of {n_run} "
+              f"snapshot(s) (its row in results.csv is empty): {text}", file=sys.stderr)
     return 0
 
 

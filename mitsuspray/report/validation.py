@@ -3,9 +3,11 @@ report of :mod:`mitsuspray.report`."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -15,7 +17,7 @@ from .. import models as _models
 from .. import pipeline as _pipeline
 from .. import scene as _scene
 from .._checks import check_count, check_output_dir, check_seed
-from .._files import atomic_write_bytes
+from .._files import atomic_write_bytes, remove_dead_temporaries
 from ..io import read_case
 from ..io.times import nearest_time_index
 from .diagnostics import eq12_sensitivity, region_ratios, size_shares
@@ -53,6 +55,8 @@ class ValidationReport:
     summary: dict
     files: dict = field(default_factory=dict)
     seconds: float = 0.0
+    #: model -> (snapshots it failed on, snapshots it ran on, the first error message)
+    failed: dict = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------- validate
@@ -92,6 +96,41 @@ def clear_previous_outputs(out: Path) -> list[Path]:
     return gone
 
 
+def failed_models(rows: Sequence[dict]) -> dict[str, tuple[int, int, str]]:
+    """model -> (snapshots whose row is an error, snapshots run, the first error) for every
+    model with an error row (``flag`` "error: ..."); empty snapshots do not count as runs."""
+    out: dict[str, list] = {}
+    for r in rows:
+        flag = str(r.get("flag") or "")
+        if flag.startswith("empty snapshot"):
+            continue
+        entry = out.setdefault(r["model"], [0, 0, ""])
+        entry[1] += 1
+        if flag.startswith("error:"):
+            entry[0] += 1
+            entry[2] = entry[2] or " ".join(f"t = {float(r['time_s']):g} s: {flag.removeprefix('error:')}".split())
+    return {m: tuple(v) for m, v in out.items() if v[0]}
+
+
+def _stage_folder(out: Path) -> Path:
+    """A hidden folder in ``out`` for a run's files until the run has succeeded (named as
+    :func:`mitsuspray._files.temporary_name` names it, so that a killed run's is cleaned)."""
+    return out / f".validate.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+
+
+def _install(stage: Path, out: Path) -> None:
+    """Replace an earlier run's outputs in ``out`` by the staged ones (renames only)."""
+    clear_previous_outputs(out)
+    for p in sorted(stage.iterdir()):
+        if p.name in SNAPSHOT_FOLDERS and p.is_dir():
+            (out / p.name).mkdir(exist_ok=True)  # may hold the user's own files
+            for sub in sorted(p.iterdir()):
+                os.replace(sub, out / p.name / sub.name)
+        else:
+            os.replace(p, out / p.name)
+    shutil.rmtree(stage)
+
+
 def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, times=None,
              image_time: float | None = None, spp: int | None = None, quick_spp: int | None = None,
              seed: int | None = None, progress: bool = False, command: str = "mitsuspray validate",
@@ -113,9 +152,15 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
     sensitivity_study : also run eq. 12 with each free parameter moved off its default
         (:func:`eq12_sensitivity`; needs the render) -> ``eq12_sensitivity.csv``.
     pipeline_kw : passed to :func:`mitsuspray.pipeline.run_snapshot` (threshold, fraction, ...).
+
+    The run writes into a hidden folder in ``out_dir`` and replaces an earlier run's files
+    there only when it has succeeded: a run that raises (or is killed) leaves them as they
+    were. A run in which every model failed on every snapshot is a :class:`ValidationError`
+    (naming the models and the first error); the report's ``failed`` lists the models that
+    failed on some snapshot.
     """
     t_start = time.perf_counter()
-    out = check_output_dir(out_dir, "out_dir")
+    final = check_output_dir(out_dir, "out_dir")
     spp, quick_spp = check_count(spp, "spp"), check_count(quick_spp, "quick_spp")
     seed = check_seed(seed, "seed")
     _analysis.check_threshold(pipeline_kw.get("threshold", _analysis.DEFAULT_RULE),
@@ -148,8 +193,35 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
             print(f"validate: dbi skipped: the default back-light does not fit this scene ({exc})")
             models = tuple(m for m in models if m != "dbi")
     side_models = tuple(m for m in models if not (dbi_scene is not None and m == "dbi"))
+    final.mkdir(parents=True, exist_ok=True)
+    remove_dead_temporaries(final)  # the staging folders of killed runs
+    out = _stage_folder(final)
+    out.mkdir()
+    try:
+        rep = _validate_into(out, c, case, sc, models, side_models, dbi_scene, dbi_note, all_times,
+                             image_time, spp, quick_spp, seed, progress, command, sensitivity_study,
+                             pipeline_kw, t_start)
+        failed = failed_models(rep.rows)
+        if failed and all(failed.get(m, (0, 1))[0] == failed.get(m, (0, 1))[1] for m in models):
+            m0 = next(iter(failed))
+            raise ValidationError(f"every model failed ({', '.join(failed)}); {m0} at {failed[m0][2]}; "
+                                  f"{final} is left as it was")
+        _install(out, final)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            shutil.rmtree(out)
+        raise
+    rep.failed = failed
+    rep.out_dir = final
+    rep.files = {k: final / Path(v).relative_to(out) if Path(v).is_relative_to(out) else v
+                 for k, v in rep.files.items()}
+    return rep
+
+
+def _validate_into(out, c, case, sc, models, side_models, dbi_scene, dbi_note, all_times,
+                   image_time, spp, quick_spp, seed, progress, command, sensitivity_study,
+                   pipeline_kw, t_start) -> ValidationReport:
     reference = _models.reference()
-    clear_previous_outputs(out)  # the inputs are valid: an earlier run's files would mix in
     img_t = all_times[-1] if image_time is None else min(all_times, key=lambda t: abs(t - image_time))
     rows, regions, sens, dbi_rows = [], [], [], []
     keep_result = None
