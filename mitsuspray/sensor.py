@@ -76,7 +76,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files import temporary_name
+from ._files import remove_dead_temporaries, temporary_name
 from .frames import write_tiff_frames
 
 __all__ = ["SensorError", "SensorSpec", "SensorFrames", "parse_sensor_section", "write_camera_frames",
@@ -558,7 +558,8 @@ def write_camera_frames(render_result, scene, out_dir, n: int, sensor: SensorSpe
     radiance), ``frames.json`` (the sensor, seeds, saturated pixels per frame) and
     ``measurement.toml`` (time, file pattern and the calibration of the render's camera: pixel
     size, injector pixel, axis). Everything is written into a temporary folder renamed into
-    place at the end.
+    place at the end; the temporary folders that killed runs left beside ``out_dir`` (their
+    process no longer runs) are removed first.
     """
     s = _sensor_of(scene, sensor)
     geom = render_result.geometry
@@ -573,6 +574,7 @@ def write_camera_frames(render_result, scene, out_dir, n: int, sensor: SensorSpe
     bg = draw_frames(np.zeros_like(np.asarray(render_result.image, float)), scene, 1, s,
                      seed=(seed + int(n)) % 2**32)  # wraps like the frames' seeds
     out.parent.mkdir(parents=True, exist_ok=True)
+    remove_dead_temporaries(out.parent, out.name)  # those of runs killed while writing frames
     tmp = temporary_name(out)
     tmp.mkdir()
     try:
