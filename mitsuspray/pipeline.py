@@ -43,7 +43,7 @@ from .parcels import ParcelCloud
 
 __all__ = ["ALL_MODELS", "EXTRA_MODELS", "SS_OVERRIDES", "SHORTCUT_ONLY", "PipelineError", "SnapshotResult",
            "run_snapshot", "REFERENCE_MODEL", "ROW_COLUMNS", "ANALYSES", "IMAGE_MODELS", "ABSOLUTE_MODELS", "blank_row",
-           "snapshot_dir"]
+           "snapshot_dir", "check_models"]
 
 # Snapshots of the registry's built-in sets, kept for existing callers; the functions read the
 # registry at call time (mitsuspray.models), so a model registered later is seen by them.
@@ -114,6 +114,25 @@ def blank_row(time_s: float, model: str, n: int) -> dict:
     return row
 
 
+def check_models(models: Sequence[str]) -> tuple[str, ...]:
+    """``models`` as a tuple, or a :class:`PipelineError` for a removed, unknown or repeated
+    name or an empty list (what :func:`run_snapshot` refuses; callers check it before reading
+    any input)."""
+    models = tuple(models)
+    removed = [m for m in models if m in _models.REMOVED_MODELS]
+    if removed:
+        raise PipelineError(f"model {removed[0]!r} was removed: {_models.REMOVED_MODELS[removed[0]]}")
+    known = _models.names()
+    unknown = [m for m in models if m not in known]
+    if unknown:
+        raise PipelineError(f"unknown model(s) {unknown}; choose from {known}")
+    if len(set(models)) != len(models):
+        raise PipelineError(f"models listed twice: {models}")
+    if not models:
+        raise PipelineError("no models given")
+    return models
+
+
 def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = None, out_dir=None, *,
                  threshold: str | float = _analysis.DEFAULT_RULE, fraction: float | None = None,
                  region: str = "largest", cone_distance="half_penetration",
@@ -157,18 +176,7 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
     """
     if not isinstance(cloud, ParcelCloud):
         raise PipelineError(f"run_snapshot: cloud must be a ParcelCloud, got {type(cloud).__name__}")
-    models = _models.names("pipeline") if models is None else tuple(models)
-    removed = [m for m in models if m in _models.REMOVED_MODELS]
-    if removed:
-        raise PipelineError(f"model {removed[0]!r} was removed: {_models.REMOVED_MODELS[removed[0]]}")
-    known = _models.names()
-    unknown = [m for m in models if m not in known]
-    if unknown:
-        raise PipelineError(f"unknown model(s) {unknown}; choose from {known}")
-    if len(set(models)) != len(models):
-        raise PipelineError(f"models listed twice: {models}")
-    if not models:
-        raise PipelineError("run_snapshot: no models given")
+    models = check_models(_models.names("pipeline") if models is None else models)
     if on_error not in ("raise", "row"):
         raise PipelineError(f"on_error must be 'raise' or 'row', got {on_error!r}")
     # checked here, not per model: with on_error="row" a bad count would only reach a flag

@@ -581,3 +581,68 @@ def test_frames_temporary_of_a_killed_render_is_removed_by_the_next_run(tmp_path
     assert running.is_dir() and other.is_dir()
     assert sorted(p.name for p in (tmp_path / "shot_frames").glob("frame_*.tif")) == [
         "frame_0000.tif", "frame_0001.tif"]
+
+
+def test_outputs_inside_an_input_case_are_refused(tmp_path, capsys):
+    # README: "Nothing is ever written into an input folder"; `validate --out case/0.002`
+    # created a folder that looks like a time step, render and compare wrote there too.
+    import shutil
+
+    case = tmp_path / "case"
+    shutil.copytree(sample_case_path(), case)
+    frames = tmp_path / "shots"
+    frames.mkdir()
+    before = sorted(str(p.relative_to(case)) for p in case.rglob("*"))
+    runs = [
+        (["validate", str(case), "--out", str(case / "0.002"), "--models", "raw"], "--out", case / "0.002"),
+        (["validate", str(case / "0.0005"), "--out", str(case / "0.0005" / "v"), "--models", "raw"],
+         "--out", case / "0.0005" / "v"),
+        (["render", str(case), "--time", "0.0005", "--out", str(case / "r.exr")], "--out", case / "r.exr"),
+        (["render", str(case / "0.0005"), "--out", str(tmp_path / "r.exr"), "--frames", "2",
+          "--frames-dir", str(case / "frames")], "--frames-dir", case / "frames"),
+        (["compare", str(case), "--images", str(frames / "s_<time_us>us.tif"), "--pixel-size-mm", "0.1",
+          "--injector-px", "0,32", "--out", str(case / "constant" / "cmp")], "--out", case / "constant" / "cmp"),
+    ]
+    for argv, option, target in runs:
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"mitsuspray {argv[0]}: error: {option} {target}: is inside the input case "
+                       f"{case}; nothing is written into an input folder, choose a place outside it"], argv
+    assert sorted(str(p.relative_to(case)) for p in case.rglob("*")) == before
+    assert not (tmp_path / "r.exr").exists()
+
+
+def test_compare_bad_models_exit_cleanly_under_an_address_space_limit(tmp_path):
+    # `compare --models nonexistent` under `ulimit -v` printed the right error, then aborted in
+    # 3 of 32 runs ("terminate called without an active exception", rc 134): the model names
+    # were checked only after the frames and a snapshot had been read, so the snapshot
+    # reader's native (Arrow) threads were still starting at exit. Now a bad argument exits
+    # before anything is read: even an all-dark shot, which reading would refuse, is not read.
+    import resource
+
+    from mitsuspray.frames import write_tiff_frames
+
+    shot = tmp_path / "dark_0500us.tif"
+    write_tiff_frames(shot, np.full((1, 64, 64), 20, np.uint16), bit_depth=12)
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30))
+
+    argv = [sys.executable, "-m", "mitsuspray.cli", "compare", str(sample_case_path()),
+            "--images", str(shot), "--time", "0.0005", "--pixel-size-mm", "0.1",
+            "--injector-px", "0,32", "--out", str(tmp_path / "out"), "--models", "raw,nonexistent"]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]))
+    for _ in range(6):
+        p = subprocess.run(argv, capture_output=True, text=True, preexec_fn=limit, env=env, timeout=120)
+        assert (p.returncode, p.stdout) == (2, ""), p.stderr[-2000:]
+        assert p.stderr.splitlines() == [
+            "mitsuspray compare: error: --models: unknown model(s) ['nonexistent']; choose from "
+            + repr(tuple(_models_names()))], p.stderr[-2000:]
+    assert not (tmp_path / "out").exists()
+
+
+def _models_names():
+    from mitsuspray import models
+
+    return models.names()

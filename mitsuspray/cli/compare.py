@@ -6,7 +6,9 @@ import os
 from dataclasses import replace
 
 from .. import models
+from .._checks import check_output_outside_input
 from ..compare import COMPARE_SET, Calibration, CompareError, compare, load_measurement, measurement_from_pattern
+from ..pipeline import PipelineError, check_models
 from .options import floats, load_scene_arg, models_help, nonneg, scene_overrides
 
 __all__ = ["add_parser", "run", "compare_command"]
@@ -74,6 +76,14 @@ def compare_command(args) -> str:
 
 
 def run(args) -> int:
+    # Arguments first, before any frame or snapshot is read (a reader's native threads still
+    # running when an early error exits could abort the process: issue 24 item 17).
+    models = tuple(m.strip() for m in args.models.split(",") if m.strip())
+    try:
+        check_models(models)
+    except PipelineError as exc:
+        raise CompareError(f"--models: {exc}") from None
+    check_output_outside_input(args.out, [args.case], "--out")
     flags = {"pixel_size_m": "--pixel-size-mm", "injector_px": "--injector-px", "axis_px": "--axis-px"}
     for name, value, n in (("--injector-px", args.injector_px, 2), ("--axis-px", args.axis_px, 2)):
         if value is not None and len(value) != n:
@@ -112,7 +122,6 @@ def run(args) -> int:
         threshold = float(args.threshold)
     except ValueError:
         threshold = args.threshold
-    models = tuple(m.strip() for m in args.models.split(",") if m.strip())
     sc = load_scene_arg(args.scene, scene_overrides(args.set))
     cmd = compare_command(args)
     res = compare(args.case, meas, args.out, scene=sc, models=models, threshold=threshold,

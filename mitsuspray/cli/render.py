@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .._checks import check_output_dir, check_output_file
+from .._checks import check_output_dir, check_output_file, check_output_outside_input
 from ..io import read_snapshot
 from ..scene import as_scene
 from ..sensor import write_camera_frames
@@ -53,6 +53,7 @@ def run(args) -> int:
     out = Path(args.out)
     for target in (out, out.with_suffix(".png"), out.with_suffix(".json")):
         check_output_file(target, "--out")  # before the render, not after it
+        check_output_outside_input(target, [args.snapshot], "--out")
     if args.frames is not None and args.frames < 1:
         raise RenderError(f"--frames must be >= 1, got {args.frames}")
     fdir = None
@@ -62,6 +63,7 @@ def run(args) -> int:
             raise RenderError(f"--frames-dir {fdir}: exists and is not a frames folder written by "
                               "mitsuspray (no frames.json); choose another folder")
         check_output_dir(fdir, "--frames-dir")  # a file among its parents: refused now too
+        check_output_outside_input(fdir, [args.snapshot], "--frames-dir")
         taken = {t.resolve() for t in (out, out.with_suffix(".png"), out.with_suffix(".json"))}
         if fdir.resolve() in taken:
             raise RenderError(f"--frames-dir {fdir}: is one of the render's own files (--out "

@@ -5,12 +5,14 @@ The option group and the run are shared with ``demo``.
 
 from __future__ import annotations
 
+import os
 import sys
 
 from .. import analysis, models
-from .._checks import check_output_dir
+from .._checks import check_output_dir, check_output_outside_input
 from ..analysis import ImageAnalysisError, check_threshold
 from ..io import read_case
+from ..pipeline import PipelineError, check_models
 from .options import (count, floats, fraction, load_scene_arg, models_help, nonneg, reader_arguments,
                       reader_options, scene_overrides, seed)
 
@@ -42,6 +44,10 @@ def run_validation(args, case, out, command) -> int:
     from ..report import validate  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
 
     models = tuple(m.strip() for m in args.models.split(",") if m.strip())
+    try:  # before reading any snapshot
+        check_models(models)
+    except PipelineError as exc:
+        raise ValueError(f"--models: {exc}") from None
     try:
         threshold = float(args.threshold)
     except ValueError:
@@ -51,6 +57,7 @@ def run_validation(args, case, out, command) -> int:
     except ImageAnalysisError as exc:
         raise ValueError(f"--threshold {args.threshold}: {exc}") from None
     check_output_dir(out, "--out")
+    check_output_outside_input(out, [case if isinstance(case, (str, os.PathLike)) else None], "--out")
     sc = load_scene_arg(args.scene, scene_overrides(args.set))
     opts = reader_options(args)
     if opts:
