@@ -5,12 +5,14 @@ The option group and the run are shared with ``demo``.
 
 from __future__ import annotations
 
+import os
 import sys
 
 from .. import analysis, models
-from .._checks import check_output_dir
+from .._checks import check_output_dir, check_output_outside_input
 from ..analysis import ImageAnalysisError, check_threshold
 from ..io import read_case
+from ..pipeline import PipelineError, check_models
 from .options import (count, floats, fraction, load_scene_arg, models_help, nonneg, reader_arguments,
                       reader_options, scene_overrides, seed)
 
@@ -42,6 +44,10 @@ def run_validation(args, case, out, command) -> int:
     from ..report import validate  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
 
     models = tuple(m.strip() for m in args.models.split(",") if m.strip())
+    try:  # before reading any snapshot
+        check_models(models)
+    except PipelineError as exc:
+        raise ValueError(f"--models: {exc}") from None
     try:
         threshold = float(args.threshold)
     except ValueError:
@@ -51,6 +57,7 @@ def run_validation(args, case, out, command) -> int:
     except ImageAnalysisError as exc:
         raise ValueError(f"--threshold {args.threshold}: {exc}") from None
     check_output_dir(out, "--out")
+    check_output_outside_input(out, [case if isinstance(case, (str, os.PathLike)) else None], "--out")
     sc = load_scene_arg(args.scene, scene_overrides(args.set))
     opts = reader_options(args)
     if opts:
@@ -68,6 +75,10 @@ def run_validation(args, case, out, command) -> int:
         if k in rep.files:
             print(f"{k}: {rep.files[k]}")
     print(f"done in {rep.seconds:.0f} s")
+    for m, (n_failed, n_run, first) in rep.failed.items():
+        text = " ".join(first.split())  # one line, whatever the message holds
+        print(f"mitsuspray {args.command}: warning: model {m} failed on {n_failed} of {n_run} "
+              f"snapshot(s) (its row in results.csv is empty): {text}", file=sys.stderr)
     return 0
 
 
