@@ -64,6 +64,12 @@ def test_bundled_scenes_load(name):
     ("[sheet]\nthickness_definition = 'fwhm'\n", "sheet.thickness_definition applies only"),
     ("[placement]\naxis = [0, 0, 0]\n", "placement.axis must not be the zero vector"),
     ("[fuel]\nname = 'unobtainium'\n", "fuel.name = 'unobtainium'"),
+    # accepted, then numpy's "lam value too large" after the render (issue 24, item 18)
+    ("[camera]\nexposure_s = 1e300\n", "camera.exposure_s must be <= 10, got 1e+300"),
+    # accepted, then "needs about 0 MiB ... above grid.memory_limit_MB = 0" (item 20)
+    ("[grid]\nmemory_limit_MB = 1e-6\n", "grid.memory_limit_MB must be >= 1, got 1e-06"),
+    # accepted, then the Mie core's "m: real part n must be >= 1e-12" at render time (item 20)
+    ("[fuel.index]\ncauchy = [1e-300]\n", "fuel.index: Re m = 9.997e-301 at 650 nm"),
 ])
 def test_bad_scene_keys_are_named(tmp_path, text, message):
     with pytest.raises(SceneError) as exc:

@@ -197,6 +197,10 @@ def _parse_sheet(sec: Section) -> LightSheetSpec:
 MAX_PERSPECTIVE_DISTANCE_FOV = 1000.0
 
 
+#: Longest ``camera.exposure_s`` (the bound of ``sensor.exposure_s``), s.
+MAX_EXPOSURE_S = 10.0
+
+
 #: Largest sheet irradiance, W/m^2: far above any pulsed laser sheet, and low enough that the
 #: radiance (float32 in Mitsuba, ~1e-4 of the irradiance per sr and less) cannot overflow.
 MAX_IRRADIANCE_W_M2 = 1e20
@@ -272,7 +276,8 @@ def _parse_camera(sec: Section) -> CameraSpec:
     if lens == "thin" and fnum is not None and lens_mag is None:
         raise sec.err("lens", "= \"thin\" with f_number needs camera.magnification or "
                       "focal_length_mm (with distance_mm) for the acceptance cone")
-    exp = sec.number("exposure_s", None, gt=0, allow_none=True)
+    # <= 10 s, as sensor.exposure_s: 1e300 ran the render and then failed in numpy's Poisson
+    exp = sec.number("exposure_s", None, gt=0, le=MAX_EXPOSURE_S, allow_none=True)
     inj = sec.vector("injector_in_frame", 2, d.injector_in_frame)
     sec.done()
     fov_w = res[0] * pixel
@@ -328,6 +333,10 @@ def _parse_material(sec: Section, default: MaterialSpec) -> MaterialSpec:
 GAS_MATERIALS = ("air", "nitrogen")
 
 
+#: Smallest ``[grid] memory_limit_MB``: 1 MiB (a 128x128 film; a tiny grid).
+MIN_MEMORY_LIMIT_MB = 1.0
+
+
 def _parse_grid(sec: Section) -> GridSpec:
     d = GridSpec()
     vs = sec.get("voxel_size_mm", "auto")
@@ -341,7 +350,8 @@ def _parse_grid(sec: Section) -> GridSpec:
     if res is not None and voxel is not None:
         raise sec.err("resolution", "and voxel_size_mm are exclusive")
     maxv = sec.number("max_voxels", d.max_voxels, gt=0, integer=True)
-    mem = sec.number("memory_limit_MB", d.memory_limit_bytes / 2**20, gt=0)
+    # >= 1 MiB: below it no grid or film fits, and the budget would read "= 0" in messages
+    mem = sec.number("memory_limit_MB", d.memory_limit_bytes / 2**20, ge=MIN_MEMORY_LIMIT_MB)
     kernel = sec.choice("kernel", d.kernel, ("cic", "ngp"))
     nb = sec.number("n_size_bins", d.n_size_bins, ge=1, le=255, integer=True)
     edges = sec.choice("size_class_edges", d.size_class_edges, ("log", "light"))
@@ -444,8 +454,11 @@ def _check_materials(source: str, wavelength_m: float, fuel: MaterialSpec,
     if abs(m - 1) < MIN_INDEX_CONTRAST:  # C_sca ~ |m - 1|^2: nothing a camera could record
         raise SceneError(f"{source}: {key}: the droplets do not scatter {at}, the ambient's own "
                          "index; check fuel.index / fuel.name against ambient")
-    from ..mie import ABS_M_MAX  # noqa: PLC0415  (the native core: loaded when a scene is checked)
+    from ..mie import ABS_M_MAX, RE_M_MIN  # noqa: PLC0415  (the native core: loaded when a scene is checked)
 
+    if m.real < RE_M_MIN:  # the Mie core refuses it at render time, naming neither file nor key
+        raise SceneError(f"{source}: {key}: Re m = {m.real:.4g} {at}, below the Mie core's limit "
+                         f"Re m >= {RE_M_MIN:g}")
     if abs(m) > ABS_M_MAX:
         raise SceneError(f"{source}: {key}: |m| = {abs(m):.4g} {at}, above the Mie core's limit "
                          f"|m| <= {ABS_M_MAX:g}")
