@@ -71,6 +71,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -81,7 +82,8 @@ from .frames import write_tiff_frames
 
 __all__ = ["SensorError", "SensorSpec", "SensorFrames", "parse_sensor_section", "write_camera_frames",
            "electrons_per_radiance", "expected_electrons", "expected_counts", "draw_frames",
-           "sensor_magnification", "sensor_pixel_pitch_m", "PLANCK_J_S", "LIGHT_SPEED_M_S"]
+           "sensor_magnification", "sensor_pixel_pitch_m", "check_frames_sensor", "frames_nbytes",
+           "MAX_FRAMES", "MIN_SIGNAL_COUNTS", "PLANCK_J_S", "LIGHT_SPEED_M_S"]
 
 PLANCK_J_S = 6.62607015e-34  # exact (SI 2019)
 LIGHT_SPEED_M_S = 299_792_458.0  # exact
@@ -89,6 +91,13 @@ DEFAULT_F_NUMBER = 2.8  # chosen, used only when the camera states no aperture
 DEFAULT_EXPOSURE_S = 20e-6  # chosen: a 20 kHz camera, as in the paper's Table 1
 ADC_TOP_FRACTION_OF_WELL = 0.95  # chosen: auto gain puts the ADC top at 95 % of the full well
 PITCH_TOLERANCE = 0.01  # a stated pixel pitch may differ from magnification x pixel by 1 %
+#: Most frames of one ``render --frames`` / :func:`write_camera_frames` (``frame_0000`` ...
+#: ``frame_9999``); they are drawn in memory together (:func:`frames_nbytes`).
+MAX_FRAMES = 10_000
+#: Fewest counts of signal a sensor must span above its dark level (``min(full_well / gain,
+#: ADC top - dark level)``) for frames worth writing: below it every frame holds one or two
+#: values, which ``compare`` refuses.
+MIN_SIGNAL_COUNTS = 2.0
 
 
 class SensorError(ValueError):
@@ -233,6 +242,60 @@ def parse_sensor_section(sec, camera=None) -> SensorSpec:
                       gain_e_per_count=gain, dark_level_counts=dark, background_e=bg,
                       pixel_pitch_m=pitch, lens_transmission=lt, laser_power_W=power,
                       pulse_energy_J=pulse, exposure_s=exp, seed=int(seed))
+
+
+def check_frames_sensor(sensor: SensorSpec) -> None:
+    """Refuse a sensor whose frames could not show an image, before anything is rendered.
+
+    Parameters
+    ----------
+    sensor : SensorSpec
+        The settings.
+
+    Raises
+    ------
+    SensorError
+        The counts a signal can span above the dark level, ``min(full_well / gain, ADC top -
+        dark level)``, are fewer than :data:`MIN_SIGNAL_COUNTS`: every frame would read (nearly)
+        one value, which ``compare`` refuses. The message names the keys to change.
+    """
+    s = sensor
+    well = float(s.full_well_e) / s.gain  # counts of a full well
+    room = s.adc_max - float(s.dark_level_counts)  # counts between the dark level and the ADC top
+    if well < MIN_SIGNAL_COUNTS and well <= room:
+        raise SensorError(
+            f"sensor.gain_e_per_count = {s.gain:.4g} e/count with sensor.full_well_e = "
+            f"{s.full_well_e:g}: a full pixel is {well:.3g} counts above the dark level, so every "
+            f"frame would read about {s.dark_level_counts:g} counts everywhere (an image 'compare' "
+            f"refuses); use a gain below {s.full_well_e / MIN_SIGNAL_COUNTS:.4g} e/count, or 'auto'")
+    if room < MIN_SIGNAL_COUNTS:
+        raise SensorError(
+            f"sensor.dark_level_counts = {s.dark_level_counts:g} leaves {room:g} count(s) below the "
+            f"ADC top {s.adc_max} of the {s.bit_depth}-bit sensor: every frame would hold one or two "
+            "values (an image 'compare' refuses); lower the dark level or raise sensor.bit_depth")
+
+
+def frames_nbytes(n: int, rows: int, cols: int) -> int:
+    """Memory :func:`write_camera_frames` needs for ``n`` frames: the frames (uint16) held
+    together plus the float64 working images of one frame (about six). [bytes]"""
+    return int(n) * int(rows) * int(cols) * 2 + 6 * 8 * int(rows) * int(cols)
+
+
+def _constant_frame_problem(drawn, s: SensorSpec) -> str | None:
+    """Why the drawn frames would be refused by ``compare`` (a frame holding one value), or
+    None. A constant background only: None (:func:`write_camera_frames` warns)."""
+    flat = [bool(f.min() == f.max()) for f in drawn.frames]
+    if all(flat):
+        v = int(drawn.frames[0].flat[0])
+        top = v >= s.adc_max
+        return (f"every frame holds {v} counts in every pixel ("
+                + ("the ADC top: the image saturates everywhere; lower sensor.laser_power_W / "
+                   "pulse_energy_mJ or the exposure, or raise sensor.gain_e_per_count"
+                   if top else
+                   "the image is below one count of the dark level; raise sensor.laser_power_W / "
+                   "pulse_energy_mJ or the exposure, or lower sensor.gain_e_per_count")
+                + "): 'compare' refuses such frames, so none were written")
+    return None
 
 
 def _sensor_of(scene, sensor) -> SensorSpec:
@@ -496,8 +559,8 @@ def draw_frames(radiance, scene, n: int, sensor: SensorSpec | None = None, *,
     noise; ``counts = round(e / gain + dark_level)`` clipped to ``[0, 2**bit_depth - 1]``.
     """
     s = _sensor_of(scene, sensor)
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise SensorError(f"number of frames must be an integer >= 1, got {n!r}")
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_FRAMES:
+        raise SensorError(f"number of frames must be an integer in [1, {MAX_FRAMES}], got {n!r}")
     seed = s.seed if seed is None else seed
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
         raise SensorError(f"seed must be an integer in [0, 2**32), got {seed!r}")  # 1.7 was 1
@@ -568,10 +631,21 @@ def write_camera_frames(render_result, scene, out_dir, n: int, sensor: SensorSpe
     if out.exists() and not (out / "frames.json").is_file():
         raise SensorError(f"--frames-dir {out}: exists and is not a frames folder written by "
                           "mitsuspray (no frames.json); choose another folder")
+    check_frames_sensor(s)
     seed = int(s.seed if seed is None else seed)
     drawn = draw_frames(render_result.image, scene, n, s, seed=seed)
     bg = draw_frames(np.zeros_like(np.asarray(render_result.image, float)), scene, 1, s,
                      seed=(seed + int(n)) % 2**32)  # wraps like the frames' seeds
+    problem = _constant_frame_problem(drawn, s)
+    if problem:
+        raise SensorError(problem)
+    bgf = bg.frames[0]
+    if bgf.min() == bgf.max():
+        noise = math.sqrt(s.read_noise_e**2 + s.background_e) / s.gain
+        warnings.warn(f"the background frame holds {int(bgf.flat[0])} counts in every pixel (read "
+                      f"noise and background, {noise:.2g} counts rms, round away): 'compare' refuses "
+                      "a constant background; drop the background line of measurement.toml there, "
+                      "or raise sensor.read_noise_e / background_e", stacklevel=2)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_name(out)
     tmp.mkdir()

@@ -137,3 +137,93 @@ def test_render_table_without_injector_needs_origin_and_axis(tmp_path, scene_fil
     assert cli.main(["render", str(csv), "--scene", scene_file, "--out", str(out),
                      "--origin", "0,0", "--axis", "0,0,1"]) == 2
     assert "--origin: expected 3" in capsys.readouterr().err
+
+
+def _no_render(monkeypatch):
+    from mitsuspray import render
+
+    monkeypatch.setattr(render, "render_snapshot", lambda *a, **k: pytest.fail("rendered first"))
+
+
+@pytest.mark.parametrize("n", ["99999999999999999999", "10001", "0", "2.5"])
+def test_frames_beyond_the_bound_are_refused_when_parsed(tmp_path, snapshot, scene_file, capsys,
+                                                         monkeypatch, n):
+    # 99999999999999999999 was accepted, rendered and written, then numpy's "Maximum allowed
+    # dimension exceeded" (issue 24, item 18)
+    _no_render(monkeypatch)
+    case, t = snapshot
+    assert cli.main(["render", case, "--time", str(t), "--scene", scene_file,
+                     "--out", str(tmp_path / "x.exr"), "--frames", n, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"argument --frames: expected an integer in [1, 10000], got '{n}'" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_frames_past_the_memory_limit_are_refused_before_the_render(tmp_path, snapshot, capsys,
+                                                                    monkeypatch):
+    _no_render(monkeypatch)
+    case, t = snapshot
+    sc = tmp_path / "s.toml"
+    sc.write_text(SCENE_TOML.replace("[grid]\n", "[grid]\nmemory_limit_MB = 1\n"))
+    assert cli.main(["render", case, "--time", str(t), "--scene", str(sc),
+                     "--out", str(tmp_path / "x.exr"), "--frames", "10000", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    # 10000 x 32 x 32 x 2 B + the working images = 19.6 MiB
+    assert "--frames 10000: 10000 frames of 32x32 px need about 19.6 MiB, above " \
+           "grid.memory_limit_MB = 1" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]
+
+
+def test_out_of_memory_is_one_line_naming_the_limit(tmp_path, snapshot, capsys, monkeypatch):
+    # a raised grid.memory_limit_MB with a 5000^2 camera: a MemoryError traceback after 27 s
+    # (issue 24, item 13)
+    from mitsuspray import render
+
+    def oom(*a, **k):
+        raise MemoryError()
+
+    monkeypatch.setattr(render, "render_snapshot", oom)
+    case, t = snapshot
+    sc = tmp_path / "s.toml"
+    sc.write_text(SCENE_TOML.replace("[grid]\n", "[grid]\nmemory_limit_MB = 30000\n"))
+    assert cli.main(["render", case, "--time", str(t), "--scene", str(sc),
+                     "--out", str(tmp_path / "x.exr"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith(f"mitsuspray render: error: {sc}: out of memory in the render (32x32 px "
+                          "camera): grid.memory_limit_MB = 30000 is more than this machine")
+    assert "lower grid.memory_limit_MB" in err
+
+
+@pytest.mark.parametrize("sensor, message", [
+    ("gain_e_per_count = 1e300", "sensor.gain_e_per_count = 1e+300 e/count with sensor.full_well_e "
+                                 "= 16000: a full pixel is 1.6e-296 counts above the dark level"),
+    ("bit_depth = 16\ndark_level_counts = 65534", "sensor.dark_level_counts = 65534 leaves 1 "
+                                                  "count(s) below the ADC top 65535 of the 16-bit"),
+])
+def test_a_sensor_that_cannot_record_an_image_is_refused_before_the_render(
+        tmp_path, snapshot, capsys, monkeypatch, sensor, message):
+    # wrote frames that compare refuses ("every pixel holds 100 / 65534") (issue 24, item 19)
+    _no_render(monkeypatch)
+    case, t = snapshot
+    sc = tmp_path / "s.toml"
+    sc.write_text(SCENE_TOML + f"[sensor]\n{sensor}\n")
+    assert cli.main(["render", case, "--time", str(t), "--scene", str(sc),
+                     "--out", str(tmp_path / "x.exr"), "--frames", "2", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "compare" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]
+
+
+def test_warnings_print_as_one_clean_line(tmp_path, snapshot, capsys):
+    # "…/render/inputs.py:135: UserWarning: … only 2.6 % …" and then the source line
+    # "geometry = scene_mod.place(scene, cloud)" (issue 24, item 20)
+    case, t = snapshot
+    sc = tmp_path / "s.toml"
+    sc.write_text(SCENE_TOML.replace("76.8", "40"))
+    assert cli.main(["render", case, "--time", str(t), "--scene", str(sc),
+                     "--out", str(tmp_path / "x.exr"), "--no-progress"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith(f"mitsuspray: warning: {case}") and "only 2.6 % of the droplets'" in err[0]
+    assert "UserWarning" not in err[0]

@@ -2,6 +2,7 @@
 [sensor] scene section."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -169,3 +170,46 @@ def test_write_camera_frames_folder(small_scene, tmp_path):
     Z.write_camera_frames(res, small_scene, tmp_path / "f", 2)
     assert len(list((tmp_path / "f").glob("frame_*.tif"))) == 2
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def _render_of(scene, value):
+    from mitsuspray import render
+
+    geom = S.place(scene, None, origin=(0, 0, 0), axis=(0, -1, 0))
+    img = np.zeros(geom.image_shape)
+    img[10:30, 30:34] = value
+    return render.RenderResult(image=img, seconds=0, spp=1, seed=0,
+                               metadata={"snapshot": {"time_s": 0.0005}}, geometry=geom)
+
+
+@pytest.mark.parametrize("value, sensor, message", [
+    # an image far below one count of a noiseless sensor: every frame is the dark level
+    (1e-12, {"read_noise_e": 0.0}, "every frame holds 100 counts in every pixel (the image is "
+                                   "below one count"),
+    # a background above the full well: every frame at the ADC top
+    (5e-4, {"background_e": 1e6}, "every frame holds 4095 counts in every pixel (the ADC top"),
+])
+def test_frames_compare_would_refuse_are_not_written(small_scene, tmp_path, value, sensor, message):
+    # written, then refused by compare ("every pixel holds 100: an all-dark (or constant)
+    # frame carries no image") (issue 24, item 19)
+    sc = S.with_overrides(small_scene, {f"sensor.{k}": v for k, v in sensor.items()})
+    with pytest.raises(Z.SensorError, match=re.escape(message)):
+        Z.write_camera_frames(_render_of(sc, value), sc, tmp_path / "f", 2)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_constant_background_frame_is_written_with_a_warning(small_scene, tmp_path):
+    sc = S.with_overrides(small_scene, {"sensor.read_noise_e": 0.0})
+    with pytest.warns(UserWarning, match="the background frame holds 100 counts in every pixel "
+                                         r"\(read noise and background, 0 counts rms"):
+        info = Z.write_camera_frames(_render_of(sc, 5e-4), sc, tmp_path / "f", 2)
+    assert info["n_frames"] == 2 and (tmp_path / "f" / "background.tif").is_file()
+
+
+def test_check_frames_sensor_bounds_the_signal_range():
+    Z.check_frames_sensor(Z.SensorSpec())  # 3995 counts of signal: fine
+    Z.check_frames_sensor(Z.SensorSpec(gain_e_per_count=8000.0))  # a full well = 2 counts
+    with pytest.raises(Z.SensorError, match=r"a full pixel is 1.99 counts"):
+        Z.check_frames_sensor(Z.SensorSpec(gain_e_per_count=16000 / 1.99))
+    with pytest.raises(Z.SensorError, match=r"leaves 1 count\(s\) below the ADC top 4095"):
+        Z.check_frames_sensor(Z.SensorSpec(dark_level_counts=4094))

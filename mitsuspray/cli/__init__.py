@@ -3,20 +3,23 @@
 One module per subcommand, each with ``add_parser(subparsers)`` and ``run(args)``; ``run``
 calls library functions and prints. Argument types and option groups shared by several
 subcommands live in :mod:`mitsuspray.cli.options`. Library errors (``ValueError`` and its
-subclasses, missing files, no usable libLLVM) become one clear line and exit code 2.
+subclasses, missing files, no usable libLLVM) become one clear line and exit code 2; running out
+of memory is one line too; a warning prints as one line ``mitsuspray: warning: ...`` (not
+Python's two lines with the category and the source line that raised it).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 
 from .. import __version__
 from .._llvm import LLVMNotFoundError
 from . import batch, compare, demo, figure, info, mie, penetration, render, validate
 from .options import cli_phrasing
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "main", "show_warning"]
 
 # Pipeline order in --help: main job first, then read -> render -> validate -> batch.
 SUBCOMMANDS = (demo, info, penetration, render, validate, compare, batch, mie, figure)
@@ -34,7 +37,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """``warnings.showwarning`` of the command: one line, the message only."""
+    text = " ".join(str(message).split())  # one line, whatever the message's own layout
+    print(f"mitsuspray: warning: {text}", file=sys.stderr if file is None else file)
+
+
 def main(argv: list[str] | None = None) -> int:
+    with warnings.catch_warnings():  # restored on return (main may be called in-process)
+        warnings.showwarning = show_warning
+        return _main(argv)
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -44,6 +59,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError, NotADirectoryError, LLVMNotFoundError) as exc:
         print(f"mitsuspray {args.command}: error: {cli_phrasing(str(exc))}", file=sys.stderr)
+        return 2
+    except MemoryError:  # render names the scene's budget (cli.render); elsewhere, say what to lower
+        print(f"mitsuspray {args.command}: error: out of memory; lower the scene's "
+              "grid.memory_limit_MB (inputs past it are refused before they are allocated) or "
+              "camera.resolution", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

@@ -10,7 +10,7 @@ import tomllib
 from .. import models, scene
 from .._checks import check_count, check_seed
 
-__all__ = ["floats", "count", "seed", "fraction", "nonneg", "positive", "mapping",
+__all__ = ["floats", "count", "frame_count", "seed", "fraction", "nonneg", "positive", "mapping",
            "reader_arguments", "reader_options", "cli_phrasing", "print_json", "models_help",
            "scene_overrides", "load_scene_arg"]
 
@@ -34,6 +34,19 @@ def count(text: str) -> int:
         return check_count(int(text), "the value")
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+
+
+def frame_count(text: str) -> int:
+    """An integer in [1, sensor.MAX_FRAMES] (``render --frames``)."""
+    from ..sensor import MAX_FRAMES  # noqa: PLC0415  (numpy: loaded when the option is parsed)
+
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if not 1 <= v <= MAX_FRAMES:
+        raise argparse.ArgumentTypeError(f"expected an integer in [1, {MAX_FRAMES}], got {text!r}")
+    return v
 
 
 def seed(text: str) -> int:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from .._checks import check_output_dir, check_output_file
 from ..io import read_snapshot
 from ..scene import as_scene
-from ..sensor import write_camera_frames
-from .options import count, floats, nonneg, reader_arguments, reader_options, seed
+from ..sensor import SensorError, check_frames_sensor, frames_nbytes, write_camera_frames
+from .options import count, floats, frame_count, nonneg, reader_arguments, reader_options, seed
 
 __all__ = ["add_parser", "run"]
 
@@ -35,9 +36,10 @@ def add_parser(sub) -> None:
                    help="spray axis ax,ay,az, for exports that do not state it")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     reader_arguments(p, injector=False)
-    p.add_argument("--frames", type=int, default=None, metavar="N",
-                   help="also write N synthetic camera frames (16-bit TIFF, the scene's [sensor] "
-                        "noise model), a background frame and a measurement.toml for 'compare'")
+    p.add_argument("--frames", type=frame_count, default=None, metavar="N",
+                   help="also write N (<= 10000) synthetic camera frames (16-bit TIFF, the scene's "
+                        "[sensor] noise model), a background frame and a measurement.toml for "
+                        "'compare'")
     p.add_argument("--frames-dir", default=None,
                    help="folder of the frames (default: OUT without .exr, plus _frames)")
     p.set_defaults(func=run)
@@ -53,8 +55,6 @@ def run(args) -> int:
     out = Path(args.out)
     for target in (out, out.with_suffix(".png"), out.with_suffix(".json")):
         check_output_file(target, "--out")  # before the render, not after it
-    if args.frames is not None and args.frames < 1:
-        raise RenderError(f"--frames must be >= 1, got {args.frames}")
     fdir = None
     if args.frames:
         fdir = Path(args.frames_dir) if args.frames_dir else Path(str(args.out)[:-4] + "_frames")
@@ -67,6 +67,14 @@ def run(args) -> int:
             raise RenderError(f"--frames-dir {fdir}: is one of the render's own files (--out "
                               f"{out}); choose another folder")
     scene = as_scene(args.scene or None)
+    if fdir is not None:  # what the frames need is known from the scene: checked before rendering
+        check_frames_sensor(scene.sensor)
+        rows, cols = scene.camera.image_shape
+        need, limit = frames_nbytes(args.frames, rows, cols), scene.grid.memory_limit_bytes
+        if need > limit:
+            raise RenderError(f"--frames {args.frames}: {args.frames} frames of {cols}x{rows} px "
+                              f"need about {_mib(need)} MiB, above grid.memory_limit_MB = "
+                              f"{_mib(limit)} ({scene.source}); write fewer frames")
     injector = {}
     for name in ("origin", "axis"):
         v = getattr(args, name)
@@ -76,9 +84,12 @@ def run(args) -> int:
             injector[name] = v
     cloud = read_snapshot(args.snapshot, time=args.time, **injector,
                           **reader_options(args, injector=False))
-    result = render_snapshot(cloud, scene, spp=args.spp, seed=args.seed,
-                             progress=not args.no_progress, method=args.method,
-                             max_scattering_order=args.max_scattering_order)
+    try:
+        result = render_snapshot(cloud, scene, spp=args.spp, seed=args.seed,
+                                 progress=not args.no_progress, method=args.method,
+                                 max_scattering_order=args.max_scattering_order)
+    except MemoryError:
+        raise RenderError(out_of_memory(scene, "the render")) from None
     files = save_render(result, args.out)
     rows, cols = result.image.shape
     print(f"rendered {cloud.source} t={cloud.time:g} s: {cols}x{rows} px, {result.spp} spp, "
@@ -86,9 +97,37 @@ def run(args) -> int:
     for key in ("exr", "png", "json"):
         print(f"{key}: {files[key]}")
     if fdir is not None:
-        info = write_camera_frames(result, scene, fdir, args.frames)
+        try:
+            info = write_camera_frames(result, scene, fdir, args.frames)
+        except MemoryError:
+            raise RenderError(out_of_memory(scene, f"--frames {args.frames}") + " (the render's "
+                              f"files are written: {out})") from None
+        except SensorError as exc:
+            raise SensorError(f"{exc} (the render's files are written: {out})") from None
         print(f"frames: {args.frames} x {info['bit_depth']}-bit in {fdir}/ (peak expected "
               f"{info['expected_counts_max']:.0f} counts, {info['saturated_frames']} frame(s) with "
               f"saturated pixels); compare with: mitsuspray compare {args.snapshot} "
               f"--measurement {fdir / 'measurement.toml'} --out DIR")
     return 0
+
+
+def _mib(nbytes: float) -> str:
+    """MiB as a number that shows its size: whole MiB from 100 up, else three significant
+    figures (``:.0f`` made a 64 KiB need read "0 MiB")."""
+    v = nbytes / 2**20
+    return f"{v:.0f}" if v >= 100 else f"{v:.3g}"
+
+
+def out_of_memory(scene, what: str) -> str:
+    """The one-line message of a MemoryError: the scene's memory budget, and this machine's."""
+    limit = int(scene.grid.memory_limit_bytes)
+    try:
+        phys = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        phys = None
+    return (f"{scene.source}: out of memory in {what} ({scene.camera.resolution[0]}x"
+            f"{scene.camera.resolution[1]} px camera): grid.memory_limit_MB = {_mib(limit)} is more "
+            "than this machine could give"
+            + (f" (it has {_mib(phys)} MiB in all)" if phys else "")
+            + "; lower grid.memory_limit_MB so the film and grid are refused before they are "
+            "allocated, or use a smaller camera.resolution")
