@@ -323,8 +323,8 @@ def _backlight_data(inputs, bl, rows, cols):
     return BacklightData(focus_point=focus, axis=axis,
                          source_center=focus + axis * bl.source_distance_m / u,
                          source_radius=bl.source_radius_m / u,
-                         cos_emission=math.cos(bl.emission_half_angle_rad),
-                         cos_lens=math.cos(bl.lens_half_angle_rad), far=far,
+                         emission_half_angle=float(bl.emission_half_angle_rad),
+                         lens_half_angle=float(bl.lens_half_angle_rad), far=far,
                          max_order=int(bl.max_scattering_order))
 
 

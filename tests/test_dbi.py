@@ -427,3 +427,52 @@ def test_liquid_running_past_the_frame_is_flagged_as_a_lower_bound():
     row = builtin._dbi_row("dbi")(None, SimpleNamespace(scene=None), {"dbi_result": res, "dbi_spp": 4})
     assert row["flag"] == "liquid length at the frame edge (a lower bound)"
     assert row["penetration_m"] == pytest.approx(7.5e-3)
+
+
+def _edge_transmission(r_blur, pixel, cols, n_x=4001):
+    """Separate estimator, double precision: I/I0 of each column of a camera focused on the
+    object plane, looking past an opaque half-plane (lateral x < 0, the edge between the
+    middle columns) a distance z in front of or behind it. The lens's directions, uniform in
+    solid angle within theta_L of the line of sight, meet that plane uniformly over a disk
+    of radius r = z tan(theta_L) about the pixel's object point (to O(theta_L^2)); the
+    point at x is dimmed by the disk's segment beyond the edge, averaged over the pixel."""
+    def segment(s):  # fraction of the unit disk with u < -s
+        s = np.clip(s, -1.0, 1.0)
+        return (np.arccos(s) - s * np.sqrt(1.0 - s * s)) / np.pi
+
+    out = []
+    for j in range(cols):
+        x = (j - cols // 2 + (np.arange(n_x) + 0.5) / n_x) * pixel
+        out.append(float(np.mean(1.0 - segment(x / r_blur))))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("lens_deg, emission", [(0.01, 90.0), (0.01, "lens"), (0.005, 90.0)])
+def test_a_lens_cone_below_0_02_deg_still_blurs_out_of_focus_objects(lens_deg, emission):
+    # In float32, cos(0.01 deg) = 1: the lens cone was sampled as 1 - u (1 - cos) = 1, every
+    # direction the line of sight, a pinhole: an opaque edge 10 mm out of focus imaged sharp
+    # (columns of 0 and 1) instead of blurred over 2 z tan(theta_L) = 3.5 um (issue 24,
+    # item 21).
+    px, cols, z0, hz = 0.5e-6, 16, 10e-3, 10e-6
+    sc = scene_from_dict({
+        "camera": {"resolution": [cols, 2], "field_of_view_mm": cols * px * 1e3,
+                   "injector_in_frame": [0.5, 0.5]},
+        "backlight": {"source_diameter_mm": 200.0, "source_distance_mm": 100.0,
+                      "lens_half_angle_deg": lens_deg, "emission_half_angle_deg": emission}},
+        "edge.toml")
+    geom = place(sc, None, origin=(0.0, 0.0, 0.0), axis=(0.0, 0.0, 1.0))
+    sig = np.zeros((2, 1, 1))
+    sig[0] = 50.0 / hz  # tau = 50 for x < 0, a layer hz thick z0 behind the object plane
+    # (the diffuser side: paths start a grid diagonal before the focus, so not in front)
+    inp = render.inputs_from_arrays(geom, sc, sig, 0.0 * sig[None], (-1e-3, -0.5e-3, -z0 - hz),
+                                    (1e-3, 1e-3, hz), _IsotropicOptics())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a 0.01 deg source cone is below the phase table's cell
+        res = dbi.render_dbi(None, inputs=inp, spp=4096, seed=5, cfd_plv=False)
+    got = np.sort(res.transmission.mean(axis=0))  # the edge's side in the image: either way
+    r = (z0 + 0.5 * hz) * math.tan(math.radians(lens_deg))
+    ref = _edge_transmission(r, px, cols)
+    # binomial noise of 8192 paths per column: <= 0.0055 rms
+    print(f"max |MC - analytic| = {np.abs(got - ref).max():.4f}")
+    assert np.abs(got - ref).max() < 0.025, (got, ref)
+    assert 0.1 < ref[cols // 2] < 0.9  # the reference itself is blurred: a real check

@@ -26,6 +26,7 @@ where a noticeable fraction of the recorded light scattered that often).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,19 +45,35 @@ class BacklightData:
 
     focus_point : (3,) a point of the object plane; axis : (3,) unit vector from the camera
     through the spray toward the diffuser; source_center : (3,) diffuser centre;
-    source_radius : diffuser radius; cos_emission : cosine of the emission half-angle;
-    cos_lens : cosine of the lens acceptance half-angle; far : distance before P where paths
-    start (outside the grid); max_order : scattering events per path.
+    source_radius : diffuser radius; emission_half_angle : the diffuser's emission half-angle
+    (rad); lens_half_angle : the lens acceptance half-angle (rad); far : distance before P
+    where paths start (outside the grid); max_order : scattering events per path.
+
+    The kernels never form the cosine of a half-angle in single precision (cos 0.01 deg
+    rounds to 1 in float32, which made a lens cone below ~0.02 deg a pinhole): the lens cone
+    is sampled in ``1 - cos`` (``2 sin^2(theta / 2)``, from double precision) and a direction's
+    angle to the axis is tested by the chord ``|d - axis|^2 = 4 sin^2(theta / 2)``.
     """
 
     focus_point: np.ndarray
     axis: np.ndarray
     source_center: np.ndarray
     source_radius: float
-    cos_emission: float
-    cos_lens: float
+    emission_half_angle: float
+    lens_half_angle: float
     far: float
     max_order: int
+
+    @property
+    def one_minus_cos_lens(self) -> float:
+        """``1 - cos(lens_half_angle)`` without cancellation, ``2 sin^2(theta_L / 2)``."""
+        return 2.0 * math.sin(0.5 * float(self.lens_half_angle)) ** 2
+
+    @property
+    def chord2_emission(self) -> float:
+        """Squared chord between unit vectors at the emission half-angle,
+        ``|d - axis|^2 = 2 (1 - cos theta_e) = 4 sin^2(theta_e / 2)``."""
+        return 4.0 * math.sin(0.5 * float(self.emission_half_angle)) ** 2
 
 
 @per_variant
@@ -74,8 +91,8 @@ def integrator_class(mi):
             self.axis = v(b.axis)
             self.src = opaque_point(mi, b.source_center)
             self.R2 = opaque_float(mi, float(b.source_radius) ** 2)
-            self.cos_em = float(b.cos_emission)
-            self.cos_lens = float(b.cos_lens)
+            self.chord2_em = float(b.chord2_emission)  # 4 sin^2(theta_e / 2), double precision
+            self.omc_lens = float(b.one_minus_cos_lens)  # 1 - cos(theta_L), double precision
             self.far = opaque_float(mi, b.far)
             self.max_order = int(b.max_order)
             pp = mi.Properties("size_phase")
@@ -86,7 +103,9 @@ def integrator_class(mi):
             """1 where the half-line x + t d (t > 0) meets the diffuser inside its emission
             cone, else 0."""
             den = dr.dot(d, self.axis)
-            ok = mi.Bool(active) & (den >= self.cos_em) & (den > 0)
+            # within theta_e of the axis: the chord |d - axis|^2 <= 4 sin^2(theta_e / 2), not
+            # den >= cos(theta_e) (1 in float32 below ~0.02 deg)
+            ok = mi.Bool(active) & (den > 0) & (dr.squared_norm(d - self.axis) <= self.chord2_em)
             t = dr.dot(self.src - x, self.axis) / dr.select(ok, den, 1.0)
             q = x + d * t
             ok &= (t > 0) & (dr.squared_norm(q - self.src) <= self.R2)
@@ -100,9 +119,12 @@ def integrator_class(mi):
             t_f = dr.dot(self.focus - o0, self.axis) / dr.select(dr.abs(den) > 1e-12, den, 1.0)
             P = o0 + d0 * t_f
             # direction uniform in solid angle inside the lens cone about d0
+            # (1 - cos theta uniform on [0, 1 - cos theta_L]; sin from it: 1 - cos t * cos t
+            # cancelled to 0 in float32 below ~0.02 deg, a pinhole)
             u = sampler.next_2d(active)
-            cos_t = 1.0 - u.x * (1.0 - self.cos_lens)
-            sin_t = dr.safe_sqrt(1.0 - cos_t * cos_t)
+            omc = u.x * self.omc_lens
+            cos_t = 1.0 - omc
+            sin_t = dr.safe_sqrt(omc * (2.0 - omc))
             s_phi, c_phi = dr.sincos(2.0 * dr.pi * u.y)
             d = mi.Frame3f(d0).to_world(mi.Vector3f(sin_t * c_phi, sin_t * s_phi, cos_t))
             o = P - d * self.far
