@@ -32,8 +32,13 @@ Products (:class:`DBIResult`), all (rows, cols) images in the camera's pixel lay
 
 Liquid length (:func:`liquid_length`): the farthest axial distance from the injector where
 the lateral maximum of a PLV image reaches the ECN thresholds 0.2e-3 and 2e-3 mm^3/mm^2
-(the same rule as :func:`mitsuspray.cfd_metrics.projected_liquid_volume`, whose raw-CFD PLV
-:func:`render_dbi` reports alongside).
+(the rule of :func:`mitsuspray.cfd_metrics.projected_liquid_volume`, whose raw-CFD PLV
+:func:`render_dbi` reports alongside), on the image smoothed first (a Gaussian of
+:data:`LIQUID_LENGTH_SMOOTH_PX` pixels, as the ECN processing smooths before thresholding):
+the maximum of noisy pixels read the length long, and pixel noise at half the low threshold
+anywhere downstream read it at the frame edge. The render is made as two independent halves
+of its paths; half their liquid lengths' difference is reported as the liquid length's noise
+(``metrics["liquid_length_noise_m"]``).
 """
 
 from __future__ import annotations
@@ -56,7 +61,7 @@ from .render import SCENE_UNIT_M, sensor_dict
 
 __all__ = ["DBIResult", "DBIError", "render_dbi", "forward_fraction", "acceptance",
            "collected_fraction", "plv_coefficient",
-           "liquid_length", "dbi_metrics", "dbi_figure"]
+           "liquid_length", "frame_limited", "dbi_metrics", "dbi_figure", "LIQUID_LENGTH_SMOOTH_PX"]
 
 
 class DBIError(ValueError):
@@ -269,7 +274,24 @@ def plv_coefficient(cloud, optics, theta_c_rad: float, mu=None, phase=None,
     return k * 1e-3
 
 
-def liquid_length(plv: np.ndarray, geometry, thresholds=ECN_PLV_THRESHOLDS) -> dict:
+#: Gaussian smoothing (sigma, pixels) of a PLV image before its liquid length is read. On a
+#: synthetic tapered spray with pixel noise of 0.1x the low threshold, sigma = 1 px cut the
+#: noise bias of the length from +0.97 px to -0.04 px and its spread from 0.52 to 0.25 px, for
+#: a -0.13 px bias without noise (tests/test_dbi.py); 2 px costs -0.5 px.
+LIQUID_LENGTH_SMOOTH_PX = 1.0
+
+
+def _smoothed(plv: np.ndarray, smooth_px: float) -> np.ndarray:
+    img = np.asarray(plv, float)
+    if not smooth_px:
+        return img
+    from scipy.ndimage import gaussian_filter  # noqa: PLC0415  (heavy optional dependency)
+
+    return gaussian_filter(img, float(smooth_px), mode="reflect")  # reflect: no dark frame edge
+
+
+def liquid_length(plv: np.ndarray, geometry, thresholds=ECN_PLV_THRESHOLDS,
+                  smooth_px: float = LIQUID_LENGTH_SMOOTH_PX) -> dict:
     """ECN liquid lengths of a PLV image in the camera's layout.
 
     Parameters
@@ -280,27 +302,44 @@ def liquid_length(plv: np.ndarray, geometry, thresholds=ECN_PLV_THRESHOLDS) -> d
         The camera (injector pixel, pixel size [m]).
     thresholds : sequence of float, default :data:`mitsuspray.cfd_metrics.ECN_PLV_THRESHOLDS`
         PLV levels. [mm^3/mm^2]
+    smooth_px : float, default :data:`LIQUID_LENGTH_SMOOTH_PX`
+        Gaussian sigma the image is smoothed with first (reflective edges); 0: none. [px]
 
     Returns
     -------
     dict
         ``{threshold: farthest axial distance from the injector where the lateral maximum of
-        each row reaches it}`` [m], linearly interpolated between pixel centres (NaN where
-        never reached).
+        each row of the smoothed image reaches it}`` [m], linearly interpolated between pixel
+        centres (NaN where never reached).
     """
     rows = plv.shape[0]
     r0 = geometry.injector_px[0]
     x = (np.arange(rows) + 0.5 - r0) * geometry.pixel_size_m
-    prof = np.asarray(plv, float).max(axis=1)
+    prof = _smoothed(plv, smooth_px).max(axis=1)
     keep = x >= 0
     return {float(t): farthest_crossing(prof[keep], x[keep], float(t)) for t in thresholds}
 
 
-def frame_limited(plv: np.ndarray, thresholds=ECN_PLV_THRESHOLDS) -> dict:
-    """``{threshold: True}`` where the PLV image's last row still reaches the threshold: the
-    liquid runs past the frame, and :func:`liquid_length` (the last pixel centre then) is a
-    lower bound."""
-    last = float(np.asarray(plv, float)[-1].max())
+def frame_limited(plv: np.ndarray, thresholds=ECN_PLV_THRESHOLDS,
+                  smooth_px: float = LIQUID_LENGTH_SMOOTH_PX) -> dict:
+    """Where the liquid runs past the frame, so :func:`liquid_length` is a lower bound.
+
+    Parameters
+    ----------
+    plv : numpy.ndarray
+        (rows, cols) PLV image, rows along ``+e_axis``. [mm^3/mm^2]
+    thresholds : sequence of float, default :data:`mitsuspray.cfd_metrics.ECN_PLV_THRESHOLDS`
+        PLV levels. [mm^3/mm^2]
+    smooth_px : float, default :data:`LIQUID_LENGTH_SMOOTH_PX`
+        Gaussian sigma of the smoothing, as :func:`liquid_length`'s. [px]
+
+    Returns
+    -------
+    dict
+        ``{threshold: True}`` where the smoothed image's last row still reaches it (the
+        liquid length is then the last pixel centre).
+    """
+    last = float(_smoothed(plv, smooth_px)[-1].max())
     return {float(t): bool(last >= float(t)) for t in thresholds}
 
 
@@ -425,7 +464,12 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
     F = collected_fraction(med.mu, phase_full, theta_c, bl.lens_half_angle_rad)
     sig_t_corr = np.maximum(sig_t_full - np.tensordot(F, sig_s_full, axes=1), 0.0)
     t0 = time.perf_counter()
-    trans = _render_pass(mi, inputs, med, bdata, spp, seed, False)
+    # two independent halves of the paths (their mean is the render): their liquid lengths'
+    # difference estimates the liquid length's Monte Carlo noise
+    halves = [spp // 2, spp - spp // 2] if spp >= 2 else [spp]
+    parts = [_render_pass(mi, inputs, med, bdata, n, (seed + k * 2**31) % 2**32, False)
+             for k, n in enumerate(halves)]
+    trans = sum(n * p for n, p in zip(halves, parts)) / spp
     t1 = time.perf_counter()
     n_det = max(4, min(spp, 16))
     bl_full = _render_pass(mi, inputs, replace(med, sigma_t=sig_t_full), bdata, n_det, seed, True)
@@ -450,6 +494,10 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
                                       "beer_lambert_corrected": liquid_length(
                                           tau(bl_corr) / k_plv, geom)}
         metrics["liquid_length_frame_limited"] = frame_limited(plv)
+        if len(parts) == 2:  # half the difference of the halves: the noise of their mean
+            la, lb = (liquid_length(tau(p) / k_plv, geom) for p in parts)
+            metrics["liquid_length_noise_m"] = {
+                "dbi_render": {t: 0.5 * abs(la[t] - lb[t]) for t in la}}
         if cfd_plv:
             raw = projected_liquid_volume(inputs.cloud, line_of_sight=geom.camera_dir,
                                           pixel_size_m=geom.pixel_size_m, origin=geom.origin,
@@ -564,7 +612,8 @@ def dbi_metrics(result: DBIResult) -> dict:
     Returns
     -------
     dict
-        Liquid lengths per model [mm], collection and lens half-angles [degree], the PLV
+        Liquid lengths per model [mm] and the rendered one's Monte Carlo noise [mm]
+        (``liquid_length_noise_mm``), collection and lens half-angles [degree], the PLV
         coefficients [mm^-1] and the mean optical thickness [dimensionless] of each model over
         the pixels where the full-``C_ext`` Beer-Lambert tau exceeds 0.01 (a mask fixed by the
         medium, the same for every collection angle).
@@ -578,5 +627,8 @@ def dbi_metrics(result: DBIResult) -> dict:
            "plv_coefficient_per_mm": result.plv_coefficient_per_mm}
     ll = result.metrics.get("liquid_length_m", {})
     out["liquid_length_mm"] = {k: {str(t): v * 1e3 for t, v in d.items()} for k, d in ll.items()}
+    noise = result.metrics.get("liquid_length_noise_m", {})  # Monte Carlo noise (two halves)
+    out["liquid_length_noise_mm"] = {k: {str(t): v * 1e3 for t, v in d.items()}
+                                     for k, d in noise.items()}
     out["plv_coefficient_full_cext_per_mm"] = result.metrics.get("plv_coefficient_full_cext_per_mm")
     return out

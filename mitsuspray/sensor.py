@@ -276,8 +276,21 @@ def check_frames_sensor(sensor: SensorSpec) -> None:
 
 
 def frames_nbytes(n: int, rows: int, cols: int) -> int:
-    """Memory :func:`write_camera_frames` needs for ``n`` frames: the frames (uint16) held
-    together plus the float64 working images of one frame (about six). [bytes]"""
+    """Memory :func:`write_camera_frames` needs for a set of frames.
+
+    Parameters
+    ----------
+    n : int
+        Number of frames.
+    rows, cols : int
+        Frame size. [px]
+
+    Returns
+    -------
+    int
+        The frames (uint16) held together plus about six float64 working images of one
+        frame. [bytes]
+    """
     return int(n) * int(rows) * int(cols) * 2 + 6 * 8 * int(rows) * int(cols)
 
 

@@ -451,8 +451,7 @@ def _edge_transmission(r_blur, pixel, cols, n_x=4001):
 def test_a_lens_cone_below_0_02_deg_still_blurs_out_of_focus_objects(lens_deg, emission):
     # In float32, cos(0.01 deg) = 1: the lens cone was sampled as 1 - u (1 - cos) = 1, every
     # direction the line of sight, a pinhole: an opaque edge 10 mm out of focus imaged sharp
-    # (columns of 0 and 1) instead of blurred over 2 z tan(theta_L) = 3.5 um (issue 24,
-    # item 21).
+    # (columns of 0 and 1) instead of blurred over 2 z tan(theta_L) = 3.5 um.
     px, cols, z0, hz = 0.5e-6, 16, 10e-3, 10e-6
     sc = scene_from_dict({
         "camera": {"resolution": [cols, 2], "field_of_view_mm": cols * px * 1e3,
@@ -476,3 +475,62 @@ def test_a_lens_cone_below_0_02_deg_still_blurs_out_of_focus_objects(lens_deg, e
     print(f"max |MC - analytic| = {np.abs(got - ref).max():.4f}")
     assert np.abs(got - ref).max() < 0.025, (got, ref)
     assert 0.1 < ref[cols // 2] < 0.9  # the reference itself is blurred: a real check
+
+
+def _tapered_spray_plv(rows=200, cols=64, length_px=120.0, width_px=4.0):
+    """A PLV image (mm^3/mm^2) of a spray tapering to its tip at ``length_px`` rows: the axis
+    value 5e-3 (1 - x / L)^1.5, a Gaussian lateral profile widening downstream."""
+    x = np.arange(rows) + 0.5
+    y = np.arange(cols) + 0.5 - cols / 2
+    a = 5e-3 * np.clip(1 - x / length_px, 0, None) ** 1.5
+    w = width_px * (0.5 + x / length_px)
+    return a[:, None] * np.exp(-y[None] ** 2 / (2 * w[:, None] ** 2))
+
+
+@pytest.mark.parametrize("noise", [2e-5, 1e-4])  # 0.1 and 0.5 of the low ECN threshold
+def test_liquid_length_is_robust_to_pixel_noise(noise):
+    # The lateral maximum of each row of a noisy image read the length long (+0.46 mm at 128
+    # against 1024 paths per pixel); noise at half the threshold anywhere downstream reached
+    # it, reading the frame edge. The ECN processing smooths first.
+    from types import SimpleNamespace
+
+    from mitsuspray.cfd_metrics import farthest_crossing
+
+    geom = SimpleNamespace(injector_px=(0.0, 32.0), pixel_size_m=1e-3)  # 1 px = 1 mm
+    plv = _tapered_spray_plv()
+    x_mm = np.arange(plv.shape[0]) + 0.5
+
+    def unsmoothed(p):  # the old rule: the maximum of each row of the raw image
+        return farthest_crossing(p.max(axis=1), x_mm, 0.2e-3)
+
+    truth = unsmoothed(plv)
+    # the exact crossing of the noise-free image: 120 (1 - (0.2 / 5)^(2/3)) = 106.0 rows
+    assert truth == pytest.approx(120 * (1 - 0.04 ** (2 / 3)), abs=0.05)
+    rng = np.random.default_rng(1)
+    noisy = [plv + rng.normal(0, noise, plv.shape) for _ in range(100)]
+    new = np.array([dbi.liquid_length(p, geom)[0.2e-3] for p in noisy]) * 1e3 - truth
+    old = np.array([unsmoothed(p) for p in noisy]) - truth
+    print(f"noise {noise:g}: bias/sd unsmoothed {old.mean():+.2f}/{old.std():.2f} px, "
+          f"smoothed {new.mean():+.2f}/{new.std():.2f} px")
+    assert abs(new.mean()) < (0.3 if noise < 5e-5 else 1.5)  # px
+    assert new.std() < 0.5 * old.std() or old.mean() > 10  # the old rule: spread or frame edge
+    assert old.mean() > 0.8  # the unsmoothed rule is biased long: what the test guards against
+    # without noise the smoothing costs under 0.2 px
+    assert abs(dbi.liquid_length(plv, geom)[0.2e-3] * 1e3 - truth) < 0.2
+
+
+def test_dbi_render_reports_the_liquid_length_noise():
+    from mitsuspray.io import sample_snapshot
+    from mitsuspray.report.validation import VALIDATE_BACKLIGHT
+    from mitsuspray.scene import default_scene, with_overrides
+
+    sc = with_overrides(default_scene(), {**VALIDATE_BACKLIGHT, "camera.resolution": [48, 80],
+                                          "camera.field_of_view_mm": 57.6})
+    res = dbi.render_dbi(sample_snapshot(0.001), sc, spp=8, seed=0, cfd_plv=False)
+    ll = res.metrics["liquid_length_m"]["dbi_render"]
+    noise = res.metrics["liquid_length_noise_m"]["dbi_render"]
+    assert set(noise) == set(ll)
+    for t in ll:  # a few tenths of a 1.2 mm pixel at 8 paths per pixel, not zero
+        assert 0 < noise[t] < 1.2e-3, noise
+    assert dbi.dbi_metrics(res)["liquid_length_noise_mm"]["dbi_render"]["0.0002"] == \
+        pytest.approx(noise[0.2e-3] * 1e3)

@@ -149,7 +149,7 @@ def _no_render(monkeypatch):
 def test_frames_beyond_the_bound_are_refused_when_parsed(tmp_path, snapshot, scene_file, capsys,
                                                          monkeypatch, n):
     # 99999999999999999999 was accepted, rendered and written, then numpy's "Maximum allowed
-    # dimension exceeded" (issue 24, item 18)
+    # dimension exceeded"
     _no_render(monkeypatch)
     case, t = snapshot
     assert cli.main(["render", case, "--time", str(t), "--scene", scene_file,
@@ -176,7 +176,6 @@ def test_frames_past_the_memory_limit_are_refused_before_the_render(tmp_path, sn
 
 def test_out_of_memory_is_one_line_naming_the_limit(tmp_path, snapshot, capsys, monkeypatch):
     # a raised grid.memory_limit_MB with a 5000^2 camera: a MemoryError traceback after 27 s
-    # (issue 24, item 13)
     from mitsuspray import render
 
     def oom(*a, **k):
@@ -203,7 +202,7 @@ def test_out_of_memory_is_one_line_naming_the_limit(tmp_path, snapshot, capsys, 
 ])
 def test_a_sensor_that_cannot_record_an_image_is_refused_before_the_render(
         tmp_path, snapshot, capsys, monkeypatch, sensor, message):
-    # wrote frames that compare refuses ("every pixel holds 100 / 65534") (issue 24, item 19)
+    # wrote frames that compare refuses ("every pixel holds 100 / 65534")
     _no_render(monkeypatch)
     case, t = snapshot
     sc = tmp_path / "s.toml"
@@ -217,7 +216,7 @@ def test_a_sensor_that_cannot_record_an_image_is_refused_before_the_render(
 
 def test_warnings_print_as_one_clean_line(tmp_path, snapshot, capsys):
     # "…/render/inputs.py:135: UserWarning: … only 2.6 % …" and then the source line
-    # "geometry = scene_mod.place(scene, cloud)" (issue 24, item 20)
+    # "geometry = scene_mod.place(scene, cloud)"
     case, t = snapshot
     sc = tmp_path / "s.toml"
     sc.write_text(SCENE_TOML.replace("76.8", "40"))

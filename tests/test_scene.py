@@ -64,7 +64,7 @@ def test_bundled_scenes_load(name):
     ("[sheet]\nthickness_definition = 'fwhm'\n", "sheet.thickness_definition applies only"),
     ("[placement]\naxis = [0, 0, 0]\n", "placement.axis must not be the zero vector"),
     ("[fuel]\nname = 'unobtainium'\n", "fuel.name = 'unobtainium'"),
-    # accepted, then numpy's "lam value too large" after the render (issue 24, item 18)
+    # accepted, then numpy's "lam value too large" after the render
     ("[camera]\nexposure_s = 1e300\n", "camera.exposure_s must be <= 10, got 1e+300"),
     # accepted, then "needs about 0 MiB ... above grid.memory_limit_MB = 0" (item 20)
     ("[grid]\nmemory_limit_MB = 1e-6\n", "grid.memory_limit_MB must be >= 1, got 1e-06"),

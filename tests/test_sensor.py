@@ -191,7 +191,7 @@ def _render_of(scene, value):
 ])
 def test_frames_compare_would_refuse_are_not_written(small_scene, tmp_path, value, sensor, message):
     # written, then refused by compare ("every pixel holds 100: an all-dark (or constant)
-    # frame carries no image") (issue 24, item 19)
+    # frame carries no image")
     sc = S.with_overrides(small_scene, {f"sensor.{k}": v for k, v in sensor.items()})
     with pytest.raises(Z.SensorError, match=re.escape(message)):
         Z.write_camera_frames(_render_of(sc, value), sc, tmp_path / "f", 2)
