@@ -135,6 +135,19 @@ def test_tip_at_edge_flagged():
     assert m.penetration_m == pytest.approx(150 * PX, abs=0.6 * PX)
 
 
+def test_tip_at_edge_flagged_with_the_default_blur():
+    # A band leaving the frame at 6 % of its maximum: the 2-px blur used to pad with zeros, so
+    # the blurred band fell to 4.4 % at the last row, under the 5 % threshold, and the region
+    # stopped short of the border: flagged without blur, not with it.
+    rr, cc = np.mgrid[0:160, 0:128] + 0.5
+    band = np.where(np.abs(cc - 64.0) <= 6.0, 1.0 - 0.94 * (rr - 10.0) / 150.0, 0.0)
+    band[rr < 10.0] = 0.0
+    for smooth in (0.0, A.DEFAULT_SMOOTH_PX):
+        m = A.analyse_image(band, frame(), smooth_px=smooth)
+        assert m.found and "tip at image edge" in m.flag, (smooth, m.flag)
+        assert m.penetration_m == pytest.approx(150 * PX, abs=0.6 * PX)
+
+
 def test_background_and_average():
     rng = np.random.default_rng(1)
     truth = cone_image()

@@ -98,10 +98,10 @@ def analyse_image(image, frame, threshold: str | float = DEFAULT_RULE, *,
     background : array_like or float, optional
         Background frame or scalar subtracted first (:func:`subtract_background`).
     smooth_px : float, default 0.0
-        Standard deviation of a Gaussian filter applied before thresholding (0: none). A single
-        CFD realisation with few parcels gives a speckled image where the experiment averages
-        20 injections; a blur of about the parcel spacing plays the role of that ensemble
-        average. [px]
+        Standard deviation of a Gaussian filter applied before thresholding (0: none; reflective
+        padding at the frame edge). A single CFD realisation with few parcels gives a speckled
+        image where the experiment averages 20 injections; a blur of about the parcel spacing
+        plays the role of that ensemble average. [px]
     keep_mask : bool, default False
         Store the boolean spray mask in the result.
 
@@ -128,7 +128,9 @@ def analyse_image(image, frame, threshold: str | float = DEFAULT_RULE, *,
             raise ImageAnalysisError(f"smooth_px must be >= 0, got {smooth_px!r}")
         from scipy.ndimage import gaussian_filter  # noqa: PLC0415  (heavy optional dependency)
 
-        img = gaussian_filter(img, float(smooth_px), mode="constant")
+        # reflective padding: zeros outside the frame would dim a spray that leaves it, so its
+        # region would stop short of the border and "tip at image edge" would never fire
+        img = gaussian_filter(img, float(smooth_px), mode="reflect")
     if isinstance(threshold, str):
         rule = threshold
         thr = threshold_value(img, rule, fraction)
