@@ -267,3 +267,12 @@ def test_a_spray_detached_from_the_injector_is_flagged():
     m = A.analyse_image(detached, frame())
     assert "spray detached from the injector" in m.flag
     assert m.penetration_m == pytest.approx(A.analyse_image(attached, frame()).penetration_m)
+
+
+def test_a_blur_wider_than_the_image_is_refused():
+    # sigma 1e9 allocated a 60 GiB kernel; a quarter of the larger side is the bound
+    img = cone_image()
+    with pytest.raises(A.ImageAnalysisError, match=r"smooth_px = 1e\+09 px is a blur wider than the image "
+                                                   r"\(128x160 px\): at most 40 px"):
+        A.analyse_image(img, frame(), smooth_px=1e9)
+    assert A.analyse_image(img, frame(), smooth_px=40.0).found

@@ -384,3 +384,63 @@ def test_a_registration_scale_the_tips_do_not_share_is_no_calibration_claim():
     assert "no calibration error" in brightness["message"]
     size = calibration_check([{**row, "tip_ratio": 1.27}], cal, "raw")
     assert size["scale_suspect"] and "check pixel_size_m" in size["message"]
+
+
+# ------------------------------------------------------------ frames made with numpy (fast)
+PLUME_SHAPE = (64, 64)
+PLUME_INJ = (2.5, 32.0)
+PLUME_T = 0.0005
+
+
+def _plume_frames(root, *, shape=PLUME_SHAPE, inj=PLUME_INJ, axis=(1.0, 0.0), n=5, peak=3000.0,
+                  level=100.0, bg_level=None, bits=12, image=None, seed=0, name="shots"):
+    """n noisy 12-bit shots of an analytic plume (or of ``image``, 0..1) under root/<name>/ and a
+    5-frame background stack root/bg.tif; returns (pattern, background path)."""
+    rng = np.random.default_rng(seed)
+    img = _plume(shape, inj, axis) if image is None else image
+    img = img / img.max() if img.max() > 0 else img
+    top = 2 ** bits - 1
+    for k in range(n):
+        f = level + peak * img * (1 + 0.03 * rng.standard_normal()) + rng.normal(0, 5, shape)
+        frames.write_tiff_frames(root / name / f"shot_{k}.tif", np.clip(f, 0, top), bit_depth=bits)
+    bg = (level if bg_level is None else bg_level) + rng.normal(0, 5, (5,) + shape)
+    frames.write_tiff_frames(root / "bg.tif", np.clip(bg, 0, top), bit_depth=bits)
+    return str(root / name / "*.tif"), root / "bg.tif"
+
+
+def _plume_compare(case, small_scene, pattern, bg, cal, **kw):
+    m = compare.measurement_from_pattern(pattern, cal, background=bg, time_s=PLUME_T)
+    kw.setdefault("models", ("eq12",))
+    return compare.compare(case, m, None, scene=small_scene, **kw)
+
+
+def test_a_blur_wider_than_the_frames_is_refused_by_name(case, small_scene, tmp_path, capsys):
+    # --smooth-px 1e9 went on to a 60 GiB allocation traceback in the blur
+    from mitsuspray.cli import main
+
+    pattern, bg = _plume_frames(tmp_path)
+    with pytest.raises(compare.CompareError, match=r"smooth_px = 1e\+09 px is a blur wider than the frames "
+                                                   r"of .*shot_0.tif \(64x64 px\): at most 16 px"):
+        _plume_compare(case, small_scene, pattern, bg, compare.Calibration(1.5e-4, PLUME_INJ), smooth_px=1e9)
+    rc = main(["compare", str(io.sample_case_path()), "--images", pattern, "--time", "0.0005",
+               "--background", str(bg), "--pixel-size-mm", "0.15", "--injector-px", "2.5,32",
+               "--smooth-px", "1e9", "--models", "eq12", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--smooth-px = 1e+09 px is a blur wider" in err and not (tmp_path / "o").exists()
+
+
+def test_pixel_size_messages_speak_millimetres_and_stay_short(tmp_path, capsys):
+    # "-1.2" in an mm option was reported as "got -0.0012" (metres); 1e300 printed 300 digits
+    from mitsuspray.cli import main
+
+    pattern, bg = _plume_frames(tmp_path)
+    base = ["compare", str(io.sample_case_path()), "--images", pattern, "--time", "0.0005",
+            "--background", str(bg), "--injector-px", "2.5,32", "--models", "eq12",
+            "--scene", str(scene.scenes_dir() / "small_test.toml"), "--out", str(tmp_path / "o")]
+    rc = main(base + ["--pixel-size-mm", "-1.2"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--pixel-size-mm: expected a finite number > 0, got '-1.2'" in err and "0.0012" not in err
+    rc = main(base + ["--pixel-size-mm", "1e300"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "light sheet" in err and "e+301" in err
+    assert max(len(line) for line in err.splitlines()) < 400

@@ -355,6 +355,9 @@ def test_film_memory_checked_before_rendering(tmp_path, monkeypatch):
     (["validate", "CASE", "--out", "OUT", "--threshold", "median"], "unknown threshold rule 'median'"),
     (["validate", "CASE", "--out", "OUT", "--fraction", "2"], "argument --fraction"),
     (["validate", "CASE", "--out", "OUT", "--smooth-px", "nan"], "argument --smooth-px"),
+    # a 60 GiB allocation traceback once: bounded by the camera's image
+    (["validate", "CASE", "--out", "OUT", "--smooth-px", "1e9"],
+     "--smooth-px = 1e+09 px is a blur wider than the scene camera's image"),
     (["mie", "--m", "1.33", "--diameter-um", "2", "--angles-deg", ","], "argument --angles-deg"),
     (["mie", "--m", "1.33", "--diameter-um", "1e8"], "--diameter-um 1e+08 with --wavelength-nm 650"),
     (["render", "CASE", "--out", "OUT.exr", "--spp", "0"], "argument --spp"),

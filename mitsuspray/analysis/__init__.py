@@ -70,7 +70,7 @@ References
 
 from .frame import (DEFAULT_FRACTION, DEFAULT_RULE, DEFAULT_SMOOTH_PX, THRESHOLD_RULES, ImageAnalysisError, ImageFrame,
                     SprayMeasurement)
-from .measure import analyse_image, spray_mask
+from .measure import MAX_SMOOTH_FRACTION, analyse_image, check_smooth_px, spray_mask
 from .metrics import image_errors
 from .reading import read_exr_image, read_image
 from .threshold import check_threshold, ensemble_average, subtract_background, threshold_value
@@ -91,5 +91,7 @@ __all__ = [
     "threshold_value",
     "spray_mask",
     "analyse_image",
+    "check_smooth_px",
+    "MAX_SMOOTH_FRACTION",
     "image_errors",
 ]

@@ -9,7 +9,31 @@ from .frame import DEFAULT_RULE, ImageAnalysisError, ImageFrame, SprayMeasuremen
 from .reading import as_image
 from .threshold import subtract_background, threshold_value
 
-__all__ = ["spray_mask", "bilinear", "nan_measurement", "analyse_image"]
+__all__ = ["spray_mask", "bilinear", "nan_measurement", "analyse_image", "MAX_SMOOTH_FRACTION",
+           "check_smooth_px"]
+
+
+#: The largest blur (Gaussian sigma) :func:`analyse_image` accepts, as a share of the image's
+#: larger side: the filter's kernel reaches 4 sigma, so a wider blur only spreads the spray over
+#: the whole frame (and its kernel and run time grow without bound: sigma 1e9 allocated 60 GiB).
+MAX_SMOOTH_FRACTION = 0.25
+
+
+def check_smooth_px(smooth_px, shape, name: str = "smooth_px", where: str = "the image") -> float:
+    """``smooth_px`` as a float, or :class:`ImageAnalysisError` naming ``name`` when it is not a
+    number >= 0 or is wider than :data:`MAX_SMOOTH_FRACTION` of the larger side of ``shape``."""
+    try:
+        v = float(smooth_px)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not (np.isfinite(v) and v >= 0):
+        raise ImageAnalysisError(f"{name} must be a blur (sigma) >= 0 px, got {smooth_px!r}")
+    rows, cols = (int(n) for n in shape)
+    top = MAX_SMOOTH_FRACTION * max(rows, cols)
+    if v > top:
+        raise ImageAnalysisError(f"{name} = {v:.4g} px is a blur wider than {where} ({cols}x{rows} px): "
+                                 f"at most {top:g} px (a quarter of its larger side)")
+    return v
 
 
 def spray_mask(image, threshold: float, region: str = "largest") -> np.ndarray:
@@ -126,6 +150,7 @@ def analyse_image(image, frame, threshold: str | float = DEFAULT_RULE, *,
     if smooth_px:
         if not (np.isfinite(smooth_px) and smooth_px > 0):
             raise ImageAnalysisError(f"smooth_px must be >= 0, got {smooth_px!r}")
+        check_smooth_px(smooth_px, img.shape)
         from scipy.ndimage import gaussian_filter  # noqa: PLC0415  (heavy optional dependency)
 
         # reflective padding: zeros outside the frame would dim a spray that leaves it, so its

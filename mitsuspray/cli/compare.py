@@ -7,9 +7,12 @@ from dataclasses import replace
 
 from .. import models
 from ..compare import COMPARE_SET, Calibration, CompareError, compare, load_measurement, measurement_from_pattern
-from .options import floats, load_scene_arg, models_help, nonneg, scene_overrides
+from .options import floats, load_scene_arg, models_help, nonneg, positive, scene_overrides
 
-__all__ = ["add_parser", "run", "compare_command"]
+__all__ = ["add_parser", "run", "compare_command", "OPTION_NAMES"]
+
+#: The options that stand for compare()'s keywords in its messages.
+OPTION_NAMES = {"smooth_px": "--smooth-px", "fraction": "--fraction", "threshold": "--threshold"}
 
 
 def add_parser(sub) -> None:
@@ -22,7 +25,7 @@ def add_parser(sub) -> None:
     src.add_argument("--measurement", help="measurement TOML (times, file patterns, calibration); "
                      "'render --frames' writes one")
     p.add_argument("--background", default=None, help="background frame (or stack) subtracted from every shot")
-    p.add_argument("--pixel-size-mm", type=float, default=None, help="object-plane pixel size, mm")
+    p.add_argument("--pixel-size-mm", type=positive, default=None, help="object-plane pixel size, mm")
     p.add_argument("--injector-px", type=floats, default=None, metavar="ROW,COL",
                    help="injector tip, continuous pixel coordinates (pixel [i,j] covers [i,i+1) x [j,j+1))")
     p.add_argument("--axis-px", type=floats, default=None, metavar="D_ROW,D_COL",
@@ -43,7 +46,7 @@ def add_parser(sub) -> None:
     p.add_argument("--threshold", default="fraction_of_max",
                    help="fraction_of_max | cumulative | otsu | an absolute intensity")
     p.add_argument("--fraction", type=float, default=None, help="the threshold rule's fraction")
-    p.add_argument("--smooth-px", type=float, default=2.0,
+    p.add_argument("--smooth-px", type=nonneg, default=2.0,
                    help="Gaussian blur (sigma, px) before thresholding, same for measurement and models")
     p.add_argument("--out", required=True, help="output folder: report.md, compare.csv, figures")
     p.set_defaults(func=run)
@@ -117,7 +120,7 @@ def run(args) -> int:
     cmd = compare_command(args)
     res = compare(args.case, meas, args.out, scene=sc, models=models, threshold=threshold,
                   fraction=args.fraction, smooth_px=args.smooth_px, spp=args.spp,
-                  quick_spp=args.quick_spp, seed=args.seed, command=cmd)
+                  quick_spp=args.quick_spp, seed=args.seed, command=cmd, names=OPTION_NAMES)
     print(f"{'t (ms)':>7s} {'source':<13s}{'pen (mm)':>9s}{'± u':>6s}{'z':>7s}{'cone':>7s}")
     for r in res.rows:
         z = r["penetration_z"]

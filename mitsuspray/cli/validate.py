@@ -52,6 +52,10 @@ def run_validation(args, case, out, command) -> int:
         raise ValueError(f"--threshold {args.threshold}: {exc}") from None
     check_output_dir(out, "--out")
     sc = load_scene_arg(args.scene, scene_overrides(args.set))
+    try:  # before any work: a blur wider than the camera's image only allocates (sigma 1e9: 60 GiB)
+        analysis.check_smooth_px(args.smooth_px, sc.camera.image_shape, "--smooth-px", "the scene camera's image")
+    except ImageAnalysisError as exc:
+        raise ValueError(str(exc)) from None
     opts = reader_options(args)
     if opts:
         case = read_case(case, **opts)

@@ -111,7 +111,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             models: Sequence[str] | None = None, threshold: str | float = _analysis.DEFAULT_RULE,
             fraction: float | None = None, smooth_px: float = 2.0, spp: int | None = None,
             quick_spp: int | None = None, seed: int | None = None, reference: str | None = None,
-            figures: bool = True, command: str = "") -> CompareResult:
+            figures: bool = True, command: str = "", names: dict | None = None) -> CompareResult:
     """Compare ``case`` with ``measurement`` (see the module docstring).
 
     Parameters
@@ -125,7 +125,9 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     spp, quick_spp, seed : render settings passed to the pipeline.
     reference : the model the calibration check registers (default ``render`` if run, else
         ``incoherent``, else the first image model).
+    names : what to call the keywords in messages (the CLI: ``{"smooth_px": "--smooth-px"}``).
     """
+    names = {"smooth_px": "smooth_px", **(names or {})}
     t_start = time.perf_counter()
     sc0 = _scene.as_scene(scene)
     cs = _io.read_case(case) if isinstance(case, (str, os.PathLike)) else case
@@ -153,6 +155,10 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         if shape0 is None:
             shape0 = shape
             cal.check_in_frame(shape, f"the images ({shots.sources[0]})")
+            try:
+                _analysis.check_smooth_px(smooth_px, shape, names["smooth_px"], f"the frames of {shots.sources[0]}")
+            except _analysis.ImageAnalysisError as exc:
+                raise CompareError(str(exc)) from None
         elif shape != shape0:
             raise CompareError(f"{shots.sources[0]}: frames of {shape[1]}x{shape[0]} px differ from the "
                                f"earlier times' {shape0[1]}x{shape0[0]} px")

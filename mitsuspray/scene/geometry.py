@@ -344,8 +344,8 @@ def place(scene: SceneSpec | None, cloud=None, *, origin=None, axis=None,
             raise SceneError(
                 f"{src_cloud}: no parcel lies inside the light sheet (thickness "
                 f"{scene.sheet.thickness_m * 1e3:g} mm at offset {scene.sheet.offset_m * 1e3:g}"
-                f" mm, axial range {geom.sheet_axial_range_m[0] * 1e3:.1f}.."
-                f"{geom.sheet_axial_range_m[1] * 1e3:.1f} mm); check [sheet] in {src_scene}")
+                f" mm, axial range {geom.sheet_axial_range_m[0] * 1e3:.4g}.."
+                f"{geom.sheet_axial_range_m[1] * 1e3:.4g} mm); check [sheet] in {src_scene}")
         if cov["in_view"] < 0.95:
             warnings.warn(f"{src_cloud}: only {100 * cov['in_view']:.1f} % of the droplets' "
                           "cross-section lies inside the camera's field of view", stacklevel=2)
