@@ -12,9 +12,11 @@ names the file.
 Bit depth and saturation
 ------------------------
 Cameras store 12-bit data in 16-bit TIFF containers, so the container does not tell the bit
-depth.  It is taken from (first found): the ``bit_depth`` argument (e.g. ``--bit-depth 12``);
-a ``"bit_depth"`` entry of a JSON ImageDescription (written by ``mitsuspray render --frames``);
-the TIFF BitsPerSample tag; the integer type (8 or 16).  Float images have no saturation level.
+depth.  It is taken from (first found): what the file says -- a ``"bit_depth"`` entry of a JSON
+ImageDescription (written by ``mitsuspray render --frames``), the TIFF BitsPerSample tag when
+it is below the container's size; the ``bit_depth`` argument (e.g. ``--bit-depth 12``), for
+files that do not say, and never above what the integer type holds (an 8-bit file is 8-bit
+whatever the argument); the integer type (8 or 16).  Float images have no saturation level.
 A pixel at ``2**bit_depth - 1`` is saturated.
 """
 
@@ -162,11 +164,15 @@ def read_frames(path: str | os.PathLike, *, bit_depth: int | None = None) -> Fra
     else:
         raw, dtype = _read_plain(path)
     frames = _check_stack(np.asarray(raw), path)
-    bits = bit_depth if bit_depth is not None else stored_bits
-    if bits is None:
-        bits = _bits_of_dtype(np.dtype(dtype))
-    elif np.dtype(dtype).kind == "f" and bit_depth is None:
-        bits = None
+    container = _bits_of_dtype(np.dtype(dtype))
+    if container is None:  # float data: no ADC range unless stated
+        bits = bit_depth
+    elif stored_bits is not None:  # the file says: the argument is for files that do not
+        bits = stored_bits
+    elif bit_depth is not None:
+        bits = min(int(bit_depth), container)
+    else:
+        bits = container
     if bits is not None:
         if not 1 <= int(bits) <= 32:
             raise FrameError(f"{path}: bit depth {bits} outside 1..32")

@@ -117,3 +117,18 @@ def test_a_missing_image_library_is_not_reported_as_an_unreadable_file(tmp_path,
     monkeypatch.setitem(sys.modules, "imageio.v3", None)
     with pytest.raises(ModuleNotFoundError, match="imageio"):
         F.read_frames(tmp_path / "a.png")
+
+
+def test_bit_depth_argument_does_not_override_what_the_file_says(tmp_path):
+    # --bit-depth 12 made a uint8 background a 12-bit one (and a file declaring 16 bits, too):
+    # the argument is for files that do not say ("when the files do not say")
+    import imageio.v3 as iio
+
+    img = spot()
+    iio.imwrite(tmp_path / "a8.png", np.rint(img * 0.2).astype(np.uint8))
+    F.write_tiff_frames(tmp_path / "d16.tif", np.rint(img * 4).astype(np.uint16), bit_depth=16)
+    tifffile.imwrite(tmp_path / "plain.tif", np.rint(img * 4).astype(np.uint16))
+    assert F.read_frames(tmp_path / "a8.png", bit_depth=12).bit_depth == 8
+    assert F.read_frames(tmp_path / "a8.png", bit_depth=12).saturation == 255
+    assert F.read_frames(tmp_path / "d16.tif", bit_depth=12).bit_depth == 16
+    assert F.read_frames(tmp_path / "plain.tif", bit_depth=12).bit_depth == 12  # says nothing
