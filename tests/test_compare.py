@@ -444,3 +444,66 @@ def test_pixel_size_messages_speak_millimetres_and_stay_short(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "light sheet" in err and "e+301" in err
     assert max(len(line) for line in err.splitlines()) < 400
+
+
+def test_frames_without_spray_near_the_injector_are_an_error(case, small_scene, tmp_path):
+    # sparse low-count noise (a dark camera) passed every single-shot check and was compared
+    # ("calibration check passed"); a 10-px blob in a corner gave a 26-px shift that "passed"
+    cal = compare.Calibration(1.5e-4, PLUME_INJ, names={"pixel_size_m": "--pixel-size-mm",
+                                                        "injector_px": "--injector-px", "axis_px": "--axis-px"})
+    rng = np.random.default_rng(4)
+    for k in range(5):
+        frames.write_tiff_frames(tmp_path / "dark" / f"shot_{k}.tif", rng.poisson(0.05, PLUME_SHAPE), bit_depth=12)
+    m = compare.measurement_from_pattern(str(tmp_path / "dark" / "*.tif"), cal, time_s=PLUME_T)
+    with pytest.raises(compare.CompareError, match=r"t = 0.0005 s \(.*dark/shot_0.tif and 4 more\): no spray "
+                                                   r"above the noise in the average of the shots.*20 x is needed"):
+        compare.compare(case, m, None, scene=small_scene, models=("eq12",))
+    r, c = np.mgrid[: PLUME_SHAPE[0], : PLUME_SHAPE[1]] + 0.5
+    blob = np.exp(-((r - 55.0) ** 2 + (c - 6.0) ** 2) / (2 * 3.0 ** 2))
+    pattern, bg = _plume_frames(tmp_path, image=blob, name="blob")
+    with pytest.raises(compare.CompareError, match=r"--injector-px: no spray near the stated injector at \(row 2.5, "
+                                                   r"col 32\) in t = 0.0005 s .*comes no closer than 5\d px"):
+        _plume_compare(case, small_scene, pattern, bg, cal)
+    # the plume itself, and the same plume detached from the nozzle (after the end of injection)
+    pattern, bg = _plume_frames(tmp_path, name="plume")
+    assert _plume_compare(case, small_scene, pattern, bg, cal).row(PLUME_T, "measurement")["boundary_found"]
+    detached = _plume(PLUME_SHAPE, PLUME_INJ, (1.0, 0.0)) * (r > 18.0)
+    pattern, bg = _plume_frames(tmp_path, image=detached, name="detached")
+    row = _plume_compare(case, small_scene, pattern, bg, cal).row(PLUME_T, "measurement")
+    assert "detached" in row["flag"]
+
+
+def test_a_background_of_another_range_is_named(case, small_scene, tmp_path):
+    # 16-bit shots with a 12-bit background, both uint16 and undeclared: the whole frame became
+    # "spray" (tip at the frame edge), no flag
+    import tifffile
+
+    cal = compare.Calibration(1.5e-4, PLUME_INJ)
+    rng = np.random.default_rng(5)
+    img = _plume(PLUME_SHAPE, PLUME_INJ, (1.0, 0.0))
+    level16 = 1600.0
+    (tmp_path / "s16").mkdir()
+    for k in range(5):
+        f = level16 + 40000.0 * img / img.max() + rng.normal(0, 40, PLUME_SHAPE)
+        tifffile.imwrite(tmp_path / "s16" / f"shot_{k}.tif", np.rint(f).astype(np.uint16))
+    bg12 = tmp_path / "bg12.tif"
+    tifffile.imwrite(bg12, np.rint(level16 / 16 + rng.normal(0, 3, (5,) + PLUME_SHAPE)).astype(np.uint16))
+    m = compare.measurement_from_pattern(str(tmp_path / "s16" / "*.tif"), cal, background=bg12, time_s=PLUME_T)
+    with pytest.raises(compare.CompareError, match=r"bg12.tif: after subtracting it the spray-free border of "
+                                                   r"t = 0.0005 s .* sits at \+1[45]\d\d counts, 0\.\d+ x the "
+                                                   r"threshold.*does not match the shots"):
+        compare.compare(case, m, None, scene=small_scene, models=("eq12",))
+    # a background brighter than the shots (another gain) used to be blamed on the shot ("no
+    # light above the background ... an all-dark shot")
+    bg_hi = tmp_path / "bg_hi.tif"
+    tifffile.imwrite(bg_hi, np.rint(level16 * 40 + rng.normal(0, 40, (5,) + PLUME_SHAPE)).astype(np.uint16))
+    m = compare.measurement_from_pattern(str(tmp_path / "s16" / "*.tif"), cal, background=bg_hi, time_s=PLUME_T)
+    with pytest.raises(compare.CompareError, match=r"bg_hi.tif: after subtracting it the spray-free border of "
+                                                   r".*shot_0.tif sits at -6\.\d+e\+04 counts \(\S+ x its noise"):
+        compare.compare(case, m, None, scene=small_scene, models=("eq12",))
+    # the matching background passes
+    bg16 = tmp_path / "bg16.tif"
+    tifffile.imwrite(bg16, np.rint(level16 + rng.normal(0, 40, (5,) + PLUME_SHAPE)).astype(np.uint16))
+    m = compare.measurement_from_pattern(str(tmp_path / "s16" / "*.tif"), cal, background=bg16, time_s=PLUME_T)
+    row = compare.compare(case, m, None, scene=small_scene, models=("eq12",)).row(PLUME_T, "measurement")
+    assert row["boundary_found"] and "edge" not in row["flag"]

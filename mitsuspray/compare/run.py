@@ -25,7 +25,8 @@ from .registration import register
 
 __all__ = ["COMPARE_SET", "COMPARE_MODELS", "BOOTSTRAP_RESAMPLES", "DARK_SNR", "bootstrap",
            "signal_to_noise", "border_median", "match_time", "nan_row", "compare",
-           "calibration_check"]
+           "calibration_check", "residual_background", "check_spray", "check_near_injector",
+           "noise_peak", "MEAN_SNR", "BACKGROUND_LEFT", "NEAR_FRACTION", "NEAR_MIN_PX", "FREE_PERCENTILE"]
 
 
 #: The models compared with the measurement: the pipeline's default list (the one place this
@@ -75,6 +76,88 @@ def signal_to_noise(img: np.ndarray, smooth_px: float) -> tuple[float, float]:
     ring = np.concatenate([sm[0], sm[-1], sm[1:-1, 0], sm[1:-1, -1]])
     noise = 1.4826 * float(np.median(np.abs(ring - np.median(ring))))
     return float(sm.max()), noise
+
+
+def border_ring(img: np.ndarray) -> np.ndarray:
+    return np.concatenate([img[0], img[-1], img[1:-1, 0], img[1:-1, -1]])
+
+
+#: The share of the border ring that may be spray when its level is read: the spray-free level
+#: is the ring's 25th percentile (a spray may cross three quarters of the border).
+FREE_PERCENTILE = 25.0
+
+
+def residual_background(img: np.ndarray) -> float:
+    """Level of the spray-free region of a background-subtracted image: the
+    :data:`FREE_PERCENTILE` th percentile of its border ring (0 when the background matches)."""
+    return float(np.percentile(border_ring(img), FREE_PERCENTILE))
+
+
+def background_mismatch(s: np.ndarray, noise: float, bg_name: str, shot_name: str) -> None:
+    """Error naming the background when, after subtracting it, the spray-free border of a shot
+    sits far (> :data:`DARK_SNR` x its noise) from zero: a background on another scale."""
+    level = residual_background(s)
+    if abs(level) > DARK_SNR * max(noise, 1e-300):
+        raise CompareError(f"{bg_name}: after subtracting it the spray-free border of {shot_name} sits at "
+                           f"{level:+.4g} counts ({abs(level) / max(noise, 1e-300):.3g} x its noise {noise:.3g} "
+                           "rms): the background does not match the shots (another bit depth, gain or "
+                           "exposure?)")
+
+
+def noise_peak(n_px: int) -> float:
+    """How many rms the largest of ``n_px`` pixels of pure (blurred) noise reaches, with a margin
+    of 2 rms: sqrt(2 ln n) + 2 (the extreme of n Gaussian values; blurring only lowers it)."""
+    return math.sqrt(2.0 * math.log(max(int(n_px), 2))) + 2.0
+
+
+#: Background left after subtraction in the spray-free border of the average, as a share of the
+#: threshold (chosen): above the first the measurement row is flagged, above the second it is
+#: an error naming the background (the boundary would lie at under half the intended level).
+BACKGROUND_LEFT = (0.2, 0.5)
+
+
+#: The average of the shots must peak at this many times its border noise (chosen: a boundary at
+#: 5 % of the maximum then lies 1 rms above the noise; the low-light test frames reach 120).
+MEAN_SNR = 20.0
+
+
+def check_spray(mean_img: np.ndarray, smooth_px: float, where: str) -> None:
+    """Error when the average of the shots holds no spray above the noise: its (blurred) peak
+    below max(:data:`MEAN_SNR`, :func:`noise_peak`) x the robust noise of its border ring (sparse
+    low-count noise passes the single-shot :data:`DARK_SNR` and was compared: "calibration check
+    passed")."""
+    peak, noise = signal_to_noise(mean_img, smooth_px)
+    need = max(MEAN_SNR, noise_peak(mean_img.size))
+    if not peak > need * noise:
+        raise CompareError(f"{where}: no spray above the noise in the average of the shots (peak "
+                           f"{peak:.3g} counts after the {smooth_px:g}-px blur, {peak / max(noise, 1e-300):.3g} "
+                           f"x the border noise {noise:.3g} rms; {need:.3g} x is needed): frames without "
+                           "spray cannot be compared")
+
+
+#: The measured spray region must come within this share of its own far end of the stated
+#: injector (or :data:`NEAR_MIN_PX`): a spray detached after the end of injection starts part
+#: way down (flagged), a bright speck in a corner is no spray of that injector.
+NEAR_FRACTION = 0.5
+NEAR_MIN_PX = 10.0
+
+
+def check_near_injector(m, cal: Calibration, where: str) -> None:
+    """Error naming the injector argument when the measured spray region (``m.mask``) lies far
+    from the stated injector: nearest point beyond max(:data:`NEAR_MIN_PX`,
+    :data:`NEAR_FRACTION` x its farthest point)."""
+    if not m.found or m.mask is None or not m.mask.any():
+        return
+    idx = np.argwhere(m.mask)
+    d = np.hypot(idx[:, 0] + 0.5 - cal.injector_px[0], idx[:, 1] + 0.5 - cal.injector_px[1])
+    near, far = float(d.min()), float(d.max())
+    if near > max(NEAR_MIN_PX, NEAR_FRACTION * far):
+        r, c = idx[int(np.argmin(d))]
+        raise CompareError(
+            f"{cal.names['injector_px']}: no spray near the stated injector at (row {cal.injector_px[0]:g}, "
+            f"col {cal.injector_px[1]:g}) in {where}: the spray region found comes no closer than "
+            f"{near:.0f} px (at row {r}, col {c}) and reaches {far:.0f} px; check the injector position "
+            "and that the frames show the spray")
 
 
 def border_median(img: np.ndarray) -> float:
@@ -173,17 +256,29 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         sub = []
         for k, shot in enumerate(shots.shots):
             s = shot - background if background is not None else shot - border_median(shot)
-            if float(s.max()) <= 0.0:
-                raise CompareError(f"{shots.sources[k]}: no light above the background (max "
-                                   f"{s.max():g} after subtraction): an all-dark shot")
             peak, noise = signal_to_noise(s, smooth_px)
-            if not peak > DARK_SNR * noise:
+            if float(s.max()) <= 0.0 or not peak > DARK_SNR * noise:
+                if background is not None:  # a background on another scale, not a dark shot
+                    background_mismatch(s, noise, bg_name, shots.sources[k])
+                if float(s.max()) <= 0.0:
+                    raise CompareError(f"{shots.sources[k]}: no light above the background (max "
+                                       f"{s.max():g} after subtraction): an all-dark shot")
                 raise CompareError(f"{shots.sources[k]}: no spray above the noise (peak {peak:.3g} "
                                    f"counts after background subtraction and the {smooth_px:g}-px blur, "
                                    f"noise {noise:.3g} rms): an all-dark shot; remove it")
             sub.append(s)
         mean_img = _analysis.ensemble_average(sub)
-        m_avg = _analysis.analyse_image(mean_img, frame, threshold, **ana)
+        where = f"t = {t:g} s ({shots.sources[0]}" + (f" and {len(sub) - 1} more" if len(sub) > 1 else "") + ")"
+        check_spray(mean_img, smooth_px, where)
+        m_avg = _analysis.analyse_image(mean_img, frame, threshold, keep_mask=True, **ana)
+        level = residual_background(mean_img)
+        if background is not None and m_avg.found and abs(level) > BACKGROUND_LEFT[1] * m_avg.threshold:
+            raise CompareError(
+                f"{bg_name}: after subtracting it the spray-free border of {where} sits at {level:+.4g} "
+                f"counts, {abs(level) / m_avg.threshold:.2g} x the threshold ({m_avg.threshold:.4g}; at most "
+                f"{BACKGROUND_LEFT[1]:g} x): the background does not match the shots (another bit depth, "
+                "gain or exposure?) and would move the boundary")
+        check_near_injector(m_avg, cal, where)
         per = [_analysis.analyse_image(s, frame, threshold, **ana) for s in sub]
         pens = np.array([m.penetration_m for m in per])
         cones = np.array([m.cone_angle_deg for m in per])
@@ -218,6 +313,9 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             flags.append(msg)
         if background is None:
             mflags.append("no background frame: border median subtracted")
+        elif m_avg.found and abs(level) > BACKGROUND_LEFT[0] * m_avg.threshold:
+            mflags.append(f"background left: {level:+.3g} counts in the spray-free border "
+                          f"({abs(level) / m_avg.threshold:.2g} x the threshold)")
         rows.append(nan_row(time_s=t, cfd_time_s=t_cfd, source="measurement",
                              penetration_m=m_avg.penetration_m, penetration_u_m=u_p,
                              penetration_shot_std_m=s_p, penetration_u_stat_m=b_p,
