@@ -507,3 +507,51 @@ def test_a_background_of_another_range_is_named(case, small_scene, tmp_path):
     m = compare.measurement_from_pattern(str(tmp_path / "s16" / "*.tif"), cal, background=bg16, time_s=PLUME_T)
     row = compare.compare(case, m, None, scene=small_scene, models=("eq12",)).row(PLUME_T, "measurement")
     assert row["boundary_found"] and "edge" not in row["flag"]
+
+
+def _model_frames(root, case, small_scene, cal, shape, name, model="eq12"):
+    """Frames of ``model``'s own image of the sample at PLUME_T on the calibration's grid."""
+    sc, gm = compare.scene_for_calibration(small_scene, cal, shape)
+    res = pipeline.run_snapshot(case.snapshot(PLUME_T), sc, (model,))
+    img = compare.to_measurement_grid(res.images[model], cal, gm, shape)
+    return _plume_frames(root, shape=shape, image=img, name=name)
+
+
+def test_a_wrong_spray_axis_is_named_not_blamed_on_pixel_size_or_injector(case, small_scene, tmp_path):
+    # spray along +columns given --axis-px 1,0 used to be reported as a pixel size and injector
+    # error with "values that would fit", never the axis
+    px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
+    shape, inj = (64, 64), (32.0, 2.5)
+    names = {"pixel_size_m": "--pixel-size-mm", "injector_px": "--injector-px", "axis_px": "--axis-px"}
+    pattern, bg = _model_frames(tmp_path, case, small_scene, compare.Calibration(px, inj, (0.0, 1.0)), shape, "cols")
+    res = _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (1.0, 0.0), names=names))
+    chk = res.calibration_check
+    assert chk["status"] == "axis" and chk["suspect"], chk["message"]
+    assert chk["suggested_axis_px"] == pytest.approx([0.0, 1.0], abs=0.05)
+    assert chk["axis_nrmse"] <= compare.run.REG_MAX_NRMSE < chk["stated_axis_nrmse"]
+    assert "check --axis-px" in chk["message"] and "would be" not in chk["message"]
+    assert "suggested_pixel_size_m" not in chk and chk["message"] in res.flags
+    # the right axis passes
+    ok = _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (0.0, 1.0))).calibration_check
+    assert ok["status"] == "passed" and not ok["suspect"], ok["message"]
+
+
+def test_a_registration_that_explains_nothing_is_not_usable():
+    # uniform noise "passed, scale 16.5, shift (-575, -19) px"; a 50-px square in a 4096^2 frame
+    # "passed, scale 1.000, shift 0" because the optimiser never moved
+    from mitsuspray.compare.run import calibration_check
+
+    cal = compare.Calibration(1.5e-4, (4.0, 24.0))
+    far = {"time_s": 1e-3, "scale": 16.5, "shift_px": [-575.0, -19.0], "nrmse_before": 0.45, "nrmse_after": 0.3}
+    chk = calibration_check([far], cal, "render", (512, 512))
+    assert chk["status"] == "not usable" and not chk["usable"] and not chk["suspect"]
+    assert "calibration check not usable" in chk["message"] and "scale 16.5 lies outside" in chk["message"]
+    out = {**far, "scale": 1.2, "shift_px": [-575.0, -19.0]}
+    assert "injector (row -571.0, col 5.0) lies outside the 512x512" in calibration_check([out], cal, "r", (512, 512))[
+        "message"]
+    still = {"time_s": 1e-3, "scale": 1.0, "shift_px": [0.0, 0.0], "nrmse_before": 1.0, "nrmse_after": 1.0}
+    assert "NRMSE 1.00" in calibration_check([still], cal, "render", (4096, 4096))["message"]
+    moved = {"time_s": 1e-3, "scale": 1.1, "shift_px": [5.0, 0.0], "nrmse_before": 0.4, "nrmse_after": 0.38}
+    assert "no better than none" in calibration_check([moved], cal, "render", (512, 512))["message"]
+    good = {"time_s": 1e-3, "scale": 1.0, "shift_px": [0.1, 0.0], "nrmse_before": 0.05, "nrmse_after": 0.05}
+    assert calibration_check([good], cal, "render", (512, 512))["status"] == "passed"

@@ -129,7 +129,7 @@ def run(args) -> int:
               + (f"{z:7.1f}" if z == z else " " * 7) + f"{r['cone_angle_deg']:7.1f}")
     for f in res.flags:
         print(f"flag: {f}")
-    if not res.calibration_check.get("suspect"):
+    if res.calibration_check.get("message", "") not in res.flags:
         print(res.calibration_check.get("message", ""))
     for k in ("report", "csv", "images_png", "penetration_png"):
         if k in res.files:

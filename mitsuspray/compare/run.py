@@ -26,7 +26,9 @@ from .registration import register
 __all__ = ["COMPARE_SET", "COMPARE_MODELS", "BOOTSTRAP_RESAMPLES", "DARK_SNR", "bootstrap",
            "signal_to_noise", "border_median", "match_time", "nan_row", "compare",
            "calibration_check", "residual_background", "check_spray", "check_near_injector",
-           "noise_peak", "MEAN_SNR", "BACKGROUND_LEFT", "NEAR_FRACTION", "NEAR_MIN_PX", "FREE_PERCENTILE"]
+           "noise_peak", "MEAN_SNR", "BACKGROUND_LEFT",
+           "REG_MAX_NRMSE", "REG_SCALE_RANGE", "REG_MIN_GAIN", "registration_problem", "principal_axis",
+           "axis_hypotheses", "NEAR_FRACTION", "NEAR_MIN_PX", "FREE_PERCENTILE"]
 
 
 #: The models compared with the measurement: the pipeline's default list (the one place this
@@ -229,7 +231,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         bg_name = str(measurement.background)
     rows, shot_rows, flags = [], [], []
     images, meas_all = {}, {}
-    reg_rows = []
+    reg_rows, axis_store = [], []
     shape0 = None
     ana = dict(fraction=fraction, smooth_px=smooth_px)
     for t, t_cfd, files in zip(measurement.times_s, cfd_times, measurement.shots):
@@ -356,6 +358,8 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                     tip = (m_avg.penetration_m / mm.penetration_m if m_avg.found and mm.found
                            and mm.penetration_m > 0 else float("nan"))
                     reg_rows.append({"time_s": t, **reg, "tip_ratio": tip})
+                    axis_store.append((t, mean_img, res.images[model], gm,
+                                       principal_axis(mean_img, m_avg.mask, cal.injector_px)))
             else:  # raw_mass99 (no image) or a failed model
                 row.update(penetration_m=prow["penetration_m"], cone_angle_deg=prow["cone_angle_deg"],
                            boundary_found=prow["boundary_found"])
@@ -366,8 +370,10 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                        cone_angle_z=(row["cone_angle_deg"] - m_avg.cone_angle_deg) / u_c)
             rows.append(row)
 
-    check = calibration_check(reg_rows, cal, reference)
-    if check.get("suspect"):
+    check = calibration_check(reg_rows, cal, reference, shape0)
+    if check.get("status") in ("suspect", "not usable") and axis_store:
+        check = axis_hypotheses(axis_store, cal, shape0, smooth_px, reference, check)
+    if check.get("status", "passed") != "passed":
         flags.insert(0, check["message"])
     result = CompareResult(rows=rows, shot_rows=shot_rows, calibration_check=check, images=images,
                            measurements=meas_all, flags=flags)
@@ -378,14 +384,116 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     return result
 
 
-def calibration_check(reg_rows: list[dict], cal: Calibration, reference) -> dict:
+#: A registration is usable when its fit leaves at most this NRMSE (least-squares gain: 1 means
+#: the model explains nothing of the measured image; the test renders fit at 0.02-0.1, a wrong
+#: spray axis left 0.99), its scale lies in :data:`REG_SCALE_RANGE`, its fitted injector in the
+#: frame, and a fit beyond the tolerances lowers the NRMSE to under :data:`REG_MIN_GAIN` x the
+#: unmoved one (chosen).
+REG_MAX_NRMSE = 0.5
+REG_SCALE_RANGE = (0.5, 2.0)
+REG_MIN_GAIN = 0.8
+
+
+def registration_problem(r: dict, cal: Calibration, shape=None) -> str:
+    """Why the registration ``r`` (:func:`register`'s result) says nothing of the calibration,
+    or "" when it is usable (see :data:`REG_MAX_NRMSE`)."""
+    scale, sh = r["scale"], r["shift_px"]
+    a, b = r.get("nrmse_after", float("nan")), r.get("nrmse_before", float("nan"))
+    if not (np.isfinite(scale) and np.isfinite(sh).all() and np.isfinite(a)):
+        return "the registration failed (a blank image)"
+    if a > REG_MAX_NRMSE:
+        return (f"the best fit leaves NRMSE {a:.2f} (usable up to {REG_MAX_NRMSE:g}): the {{ref}} image does "
+                "not match the measured one")
+    lo, hi = REG_SCALE_RANGE
+    if not lo <= scale <= hi:
+        return f"the fitted scale {scale:.3g} lies outside {lo:g}..{hi:g}"
+    if shape is not None:
+        rr, cc = cal.injector_px[0] + sh[0], cal.injector_px[1] + sh[1]
+        if not (0.0 <= rr <= shape[0] and 0.0 <= cc <= shape[1]):
+            return (f"the fitted injector (row {rr:.1f}, col {cc:.1f}) lies outside the {shape[1]}x{shape[0]} px "
+                    "frame")
+    tol = CALIBRATION_TOLERANCE
+    moved = abs(scale - 1.0) > tol["scale"] or float(np.hypot(*sh)) > tol["shift_px"]
+    if moved and not a < REG_MIN_GAIN * b:
+        return f"the fit is no better than none (NRMSE {b:.2f} unmoved, {a:.2f} fitted)"
+    return ""
+
+
+def principal_axis(img: np.ndarray, mask, injector_px) -> tuple[float, float] | None:
+    """Unit (d_row, d_col) of the measured spray: the principal direction of the intensity in
+    ``mask`` about the injector (second moments), pointing away from it; None without a region."""
+    if mask is None or not mask.any():
+        return None
+    idx = np.argwhere(mask)
+    w = np.clip(img[mask], 0.0, None)
+    if not w.sum() > 0:
+        return None
+    d = idx + 0.5 - np.asarray(injector_px, float)
+    m = (d * w[:, None]).T @ d / w.sum()
+    v = np.linalg.eigh(m)[1][:, -1]
+    if float(w @ (d @ v)) < 0:
+        v = -v
+    return float(v[0]), float(v[1])
+
+
+def axis_hypotheses(store: list, cal: Calibration, shape, smooth_px: float, reference, stated: dict) -> dict:
+    """Register the reference image laid along other spray axes -- the four pixel directions and
+    the measured principal axis of each time -- and, when one fits (usable, NRMSE under
+    :data:`REG_MIN_GAIN` x the stated axis's), the check naming the axis; else ``stated``."""
+    from dataclasses import replace  # noqa: PLC0415
+
+    a0 = np.array(cal.axis_px)
+    hyps: list[np.ndarray] = []
+    for h in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] + [x[4] for x in store if x[4] is not None]:
+        h = np.asarray(h, float) / np.hypot(*h)
+        if float(h @ a0) > math.cos(math.radians(5.0)) or any(float(h @ g) > math.cos(math.radians(5.0))
+                                                             for g in hyps):
+            continue
+        hyps.append(h)
+    stated_nrmse = float(np.median([r["nrmse_after"] for r in stated.get("per_time", [])] or [np.nan]))
+    best = None
+    for h in hyps:
+        cal_h = replace(cal, axis_px=(float(h[0]), float(h[1])))
+        regs = [register(mean_img, to_measurement_grid(canon, cal_h, gm, shape), cal.injector_px,
+                         smooth_px=smooth_px) for _, mean_img, canon, gm, _ in store]
+        if any(registration_problem(r, cal_h, shape) for r in regs):
+            continue
+        score = float(np.median([r["nrmse_after"] for r in regs]))
+        if best is None or score < best[0]:
+            best = (score, h, regs)
+    if best is None or not (best[0] < REG_MIN_GAIN * stated_nrmse or not np.isfinite(stated_nrmse)):
+        return stated
+    score, h, regs = best
+    n = cal.names
+    msg = (f"calibration check: the spray runs along ({h[0]:+.3f}, {h[1]:+.3f}) (d_row, d_col), not the "
+           f"stated ({a0[0]:+.3f}, {a0[1]:+.3f}): the {reference} image fits it with NRMSE {score:.2f}, the "
+           f"stated axis with {stated_nrmse:.2f}; check {n['axis_px']} (penetrations and cone angles here are "
+           "measured along the stated axis; pixel size and injector are checked once the axis is right)")
+    out = dict(stated)
+    out.update(status="axis", suspect=True, usable=True, axis_suspect=True, scale_suspect=False,
+               shift_suspect=False, suggested_axis_px=[float(h[0]), float(h[1])], axis_nrmse=score,
+               stated_axis_nrmse=stated_nrmse, axis_per_time=[{"time_s": x[0], **r} for x, r in zip(store, regs)],
+               message=msg)
+    out.pop("suggested_pixel_size_m", None)
+    out.pop("suggested_injector_px", None)
+    return out
+
+
+def calibration_check(reg_rows: list[dict], cal: Calibration, reference, shape=None) -> dict:
     if not reg_rows:
-        return {"reference": reference, "suspect": False, "message": "no image model to register"}
+        return {"reference": reference, "suspect": False, "usable": False, "status": "passed",
+                "message": "no image model to register"}
+    for r in reg_rows:
+        r["problem"] = registration_problem(r, cal, shape).replace("{ref}", str(reference))
     scales = np.array([r["scale"] for r in reg_rows])
     shifts = np.array([r["shift_px"] for r in reg_rows])
-    ok = np.isfinite(scales)
+    ok = np.array([not r["problem"] for r in reg_rows])
     if not ok.any():
-        return {"reference": reference, "suspect": False, "message": "registration failed"}
+        why = "; ".join(f"t = {r['time_s']:g} s: {r['problem']}" for r in reg_rows)
+        return {"reference": reference, "suspect": False, "usable": False, "status": "not usable",
+                "per_time": reg_rows, "tolerance": dict(CALIBRATION_TOLERANCE),
+                "message": (f"calibration check not usable: the {reference} image does not register on the "
+                            f"measurement ({why}); neither the pixel size nor the injector is checked")}
     scale = float(np.median(scales[ok]))
     shift = np.median(shifts[ok], axis=0)
     tol = CALIBRATION_TOLERANCE
@@ -421,7 +529,11 @@ def calibration_check(reg_rows: list[dict], cal: Calibration, reference) -> dict
         f"calibration check passed: scale {scale:.3f}, shift ({shift[0]:+.1f}, {shift[1]:+.1f}) px "
         f"(tolerance {tol['scale']:g}, {tol['shift_px']:g} px)")
     msg += parts_note
+    if not ok.all():
+        msg += (" (registration not usable at " + "; ".join(f"t = {r['time_s']:g} s: {r['problem']}"
+                                                             for r in reg_rows if r["problem"]) + ")")
     return {"reference": reference, "scale": scale, "shift_px": [float(shift[0]), float(shift[1])],
+            "status": "suspect" if bad_scale or bad_shift else "passed", "usable": True,
             "per_time": reg_rows, "suspect": bool(bad_scale or bad_shift), "scale_suspect": bool(bad_scale),
             "shift_suspect": bool(bad_shift), "suggested_pixel_size_m": cal.pixel_size_m / scale,
             "suggested_injector_px": [cal.injector_px[0] + float(shift[0]), cal.injector_px[1] + float(shift[1])],
