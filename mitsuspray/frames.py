@@ -34,7 +34,7 @@ import numpy as np
 from ._files import atomic_path
 from .analysis import ImageAnalysisError, read_exr_image
 
-__all__ = ["FrameError", "FrameStack", "ShotSet", "read_frames", "read_shot_set",
+__all__ = ["FrameError", "FrameStack", "ShotSet", "read_frames", "read_shot_set", "declared_shape",
            "IMAGE_SUFFIXES", "write_tiff_frames"]
 
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".exr", ".npy", ".jpg", ".jpeg", ".bmp")
@@ -129,6 +129,38 @@ def _read_plain(path: Path):
     if data.ndim == 3 and data.shape[2] in (2, 3, 4):  # grey+alpha / RGB(A): a mono camera
         data = data[..., :3].astype(np.float64).mean(axis=2) if data.shape[2] >= 3 else data[..., 0]
     return data, dtype
+
+
+def declared_shape(path: str | os.PathLike) -> tuple[int, int, int] | None:
+    """(frames, rows, cols) a file declares in its header, without decoding its pixels (TIFF,
+    NumPy, PNG/JPEG/BMP); None where the header cannot tell (EXR, unreadable files: reading
+    them names the problem)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    try:
+        if suffix in (".tif", ".tiff"):
+            import tifffile  # noqa: PLC0415  (heavy optional dependency)
+
+            with tifffile.TiffFile(str(path)) as tif:
+                series = tif.series[0]
+                shape, axes = tuple(int(n) for n in series.shape), series.axes
+            if "S" in axes:
+                shape = tuple(n for n, a in zip(shape, axes) if a != "S")
+        elif suffix == ".npy":
+            shape = tuple(int(n) for n in np.load(path, mmap_mode="r", allow_pickle=False).shape)
+        elif suffix in (".png", ".jpg", ".jpeg", ".bmp"):
+            from PIL import Image  # noqa: PLC0415  (heavy optional dependency)
+
+            with Image.open(path) as im:  # reads the header only
+                shape = (int(im.size[1]), int(im.size[0]))
+        else:
+            return None
+    except Exception:  # noqa: BLE001  (reading the file reports what is wrong with it)
+        return None
+    if len(shape) < 2:
+        return None
+    n = int(np.prod(shape[:-2], dtype=np.int64)) if len(shape) > 2 else 1
+    return n, shape[-2], shape[-1]
 
 
 def read_frames(path: str | os.PathLike, *, bit_depth: int | None = None) -> FrameStack:

@@ -555,3 +555,24 @@ def test_a_registration_that_explains_nothing_is_not_usable():
     assert "no better than none" in calibration_check([moved], cal, "render", (512, 512))["message"]
     good = {"time_s": 1e-3, "scale": 1.0, "shift_px": [0.1, 0.0], "nrmse_before": 0.05, "nrmse_after": 0.05}
     assert calibration_check([good], cal, "render", (512, 512))["status"] == "passed"
+
+
+def test_frames_too_large_for_the_memory_limit_are_refused_before_decoding(case, small_scene, tmp_path,
+                                                                           monkeypatch):
+    # an 825 KB zlib TIFF declaring 20480^2 px reached 7 GB before a traceback
+    import tifffile
+
+    (tmp_path / "big").mkdir()
+    tifffile.imwrite(tmp_path / "big" / "shot_0.tif", np.zeros((4096, 4096), np.uint16), compression="zlib")
+    np.save(tmp_path / "big" / "shot_1.npy", np.zeros((2, 8, 8)))
+    assert (tmp_path / "big" / "shot_0.tif").stat().st_size < 100_000
+    assert frames.declared_shape(tmp_path / "big" / "shot_0.tif") == (1, 4096, 4096)
+    assert frames.declared_shape(tmp_path / "big" / "shot_1.npy") == (2, 8, 8)
+    monkeypatch.setattr(frames, "read_frames", lambda *a, **k: pytest.fail("a frame was decoded"))
+    m = compare.measurement_from_pattern(str(tmp_path / "big" / "shot_0.tif"), compare.Calibration(1.5e-4, (2.5, 32.0)),
+                                         time_s=PLUME_T)
+    sc = scene.with_overrides(small_scene, {"grid.memory_limit_MB": 1000})
+    with pytest.raises(compare.CompareError, match=r"shot_0.tif: declares 4096x4096 px frames \(1 at this time\); "
+                                                   r"comparing them needs about 3328 MiB, above "
+                                                   r"grid.memory_limit_MB of .*small_test.toml = 1000 MiB"):
+        compare.compare(case, m, None, scene=sc, models=("eq12",))

@@ -27,7 +27,8 @@ __all__ = ["COMPARE_SET", "COMPARE_MODELS", "BOOTSTRAP_RESAMPLES", "DARK_SNR", "
            "signal_to_noise", "border_median", "match_time", "nan_row", "compare",
            "calibration_check", "residual_background", "check_spray", "check_near_injector",
            "noise_peak", "MEAN_SNR", "BACKGROUND_LEFT",
-           "REG_MAX_NRMSE", "REG_SCALE_RANGE", "REG_MIN_GAIN", "registration_problem", "principal_axis",
+           "REG_MAX_NRMSE", "WORK_BYTES_PER_PX", "check_frame_memory",
+           "REG_SCALE_RANGE", "REG_MIN_GAIN", "registration_problem", "principal_axis",
            "axis_hypotheses", "NEAR_FRACTION", "NEAR_MIN_PX", "FREE_PERCENTILE"]
 
 
@@ -51,7 +52,7 @@ def bootstrap(sub: list, frame, threshold, ana: dict, n_boot: int = BOOTSTRAP_RE
     n = len(sub)
     if n < 2:
         return float("nan"), float("nan")
-    stack = np.stack(sub)
+    stack = np.asarray(sub)  # the shot stack itself (no copy) or a list of shots
     rng = np.random.default_rng(seed)
     pen, cone = [], []
     for _ in range(int(n_boot)):
@@ -78,6 +79,43 @@ def signal_to_noise(img: np.ndarray, smooth_px: float) -> tuple[float, float]:
     ring = np.concatenate([sm[0], sm[-1], sm[1:-1, 0], sm[1:-1, -1]])
     noise = 1.4826 * float(np.median(np.abs(ring - np.median(ring))))
     return float(sm.max()), noise
+
+
+#: Bytes per frame pixel that a comparison needs besides the frames themselves (float64, 8 B per
+#: pixel and frame): the average, blurred copies, masks and labels of the analysis, the models'
+#: images and their re-gridding (a 4096^2 frame cost ~170 B per pixel).
+WORK_BYTES_PER_PX = 200
+
+
+def check_frame_memory(measurement: Measurement, limit_bytes: int, limit_name: str) -> None:
+    """Before decoding any frame: error naming the file when the frames a time (with the
+    background) declares would need more than ``limit_bytes``."""
+    bg_n = 0
+    if measurement.background is not None:
+        d = _frames.declared_shape(measurement.background)
+        bg_n = d[0] if d else 0
+        if d is not None:
+            _memory_bound(d[1], d[2], d[0], 0, str(measurement.background), limit_bytes, limit_name)
+    for files in measurement.shots:
+        n, first = 0, None
+        for f in files:
+            d = _frames.declared_shape(f)
+            if d is None:
+                continue
+            first = first or (d, f)
+            n += d[0]
+        if first is not None:
+            (_, rows, cols), f = first
+            _memory_bound(rows, cols, n, bg_n, str(f), limit_bytes, limit_name)
+
+
+def _memory_bound(rows, cols, n, bg_n, name, limit_bytes, limit_name) -> None:
+    need = int(rows) * int(cols) * (8 * (int(n) + int(bg_n)) + WORK_BYTES_PER_PX)
+    if need > limit_bytes:
+        raise CompareError(f"{name}: declares {cols}x{rows} px frames ({n} at this time"
+                           + (f", {bg_n} background" if bg_n else "") + f"); comparing them needs about "
+                           f"{need / 2**20:.4g} MiB, above {limit_name} = {limit_bytes / 2**20:.4g} MiB; "
+                           "crop or bin the frames, or raise the limit")
 
 
 def border_ring(img: np.ndarray) -> np.ndarray:
@@ -223,6 +261,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         raise CompareError(f"reference {reference!r} is not one of the models run {list(models)}")
     cal = measurement.calibration
     cfd_times = [match_time(t, cs.times) for t in measurement.times_s]
+    check_frame_memory(measurement, sc0.grid.memory_limit_bytes, f"grid.memory_limit_MB of {sc0.source}")
 
     background = None
     if measurement.background is not None:
@@ -255,9 +294,10 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             raise CompareError(f"{bg_name}: bit depth {bg.bit_depth or 'float'} differs from the shots' "
                                f"{shots.bit_depth or 'float'} ({shots.sources[0]})")
         frame = cal.frame(shape)
-        sub = []
-        for k, shot in enumerate(shots.shots):
-            s = shot - background if background is not None else shot - border_median(shot)
+        raw_max = shots.shots.reshape(len(shots), -1).max(axis=1)
+        for k, shot in enumerate(shots.shots):  # in place: one float64 array per shot in all
+            shot -= background if background is not None else border_median(shot)
+            s = shot
             peak, noise = signal_to_noise(s, smooth_px)
             if float(s.max()) <= 0.0 or not peak > DARK_SNR * noise:
                 if background is not None:  # a background on another scale, not a dark shot
@@ -268,7 +308,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                 raise CompareError(f"{shots.sources[k]}: no spray above the noise (peak {peak:.3g} "
                                    f"counts after background subtraction and the {smooth_px:g}-px blur, "
                                    f"noise {noise:.3g} rms): an all-dark shot; remove it")
-            sub.append(s)
+        sub = shots.shots
         mean_img = _analysis.ensemble_average(sub)
         where = f"t = {t:g} s ({shots.sources[0]}" + (f" and {len(sub) - 1} more" if len(sub) > 1 else "") + ")"
         check_spray(mean_img, smooth_px, where)
@@ -291,7 +331,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                                           f"{shots.saturation:g} counts", f) if x)
             shot_rows.append({"time_s": t, "shot": k, "file": shots.sources[k],
                               "penetration_m": m.penetration_m, "cone_angle_deg": m.cone_angle_deg,
-                              "saturated_px": int(shots.saturated_px[k]), "max_counts": float(shots.shots[k].max()),
+                              "saturated_px": int(shots.saturated_px[k]), "max_counts": float(raw_max[k]),
                               "boundary_found": m.found, "flag": f})
         n = len(per)
         ok_p = pens[np.isfinite(pens)]
