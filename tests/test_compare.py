@@ -576,3 +576,22 @@ def test_frames_too_large_for_the_memory_limit_are_refused_before_decoding(case,
                                                    r"comparing them needs about 3328 MiB, above "
                                                    r"grid.memory_limit_MB of .*small_test.toml = 1000 MiB"):
         compare.compare(case, m, None, scene=sc, models=("eq12",))
+
+
+def test_z_counts_the_model_side_and_rows_say_when_the_calibration_fails(case, small_scene, tmp_path):
+    # z counted only the measurement's uncertainty; with a calibration error flagged the model
+    # rows still read as model error
+    px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
+    shape, inj = (64, 64), (32.0, 2.5)
+    pattern, bg = _model_frames(tmp_path, case, small_scene, compare.Calibration(px, inj, (0.0, 1.0)), shape, "cols")
+    res = _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (0.0, 1.0)),
+                         cfd_penetration_u_m=0.2e-3)
+    row, meas = res.row(PLUME_T, "eq12"), res.row(PLUME_T, "measurement")
+    u_model = np.hypot(px / np.sqrt(12), 0.2e-3)
+    assert row["model_penetration_u_m"] == pytest.approx(u_model)
+    assert row["penetration_z"] == pytest.approx(row["penetration_dev_m"] / np.hypot(meas["penetration_u_m"], u_model))
+    assert "calibration check" not in row["flag"]
+    wrong = _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (1.0, 0.0)))
+    assert wrong.calibration_check["status"] == "axis"
+    assert wrong.row(PLUME_T, "eq12")["flag"].startswith("calibration check axis: the deviation and z include")
+    assert "calibration check" not in wrong.row(PLUME_T, "measurement")["flag"]

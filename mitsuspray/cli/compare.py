@@ -12,7 +12,8 @@ from .options import floats, load_scene_arg, models_help, nonneg, positive, scen
 __all__ = ["add_parser", "run", "compare_command", "OPTION_NAMES"]
 
 #: The options that stand for compare()'s keywords in its messages.
-OPTION_NAMES = {"smooth_px": "--smooth-px", "fraction": "--fraction", "threshold": "--threshold"}
+OPTION_NAMES = {"smooth_px": "--smooth-px", "fraction": "--fraction", "threshold": "--threshold",
+                "cfd_penetration_u_m": "--cfd-u-mm"}
 
 
 def add_parser(sub) -> None:
@@ -48,6 +49,8 @@ def add_parser(sub) -> None:
     p.add_argument("--fraction", type=float, default=None, help="the threshold rule's fraction")
     p.add_argument("--smooth-px", type=nonneg, default=2.0,
                    help="Gaussian blur (sigma, px) before thresholding, same for measurement and models")
+    p.add_argument("--cfd-u-mm", type=nonneg, default=None,
+                   help="stated standard uncertainty of the CFD's penetration, mm (part of the model side of z)")
     p.add_argument("--out", required=True, help="output folder: report.md, compare.csv, figures")
     p.set_defaults(func=run)
 
@@ -57,7 +60,7 @@ def compare_command(args) -> str:
     parts = [f"mitsuspray compare {args.case}",
              f"--measurement {args.measurement}" if args.measurement else f"--images '{args.images}'"]
     for opt in ("background", "pixel_size_mm", "time", "bit_depth", "scene", "spp", "quick_spp",
-                "seed", "fraction"):
+                "seed", "fraction", "cfd_u_mm"):
         if getattr(args, opt) is not None:
             parts.append(f"--{opt.replace('_', '-')} {getattr(args, opt)}")
     for opt in ("injector_px", "axis_px"):
@@ -120,7 +123,8 @@ def run(args) -> int:
     cmd = compare_command(args)
     res = compare(args.case, meas, args.out, scene=sc, models=models, threshold=threshold,
                   fraction=args.fraction, smooth_px=args.smooth_px, spp=args.spp,
-                  quick_spp=args.quick_spp, seed=args.seed, command=cmd, names=OPTION_NAMES)
+                  quick_spp=args.quick_spp, seed=args.seed, command=cmd, names=OPTION_NAMES,
+                  cfd_penetration_u_m=None if args.cfd_u_mm is None else args.cfd_u_mm * 1e-3)
     print(f"{'t (ms)':>7s} {'source':<13s}{'pen (mm)':>9s}{'± u':>6s}{'z':>7s}{'cone':>7s}")
     for r in res.rows:
         z = r["penetration_z"]

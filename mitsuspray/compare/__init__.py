@@ -44,7 +44,11 @@ with one pixel on each side at the cone distance.  Not included: the noise of th
 frame, which is common to every shot -- average many background frames (a multi-page TIFF is
 accepted) to make it small.  The band in the figure is +-s (s the single-shot standard
 deviation, the experiment's shot-to-shot scatter), the error bar +-2u; ``z`` of a model =
-(model - measured) / u.
+(model - measured) / sqrt(u^2 + u_model^2), u_model (``model_penetration_u_m``) the model side:
+one pixel's resolution of its image on the same grid and the stated CFD uncertainty
+(``cfd_penetration_u_m``, ``--cfd-u-mm``) if given.  Render noise is not estimated.  When the
+calibration check does not pass, every model row's flag says that its deviation includes the
+calibration's error.
 
 Background
 ----------

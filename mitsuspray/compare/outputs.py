@@ -41,7 +41,8 @@ class CompareResult:
 ROW_COLUMNS = ("time_s", "cfd_time_s", "source", "penetration_m", "penetration_u_m",
                "penetration_u_stat_m", "penetration_shot_std_m", "cone_angle_deg", "cone_angle_u_deg",
                "cone_angle_shot_std_deg",
-               "n_shots", "penetration_dev_m", "penetration_dev_rel", "penetration_z", "cone_angle_dev_deg",
+               "n_shots", "model_penetration_u_m", "model_cone_angle_u_deg", "penetration_dev_m",
+               "penetration_dev_rel", "penetration_z", "cone_angle_dev_deg",
                "cone_angle_z", "nrmse", "reg_scale", "reg_shift_row_px", "reg_shift_col_px",
                "saturated_shots", "boundary_found", "flag")
 
@@ -120,8 +121,9 @@ def report_md(result: CompareResult, measurement: Measurement, models, analysis,
               "Measured: the ensemble average of the shots. u = sqrt(u_stat^2 + (pixel/sqrt 12)^2), u_stat "
               "the standard deviation over bootstrap resamples of the shots, the second term one pixel's "
               "resolution; the background frame's own noise is not in u. Shot std: the scatter of "
-              "single-shot values. z = (model - measured) / u: |z| > 2 means the model's difference "
-              "exceeds the measurement's own uncertainty.", "",
+              "single-shot values. z = (model - measured) / sqrt(u^2 + u_model^2), u_model one pixel's "
+              "resolution of the model's image and the stated CFD uncertainty if given: |z| > 2 means the "
+              "model's difference exceeds both uncertainties.", "",
               "| t (ms) | source | penetration (mm) | ± u (mm) | shot std (mm) | dev (%) | z | cone (deg) "
               "| ± u (deg) | z cone | flag |",
               "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]

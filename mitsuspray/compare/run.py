@@ -27,7 +27,7 @@ __all__ = ["COMPARE_SET", "COMPARE_MODELS", "BOOTSTRAP_RESAMPLES", "DARK_SNR", "
            "signal_to_noise", "border_median", "match_time", "nan_row", "compare",
            "calibration_check", "residual_background", "check_spray", "check_near_injector",
            "noise_peak", "MEAN_SNR", "BACKGROUND_LEFT",
-           "REG_MAX_NRMSE", "WORK_BYTES_PER_PX", "check_frame_memory",
+           "REG_MAX_NRMSE", "model_u", "WORK_BYTES_PER_PX", "check_frame_memory",
            "REG_SCALE_RANGE", "REG_MIN_GAIN", "registration_problem", "principal_axis",
            "axis_hypotheses", "NEAR_FRACTION", "NEAR_MIN_PX", "FREE_PERCENTILE"]
 
@@ -116,6 +116,15 @@ def _memory_bound(rows, cols, n, bg_n, name, limit_bytes, limit_name) -> None:
                            + (f", {bg_n} background" if bg_n else "") + f"); comparing them needs about "
                            f"{need / 2**20:.4g} MiB, above {limit_name} = {limit_bytes / 2**20:.4g} MiB; "
                            "crop or bin the frames, or raise the limit")
+
+
+def model_u(pixel_size_m: float, res_cone_deg: float, cfd_u_m: float | None) -> tuple[float, float]:
+    """The model side of ``z``: standard uncertainty of a model's penetration (m) and cone angle
+    (deg) -- its image is analysed on the same pixel grid, so one pixel's resolution (GUM 4.3.7,
+    as the measurement's), and the stated CFD uncertainty ``cfd_u_m`` of the penetration."""
+    res_p = pixel_size_m / math.sqrt(12.0)
+    u_p = math.hypot(res_p, cfd_u_m) if cfd_u_m else res_p
+    return u_p, res_cone_deg
 
 
 def border_ring(img: np.ndarray) -> np.ndarray:
@@ -234,7 +243,8 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             models: Sequence[str] | None = None, threshold: str | float = _analysis.DEFAULT_RULE,
             fraction: float | None = None, smooth_px: float = 2.0, spp: int | None = None,
             quick_spp: int | None = None, seed: int | None = None, reference: str | None = None,
-            figures: bool = True, command: str = "", names: dict | None = None) -> CompareResult:
+            figures: bool = True, command: str = "", names: dict | None = None,
+            cfd_penetration_u_m: float | None = None) -> CompareResult:
     """Compare ``case`` with ``measurement`` (see the module docstring).
 
     Parameters
@@ -249,7 +259,12 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     reference : the model the calibration check registers (default ``render`` if run, else
         ``incoherent``, else the first image model).
     names : what to call the keywords in messages (the CLI: ``{"smooth_px": "--smooth-px"}``).
+    cfd_penetration_u_m : the stated standard uncertainty of the CFD's penetration (m), if any:
+        part of the model side of ``z`` (see :func:`model_u`).
     """
+    if cfd_penetration_u_m is not None and not (math.isfinite(cfd_penetration_u_m) and cfd_penetration_u_m >= 0):
+        raise CompareError(f"{(names or {}).get('cfd_penetration_u_m', 'cfd_penetration_u_m')}: must be an "
+                           f"uncertainty >= 0, got {cfd_penetration_u_m!r}")
     names = {"smooth_px": "smooth_px", **(names or {})}
     t_start = time.perf_counter()
     sc0 = _scene.as_scene(scene)
@@ -404,10 +419,12 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                 row.update(penetration_m=prow["penetration_m"], cone_angle_deg=prow["cone_angle_deg"],
                            boundary_found=prow["boundary_found"])
             dp = row["penetration_m"] - m_avg.penetration_m
-            row.update(penetration_dev_m=dp,
+            um_p, um_c = model_u(cal.pixel_size_m, res_c, cfd_penetration_u_m if model != "measurement" else None)
+            row.update(penetration_dev_m=dp, model_penetration_u_m=um_p, model_cone_angle_u_deg=um_c,
                        penetration_dev_rel=dp / m_avg.penetration_m if m_avg.found else float("nan"),
-                       penetration_z=dp / u_p, cone_angle_dev_deg=row["cone_angle_deg"] - m_avg.cone_angle_deg,
-                       cone_angle_z=(row["cone_angle_deg"] - m_avg.cone_angle_deg) / u_c)
+                       penetration_z=dp / math.hypot(u_p, um_p),
+                       cone_angle_dev_deg=row["cone_angle_deg"] - m_avg.cone_angle_deg,
+                       cone_angle_z=(row["cone_angle_deg"] - m_avg.cone_angle_deg) / math.hypot(u_c, um_c))
             rows.append(row)
 
     check = calibration_check(reg_rows, cal, reference, shape0)
@@ -415,6 +432,11 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         check = axis_hypotheses(axis_store, cal, shape0, smooth_px, reference, check)
     if check.get("status", "passed") != "passed":
         flags.insert(0, check["message"])
+        mark = (f"calibration check {check['status']}: the deviation and z include the calibration's error, "
+                "not the model's alone")
+        for r in rows:
+            if r["source"] != "measurement":
+                r["flag"] = "; ".join(x for x in (mark, r["flag"]) if x)
     result = CompareResult(rows=rows, shot_rows=shot_rows, calibration_check=check, images=images,
                            measurements=meas_all, flags=flags)
     if out_dir is not None:
