@@ -12,9 +12,11 @@ names the file.
 Bit depth and saturation
 ------------------------
 Cameras store 12-bit data in 16-bit TIFF containers, so the container does not tell the bit
-depth.  It is taken from (first found): the ``bit_depth`` argument (e.g. ``--bit-depth 12``);
-a ``"bit_depth"`` entry of a JSON ImageDescription (written by ``mitsuspray render --frames``);
-the TIFF BitsPerSample tag; the integer type (8 or 16).  Float images have no saturation level.
+depth.  It is taken from (first found): what the file says -- a ``"bit_depth"`` entry of a JSON
+ImageDescription (written by ``mitsuspray render --frames``), the TIFF BitsPerSample tag when
+it is below the container's size; the ``bit_depth`` argument (e.g. ``--bit-depth 12``), for
+files that do not say, and never above what the integer type holds (an 8-bit file is 8-bit
+whatever the argument); the integer type (8 or 16).  Float images have no saturation level.
 A pixel at ``2**bit_depth - 1`` is saturated.
 """
 
@@ -32,7 +34,7 @@ import numpy as np
 from ._files import atomic_path
 from .analysis import ImageAnalysisError, read_exr_image
 
-__all__ = ["FrameError", "FrameStack", "ShotSet", "read_frames", "read_shot_set",
+__all__ = ["FrameError", "FrameStack", "ShotSet", "read_frames", "read_shot_set", "declared_shape",
            "IMAGE_SUFFIXES", "write_tiff_frames"]
 
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".exr", ".npy", ".jpg", ".jpeg", ".bmp")
@@ -129,6 +131,38 @@ def _read_plain(path: Path):
     return data, dtype
 
 
+def declared_shape(path: str | os.PathLike) -> tuple[int, int, int] | None:
+    """(frames, rows, cols) a file declares in its header, without decoding its pixels (TIFF,
+    NumPy, PNG/JPEG/BMP); None where the header cannot tell (EXR, unreadable files: reading
+    them names the problem)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    try:
+        if suffix in (".tif", ".tiff"):
+            import tifffile  # noqa: PLC0415  (heavy optional dependency)
+
+            with tifffile.TiffFile(str(path)) as tif:
+                series = tif.series[0]
+                shape, axes = tuple(int(n) for n in series.shape), series.axes
+            if "S" in axes:
+                shape = tuple(n for n, a in zip(shape, axes) if a != "S")
+        elif suffix == ".npy":
+            shape = tuple(int(n) for n in np.load(path, mmap_mode="r", allow_pickle=False).shape)
+        elif suffix in (".png", ".jpg", ".jpeg", ".bmp"):
+            from PIL import Image  # noqa: PLC0415  (heavy optional dependency)
+
+            with Image.open(path) as im:  # reads the header only
+                shape = (int(im.size[1]), int(im.size[0]))
+        else:
+            return None
+    except Exception:  # noqa: BLE001  (reading the file reports what is wrong with it)
+        return None
+    if len(shape) < 2:
+        return None
+    n = int(np.prod(shape[:-2], dtype=np.int64)) if len(shape) > 2 else 1
+    return n, shape[-2], shape[-1]
+
+
 def read_frames(path: str | os.PathLike, *, bit_depth: int | None = None) -> FrameStack:
     """Read every frame of ``path`` (see the module docstring for formats and bit depth).
 
@@ -162,11 +196,15 @@ def read_frames(path: str | os.PathLike, *, bit_depth: int | None = None) -> Fra
     else:
         raw, dtype = _read_plain(path)
     frames = _check_stack(np.asarray(raw), path)
-    bits = bit_depth if bit_depth is not None else stored_bits
-    if bits is None:
-        bits = _bits_of_dtype(np.dtype(dtype))
-    elif np.dtype(dtype).kind == "f" and bit_depth is None:
-        bits = None
+    container = _bits_of_dtype(np.dtype(dtype))
+    if container is None:  # float data: no ADC range unless stated
+        bits = bit_depth
+    elif stored_bits is not None:  # the file says: the argument is for files that do not
+        bits = stored_bits
+    elif bit_depth is not None:
+        bits = min(int(bit_depth), container)
+    else:
+        bits = container
     if bits is not None:
         if not 1 <= int(bits) <= 32:
             raise FrameError(f"{path}: bit depth {bits} outside 1..32")

@@ -384,3 +384,214 @@ def test_a_registration_scale_the_tips_do_not_share_is_no_calibration_claim():
     assert "no calibration error" in brightness["message"]
     size = calibration_check([{**row, "tip_ratio": 1.27}], cal, "raw")
     assert size["scale_suspect"] and "check pixel_size_m" in size["message"]
+
+
+# ------------------------------------------------------------ frames made with numpy (fast)
+PLUME_SHAPE = (64, 64)
+PLUME_INJ = (2.5, 32.0)
+PLUME_T = 0.0005
+
+
+def _plume_frames(root, *, shape=PLUME_SHAPE, inj=PLUME_INJ, axis=(1.0, 0.0), n=5, peak=3000.0,
+                  level=100.0, bg_level=None, bits=12, image=None, seed=0, name="shots"):
+    """n noisy 12-bit shots of an analytic plume (or of ``image``, 0..1) under root/<name>/ and a
+    5-frame background stack root/bg.tif; returns (pattern, background path)."""
+    rng = np.random.default_rng(seed)
+    img = _plume(shape, inj, axis) if image is None else image
+    img = img / img.max() if img.max() > 0 else img
+    top = 2 ** bits - 1
+    for k in range(n):
+        f = level + peak * img * (1 + 0.03 * rng.standard_normal()) + rng.normal(0, 5, shape)
+        frames.write_tiff_frames(root / name / f"shot_{k}.tif", np.clip(f, 0, top), bit_depth=bits)
+    bg = (level if bg_level is None else bg_level) + rng.normal(0, 5, (5,) + shape)
+    frames.write_tiff_frames(root / "bg.tif", np.clip(bg, 0, top), bit_depth=bits)
+    return str(root / name / "*.tif"), root / "bg.tif"
+
+
+def _plume_compare(case, small_scene, pattern, bg, cal, **kw):
+    m = compare.measurement_from_pattern(pattern, cal, background=bg, time_s=PLUME_T)
+    kw.setdefault("models", ("eq12",))
+    return compare.compare(case, m, None, scene=small_scene, **kw)
+
+
+def test_a_blur_wider_than_the_frames_is_refused_by_name(case, small_scene, tmp_path, capsys):
+    # --smooth-px 1e9 went on to a 60 GiB allocation traceback in the blur
+    from mitsuspray.cli import main
+
+    pattern, bg = _plume_frames(tmp_path)
+    with pytest.raises(compare.CompareError, match=r"smooth_px = 1e\+09 px is a blur wider than the frames "
+                                                   r"of .*shot_0.tif \(64x64 px\): at most 16 px"):
+        _plume_compare(case, small_scene, pattern, bg, compare.Calibration(1.5e-4, PLUME_INJ), smooth_px=1e9)
+    rc = main(["compare", str(io.sample_case_path()), "--images", pattern, "--time", "0.0005",
+               "--background", str(bg), "--pixel-size-mm", "0.15", "--injector-px", "2.5,32",
+               "--smooth-px", "1e9", "--models", "eq12", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--smooth-px = 1e+09 px is a blur wider" in err and not (tmp_path / "o").exists()
+
+
+def test_pixel_size_messages_speak_millimetres_and_stay_short(tmp_path, capsys):
+    # "-1.2" in an mm option was reported as "got -0.0012" (metres); 1e300 printed 300 digits
+    from mitsuspray.cli import main
+
+    pattern, bg = _plume_frames(tmp_path)
+    base = ["compare", str(io.sample_case_path()), "--images", pattern, "--time", "0.0005",
+            "--background", str(bg), "--injector-px", "2.5,32", "--models", "eq12",
+            "--scene", str(scene.scenes_dir() / "small_test.toml"), "--out", str(tmp_path / "o")]
+    rc = main(base + ["--pixel-size-mm", "-1.2"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--pixel-size-mm: expected a finite number > 0, got '-1.2'" in err and "0.0012" not in err
+    rc = main(base + ["--pixel-size-mm", "1e300"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "light sheet" in err and "e+301" in err
+    assert max(len(line) for line in err.splitlines()) < 400
+
+
+def test_frames_without_spray_near_the_injector_are_an_error(case, small_scene, tmp_path):
+    # sparse low-count noise (a dark camera) passed every single-shot check and was compared
+    # ("calibration check passed"); a 10-px blob in a corner gave a 26-px shift that "passed"
+    cal = compare.Calibration(1.5e-4, PLUME_INJ, names={"pixel_size_m": "--pixel-size-mm",
+                                                        "injector_px": "--injector-px", "axis_px": "--axis-px"})
+    rng = np.random.default_rng(4)
+    for k in range(5):
+        frames.write_tiff_frames(tmp_path / "dark" / f"shot_{k}.tif", rng.poisson(0.05, PLUME_SHAPE), bit_depth=12)
+    m = compare.measurement_from_pattern(str(tmp_path / "dark" / "*.tif"), cal, time_s=PLUME_T)
+    with pytest.raises(compare.CompareError, match=r"t = 0.0005 s \(.*dark/shot_0.tif and 4 more\): no spray "
+                                                   r"above the noise in the average of the shots.*20 x is needed"):
+        compare.compare(case, m, None, scene=small_scene, models=("eq12",))
+    r, c = np.mgrid[: PLUME_SHAPE[0], : PLUME_SHAPE[1]] + 0.5
+    blob = np.exp(-((r - 55.0) ** 2 + (c - 6.0) ** 2) / (2 * 3.0 ** 2))
+    pattern, bg = _plume_frames(tmp_path, image=blob, name="blob")
+    with pytest.raises(compare.CompareError, match=r"--injector-px: no spray near the stated injector at \(row 2.5, "
+                                                   r"col 32\) in t = 0.0005 s .*comes no closer than 5\d px"):
+        _plume_compare(case, small_scene, pattern, bg, cal)
+    # the plume itself, and the same plume detached from the nozzle (after the end of injection)
+    pattern, bg = _plume_frames(tmp_path, name="plume")
+    assert _plume_compare(case, small_scene, pattern, bg, cal).row(PLUME_T, "measurement")["boundary_found"]
+    detached = _plume(PLUME_SHAPE, PLUME_INJ, (1.0, 0.0)) * (r > 18.0)
+    pattern, bg = _plume_frames(tmp_path, image=detached, name="detached")
+    row = _plume_compare(case, small_scene, pattern, bg, cal).row(PLUME_T, "measurement")
+    assert "detached" in row["flag"]
+
+
+def test_a_background_of_another_range_is_named(case, small_scene, tmp_path):
+    # 16-bit shots with a 12-bit background, both uint16 and undeclared: the whole frame became
+    # "spray" (tip at the frame edge), no flag
+    import tifffile
+
+    cal = compare.Calibration(1.5e-4, PLUME_INJ)
+    rng = np.random.default_rng(5)
+    img = _plume(PLUME_SHAPE, PLUME_INJ, (1.0, 0.0))
+    level16 = 1600.0
+    (tmp_path / "s16").mkdir()
+    for k in range(5):
+        f = level16 + 40000.0 * img / img.max() + rng.normal(0, 40, PLUME_SHAPE)
+        tifffile.imwrite(tmp_path / "s16" / f"shot_{k}.tif", np.rint(f).astype(np.uint16))
+    bg12 = tmp_path / "bg12.tif"
+    tifffile.imwrite(bg12, np.rint(level16 / 16 + rng.normal(0, 3, (5,) + PLUME_SHAPE)).astype(np.uint16))
+    m = compare.measurement_from_pattern(str(tmp_path / "s16" / "*.tif"), cal, background=bg12, time_s=PLUME_T)
+    with pytest.raises(compare.CompareError, match=r"bg12.tif: after subtracting it the spray-free border of "
+                                                   r"t = 0.0005 s .* sits at \+1[45]\d\d counts, 0\.\d+ x the "
+                                                   r"threshold.*does not match the shots"):
+        compare.compare(case, m, None, scene=small_scene, models=("eq12",))
+    # a background brighter than the shots (another gain) used to be blamed on the shot ("no
+    # light above the background ... an all-dark shot")
+    bg_hi = tmp_path / "bg_hi.tif"
+    tifffile.imwrite(bg_hi, np.rint(level16 * 40 + rng.normal(0, 40, (5,) + PLUME_SHAPE)).astype(np.uint16))
+    m = compare.measurement_from_pattern(str(tmp_path / "s16" / "*.tif"), cal, background=bg_hi, time_s=PLUME_T)
+    with pytest.raises(compare.CompareError, match=r"bg_hi.tif: after subtracting it the spray-free border of "
+                                                   r".*shot_0.tif sits at -6\.\d+e\+04 counts \(\S+ x its noise"):
+        compare.compare(case, m, None, scene=small_scene, models=("eq12",))
+    # the matching background passes
+    bg16 = tmp_path / "bg16.tif"
+    tifffile.imwrite(bg16, np.rint(level16 + rng.normal(0, 40, (5,) + PLUME_SHAPE)).astype(np.uint16))
+    m = compare.measurement_from_pattern(str(tmp_path / "s16" / "*.tif"), cal, background=bg16, time_s=PLUME_T)
+    row = compare.compare(case, m, None, scene=small_scene, models=("eq12",)).row(PLUME_T, "measurement")
+    assert row["boundary_found"] and "edge" not in row["flag"]
+
+
+def _model_frames(root, case, small_scene, cal, shape, name, model="eq12"):
+    """Frames of ``model``'s own image of the sample at PLUME_T on the calibration's grid."""
+    sc, gm = compare.scene_for_calibration(small_scene, cal, shape)
+    res = pipeline.run_snapshot(case.snapshot(PLUME_T), sc, (model,))
+    img = compare.to_measurement_grid(res.images[model], cal, gm, shape)
+    return _plume_frames(root, shape=shape, image=img, name=name)
+
+
+def test_a_wrong_spray_axis_is_named_not_blamed_on_pixel_size_or_injector(case, small_scene, tmp_path):
+    # spray along +columns given --axis-px 1,0 used to be reported as a pixel size and injector
+    # error with "values that would fit", never the axis
+    px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
+    shape, inj = (64, 64), (32.0, 2.5)
+    names = {"pixel_size_m": "--pixel-size-mm", "injector_px": "--injector-px", "axis_px": "--axis-px"}
+    pattern, bg = _model_frames(tmp_path, case, small_scene, compare.Calibration(px, inj, (0.0, 1.0)), shape, "cols")
+    res = _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (1.0, 0.0), names=names))
+    chk = res.calibration_check
+    assert chk["status"] == "axis" and chk["suspect"], chk["message"]
+    assert chk["suggested_axis_px"] == pytest.approx([0.0, 1.0], abs=0.05)
+    assert chk["axis_nrmse"] <= compare.run.REG_MAX_NRMSE < chk["stated_axis_nrmse"]
+    assert "check --axis-px" in chk["message"] and "would be" not in chk["message"]
+    assert "suggested_pixel_size_m" not in chk and chk["message"] in res.flags
+    # the right axis passes
+    ok = _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (0.0, 1.0))).calibration_check
+    assert ok["status"] == "passed" and not ok["suspect"], ok["message"]
+
+
+def test_a_registration_that_explains_nothing_is_not_usable():
+    # uniform noise "passed, scale 16.5, shift (-575, -19) px"; a 50-px square in a 4096^2 frame
+    # "passed, scale 1.000, shift 0" because the optimiser never moved
+    from mitsuspray.compare.run import calibration_check
+
+    cal = compare.Calibration(1.5e-4, (4.0, 24.0))
+    far = {"time_s": 1e-3, "scale": 16.5, "shift_px": [-575.0, -19.0], "nrmse_before": 0.45, "nrmse_after": 0.3}
+    chk = calibration_check([far], cal, "render", (512, 512))
+    assert chk["status"] == "not usable" and not chk["usable"] and not chk["suspect"]
+    assert "calibration check not usable" in chk["message"] and "scale 16.5 lies outside" in chk["message"]
+    out = {**far, "scale": 1.2, "shift_px": [-575.0, -19.0]}
+    assert "injector (row -571.0, col 5.0) lies outside the 512x512" in calibration_check([out], cal, "r", (512, 512))[
+        "message"]
+    still = {"time_s": 1e-3, "scale": 1.0, "shift_px": [0.0, 0.0], "nrmse_before": 1.0, "nrmse_after": 1.0}
+    assert "NRMSE 1.00" in calibration_check([still], cal, "render", (4096, 4096))["message"]
+    moved = {"time_s": 1e-3, "scale": 1.1, "shift_px": [5.0, 0.0], "nrmse_before": 0.4, "nrmse_after": 0.38}
+    assert "no better than none" in calibration_check([moved], cal, "render", (512, 512))["message"]
+    good = {"time_s": 1e-3, "scale": 1.0, "shift_px": [0.1, 0.0], "nrmse_before": 0.05, "nrmse_after": 0.05}
+    assert calibration_check([good], cal, "render", (512, 512))["status"] == "passed"
+
+
+def test_frames_too_large_for_the_memory_limit_are_refused_before_decoding(case, small_scene, tmp_path,
+                                                                           monkeypatch):
+    # an 825 KB zlib TIFF declaring 20480^2 px reached 7 GB before a traceback
+    import tifffile
+
+    (tmp_path / "big").mkdir()
+    tifffile.imwrite(tmp_path / "big" / "shot_0.tif", np.zeros((4096, 4096), np.uint16), compression="zlib")
+    np.save(tmp_path / "big" / "shot_1.npy", np.zeros((2, 8, 8)))
+    assert (tmp_path / "big" / "shot_0.tif").stat().st_size < 100_000
+    assert frames.declared_shape(tmp_path / "big" / "shot_0.tif") == (1, 4096, 4096)
+    assert frames.declared_shape(tmp_path / "big" / "shot_1.npy") == (2, 8, 8)
+    monkeypatch.setattr(frames, "read_frames", lambda *a, **k: pytest.fail("a frame was decoded"))
+    m = compare.measurement_from_pattern(str(tmp_path / "big" / "shot_0.tif"), compare.Calibration(1.5e-4, (2.5, 32.0)),
+                                         time_s=PLUME_T)
+    sc = scene.with_overrides(small_scene, {"grid.memory_limit_MB": 1000})
+    with pytest.raises(compare.CompareError, match=r"shot_0.tif: declares 4096x4096 px frames \(1 at this time\); "
+                                                   r"comparing them needs about 3328 MiB, above "
+                                                   r"grid.memory_limit_MB of .*small_test.toml = 1000 MiB"):
+        compare.compare(case, m, None, scene=sc, models=("eq12",))
+
+
+def test_z_counts_the_model_side_and_rows_say_when_the_calibration_fails(case, small_scene, tmp_path):
+    # z counted only the measurement's uncertainty; with a calibration error flagged the model
+    # rows still read as model error
+    px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
+    shape, inj = (64, 64), (32.0, 2.5)
+    pattern, bg = _model_frames(tmp_path, case, small_scene, compare.Calibration(px, inj, (0.0, 1.0)), shape, "cols")
+    res = _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (0.0, 1.0)),
+                         cfd_penetration_u_m=0.2e-3)
+    row, meas = res.row(PLUME_T, "eq12"), res.row(PLUME_T, "measurement")
+    u_model = np.hypot(px / np.sqrt(12), 0.2e-3)
+    assert row["model_penetration_u_m"] == pytest.approx(u_model)
+    assert row["penetration_z"] == pytest.approx(row["penetration_dev_m"] / np.hypot(meas["penetration_u_m"], u_model))
+    assert "calibration check" not in row["flag"]
+    wrong = _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (1.0, 0.0)))
+    assert wrong.calibration_check["status"] == "axis"
+    assert wrong.row(PLUME_T, "eq12")["flag"].startswith("calibration check axis: the deviation and z include")
+    assert "calibration check" not in wrong.row(PLUME_T, "measurement")["flag"]

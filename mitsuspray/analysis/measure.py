@@ -9,7 +9,31 @@ from .frame import DEFAULT_RULE, ImageAnalysisError, ImageFrame, SprayMeasuremen
 from .reading import as_image
 from .threshold import subtract_background, threshold_value
 
-__all__ = ["spray_mask", "bilinear", "nan_measurement", "analyse_image"]
+__all__ = ["spray_mask", "bilinear", "nan_measurement", "analyse_image", "MAX_SMOOTH_FRACTION",
+           "check_smooth_px"]
+
+
+#: The largest blur (Gaussian sigma) :func:`analyse_image` accepts, as a share of the image's
+#: larger side: the filter's kernel reaches 4 sigma, so a wider blur only spreads the spray over
+#: the whole frame (and its kernel and run time grow without bound: sigma 1e9 allocated 60 GiB).
+MAX_SMOOTH_FRACTION = 0.25
+
+
+def check_smooth_px(smooth_px, shape, name: str = "smooth_px", where: str = "the image") -> float:
+    """``smooth_px`` as a float, or :class:`ImageAnalysisError` naming ``name`` when it is not a
+    number >= 0 or is wider than :data:`MAX_SMOOTH_FRACTION` of the larger side of ``shape``."""
+    try:
+        v = float(smooth_px)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not (np.isfinite(v) and v >= 0):
+        raise ImageAnalysisError(f"{name} must be a blur (sigma) >= 0 px, got {smooth_px!r}")
+    rows, cols = (int(n) for n in shape)
+    top = MAX_SMOOTH_FRACTION * max(rows, cols)
+    if v > top:
+        raise ImageAnalysisError(f"{name} = {v:.4g} px is a blur wider than {where} ({cols}x{rows} px): "
+                                 f"at most {top:g} px (a quarter of its larger side)")
+    return v
 
 
 def spray_mask(image, threshold: float, region: str = "largest") -> np.ndarray:
@@ -98,10 +122,10 @@ def analyse_image(image, frame, threshold: str | float = DEFAULT_RULE, *,
     background : array_like or float, optional
         Background frame or scalar subtracted first (:func:`subtract_background`).
     smooth_px : float, default 0.0
-        Standard deviation of a Gaussian filter applied before thresholding (0: none). A single
-        CFD realisation with few parcels gives a speckled image where the experiment averages
-        20 injections; a blur of about the parcel spacing plays the role of that ensemble
-        average. [px]
+        Standard deviation of a Gaussian filter applied before thresholding (0: none; reflective
+        padding at the frame edge). A single CFD realisation with few parcels gives a speckled
+        image where the experiment averages 20 injections; a blur of about the parcel spacing
+        plays the role of that ensemble average. [px]
     keep_mask : bool, default False
         Store the boolean spray mask in the result.
 
@@ -126,9 +150,12 @@ def analyse_image(image, frame, threshold: str | float = DEFAULT_RULE, *,
     if smooth_px:
         if not (np.isfinite(smooth_px) and smooth_px > 0):
             raise ImageAnalysisError(f"smooth_px must be >= 0, got {smooth_px!r}")
+        check_smooth_px(smooth_px, img.shape)
         from scipy.ndimage import gaussian_filter  # noqa: PLC0415  (heavy optional dependency)
 
-        img = gaussian_filter(img, float(smooth_px), mode="constant")
+        # reflective padding: zeros outside the frame would dim a spray that leaves it, so its
+        # region would stop short of the border and "tip at image edge" would never fire
+        img = gaussian_filter(img, float(smooth_px), mode="reflect")
     if isinstance(threshold, str):
         rule = threshold
         thr = threshold_value(img, rule, fraction)

@@ -59,6 +59,10 @@ def run_validation(args, case, out, command) -> int:
     check_output_dir(out, "--out")
     check_output_outside_input(out, [case if isinstance(case, (str, os.PathLike)) else None], "--out")
     sc = load_scene_arg(args.scene, scene_overrides(args.set))
+    try:  # before any work: a blur wider than the camera's image only allocates (sigma 1e9: 60 GiB)
+        analysis.check_smooth_px(args.smooth_px, sc.camera.image_shape, "--smooth-px", "the scene camera's image")
+    except ImageAnalysisError as exc:
+        raise ValueError(str(exc)) from None
     opts = reader_options(args)
     if opts:
         case = read_case(case, **opts)

@@ -25,7 +25,11 @@ from .registration import register
 
 __all__ = ["COMPARE_SET", "COMPARE_MODELS", "BOOTSTRAP_RESAMPLES", "DARK_SNR", "bootstrap",
            "signal_to_noise", "border_median", "match_time", "nan_row", "compare",
-           "calibration_check"]
+           "calibration_check", "residual_background", "check_spray", "check_near_injector",
+           "noise_peak", "MEAN_SNR", "BACKGROUND_LEFT",
+           "REG_MAX_NRMSE", "model_u", "WORK_BYTES_PER_PX", "check_frame_memory",
+           "REG_SCALE_RANGE", "REG_MIN_GAIN", "registration_problem", "principal_axis",
+           "axis_hypotheses", "NEAR_FRACTION", "NEAR_MIN_PX", "FREE_PERCENTILE"]
 
 
 #: The models compared with the measurement: the pipeline's default list (the one place this
@@ -48,7 +52,7 @@ def bootstrap(sub: list, frame, threshold, ana: dict, n_boot: int = BOOTSTRAP_RE
     n = len(sub)
     if n < 2:
         return float("nan"), float("nan")
-    stack = np.stack(sub)
+    stack = np.asarray(sub)  # the shot stack itself (no copy) or a list of shots
     rng = np.random.default_rng(seed)
     pen, cone = [], []
     for _ in range(int(n_boot)):
@@ -75,6 +79,134 @@ def signal_to_noise(img: np.ndarray, smooth_px: float) -> tuple[float, float]:
     ring = np.concatenate([sm[0], sm[-1], sm[1:-1, 0], sm[1:-1, -1]])
     noise = 1.4826 * float(np.median(np.abs(ring - np.median(ring))))
     return float(sm.max()), noise
+
+
+#: Bytes per frame pixel that a comparison needs besides the frames themselves (float64, 8 B per
+#: pixel and frame): the average, blurred copies, masks and labels of the analysis, the models'
+#: images and their re-gridding (a 4096^2 frame cost ~170 B per pixel).
+WORK_BYTES_PER_PX = 200
+
+
+def check_frame_memory(measurement: Measurement, limit_bytes: int, limit_name: str) -> None:
+    """Before decoding any frame: error naming the file when the frames a time (with the
+    background) declares would need more than ``limit_bytes``."""
+    bg_n = 0
+    if measurement.background is not None:
+        d = _frames.declared_shape(measurement.background)
+        bg_n = d[0] if d else 0
+        if d is not None:
+            _memory_bound(d[1], d[2], d[0], 0, str(measurement.background), limit_bytes, limit_name)
+    for files in measurement.shots:
+        n, first = 0, None
+        for f in files:
+            d = _frames.declared_shape(f)
+            if d is None:
+                continue
+            first = first or (d, f)
+            n += d[0]
+        if first is not None:
+            (_, rows, cols), f = first
+            _memory_bound(rows, cols, n, bg_n, str(f), limit_bytes, limit_name)
+
+
+def _memory_bound(rows, cols, n, bg_n, name, limit_bytes, limit_name) -> None:
+    need = int(rows) * int(cols) * (8 * (int(n) + int(bg_n)) + WORK_BYTES_PER_PX)
+    if need > limit_bytes:
+        raise CompareError(f"{name}: declares {cols}x{rows} px frames ({n} at this time"
+                           + (f", {bg_n} background" if bg_n else "") + f"); comparing them needs about "
+                           f"{need / 2**20:.4g} MiB, above {limit_name} = {limit_bytes / 2**20:.4g} MiB; "
+                           "crop or bin the frames, or raise the limit")
+
+
+def model_u(pixel_size_m: float, res_cone_deg: float, cfd_u_m: float | None) -> tuple[float, float]:
+    """The model side of ``z``: standard uncertainty of a model's penetration (m) and cone angle
+    (deg) -- its image is analysed on the same pixel grid, so one pixel's resolution (GUM 4.3.7,
+    as the measurement's), and the stated CFD uncertainty ``cfd_u_m`` of the penetration."""
+    res_p = pixel_size_m / math.sqrt(12.0)
+    u_p = math.hypot(res_p, cfd_u_m) if cfd_u_m else res_p
+    return u_p, res_cone_deg
+
+
+def border_ring(img: np.ndarray) -> np.ndarray:
+    return np.concatenate([img[0], img[-1], img[1:-1, 0], img[1:-1, -1]])
+
+
+#: The share of the border ring that may be spray when its level is read: the spray-free level
+#: is the ring's 25th percentile (a spray may cross three quarters of the border).
+FREE_PERCENTILE = 25.0
+
+
+def residual_background(img: np.ndarray) -> float:
+    """Level of the spray-free region of a background-subtracted image: the
+    :data:`FREE_PERCENTILE` th percentile of its border ring (0 when the background matches)."""
+    return float(np.percentile(border_ring(img), FREE_PERCENTILE))
+
+
+def background_mismatch(s: np.ndarray, noise: float, bg_name: str, shot_name: str) -> None:
+    """Error naming the background when, after subtracting it, the spray-free border of a shot
+    sits far (> :data:`DARK_SNR` x its noise) from zero: a background on another scale."""
+    level = residual_background(s)
+    if abs(level) > DARK_SNR * max(noise, 1e-300):
+        raise CompareError(f"{bg_name}: after subtracting it the spray-free border of {shot_name} sits at "
+                           f"{level:+.4g} counts ({abs(level) / max(noise, 1e-300):.3g} x its noise {noise:.3g} "
+                           "rms): the background does not match the shots (another bit depth, gain or "
+                           "exposure?)")
+
+
+def noise_peak(n_px: int) -> float:
+    """How many rms the largest of ``n_px`` pixels of pure (blurred) noise reaches, with a margin
+    of 2 rms: sqrt(2 ln n) + 2 (the extreme of n Gaussian values; blurring only lowers it)."""
+    return math.sqrt(2.0 * math.log(max(int(n_px), 2))) + 2.0
+
+
+#: Background left after subtraction in the spray-free border of the average, as a share of the
+#: threshold (chosen): above the first the measurement row is flagged, above the second it is
+#: an error naming the background (the boundary would lie at under half the intended level).
+BACKGROUND_LEFT = (0.2, 0.5)
+
+
+#: The average of the shots must peak at this many times its border noise (chosen: a boundary at
+#: 5 % of the maximum then lies 1 rms above the noise; the low-light test frames reach 120).
+MEAN_SNR = 20.0
+
+
+def check_spray(mean_img: np.ndarray, smooth_px: float, where: str) -> None:
+    """Error when the average of the shots holds no spray above the noise: its (blurred) peak
+    below max(:data:`MEAN_SNR`, :func:`noise_peak`) x the robust noise of its border ring (sparse
+    low-count noise passes the single-shot :data:`DARK_SNR` and was compared: "calibration check
+    passed")."""
+    peak, noise = signal_to_noise(mean_img, smooth_px)
+    need = max(MEAN_SNR, noise_peak(mean_img.size))
+    if not peak > need * noise:
+        raise CompareError(f"{where}: no spray above the noise in the average of the shots (peak "
+                           f"{peak:.3g} counts after the {smooth_px:g}-px blur, {peak / max(noise, 1e-300):.3g} "
+                           f"x the border noise {noise:.3g} rms; {need:.3g} x is needed): frames without "
+                           "spray cannot be compared")
+
+
+#: The measured spray region must come within this share of its own far end of the stated
+#: injector (or :data:`NEAR_MIN_PX`): a spray detached after the end of injection starts part
+#: way down (flagged), a bright speck in a corner is no spray of that injector.
+NEAR_FRACTION = 0.5
+NEAR_MIN_PX = 10.0
+
+
+def check_near_injector(m, cal: Calibration, where: str) -> None:
+    """Error naming the injector argument when the measured spray region (``m.mask``) lies far
+    from the stated injector: nearest point beyond max(:data:`NEAR_MIN_PX`,
+    :data:`NEAR_FRACTION` x its farthest point)."""
+    if not m.found or m.mask is None or not m.mask.any():
+        return
+    idx = np.argwhere(m.mask)
+    d = np.hypot(idx[:, 0] + 0.5 - cal.injector_px[0], idx[:, 1] + 0.5 - cal.injector_px[1])
+    near, far = float(d.min()), float(d.max())
+    if near > max(NEAR_MIN_PX, NEAR_FRACTION * far):
+        r, c = idx[int(np.argmin(d))]
+        raise CompareError(
+            f"{cal.names['injector_px']}: no spray near the stated injector at (row {cal.injector_px[0]:g}, "
+            f"col {cal.injector_px[1]:g}) in {where}: the spray region found comes no closer than "
+            f"{near:.0f} px (at row {r}, col {c}) and reaches {far:.0f} px; check the injector position "
+            "and that the frames show the spray")
 
 
 def border_median(img: np.ndarray) -> float:
@@ -111,7 +243,8 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             models: Sequence[str] | None = None, threshold: str | float = _analysis.DEFAULT_RULE,
             fraction: float | None = None, smooth_px: float = 2.0, spp: int | None = None,
             quick_spp: int | None = None, seed: int | None = None, reference: str | None = None,
-            figures: bool = True, command: str = "") -> CompareResult:
+            figures: bool = True, command: str = "", names: dict | None = None,
+            cfd_penetration_u_m: float | None = None) -> CompareResult:
     """Compare ``case`` with ``measurement`` (see the module docstring).
 
     Parameters
@@ -125,7 +258,14 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     spp, quick_spp, seed : render settings passed to the pipeline.
     reference : the model the calibration check registers (default ``render`` if run, else
         ``incoherent``, else the first image model).
+    names : what to call the keywords in messages (the CLI: ``{"smooth_px": "--smooth-px"}``).
+    cfd_penetration_u_m : the stated standard uncertainty of the CFD's penetration (m), if any:
+        part of the model side of ``z`` (see :func:`model_u`).
     """
+    if cfd_penetration_u_m is not None and not (math.isfinite(cfd_penetration_u_m) and cfd_penetration_u_m >= 0):
+        raise CompareError(f"{(names or {}).get('cfd_penetration_u_m', 'cfd_penetration_u_m')}: must be an "
+                           f"uncertainty >= 0, got {cfd_penetration_u_m!r}")
+    names = {"smooth_px": "smooth_px", **(names or {})}
     t_start = time.perf_counter()
     sc0 = _scene.as_scene(scene)
     cs = _io.read_case(case) if isinstance(case, (str, os.PathLike)) else case
@@ -136,6 +276,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         raise CompareError(f"reference {reference!r} is not one of the models run {list(models)}")
     cal = measurement.calibration
     cfd_times = [match_time(t, cs.times) for t in measurement.times_s]
+    check_frame_memory(measurement, sc0.grid.memory_limit_bytes, f"grid.memory_limit_MB of {sc0.source}")
 
     background = None
     if measurement.background is not None:
@@ -144,7 +285,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         bg_name = str(measurement.background)
     rows, shot_rows, flags = [], [], []
     images, meas_all = {}, {}
-    reg_rows = []
+    reg_rows, axis_store = [], []
     shape0 = None
     ana = dict(fraction=fraction, smooth_px=smooth_px)
     for t, t_cfd, files in zip(measurement.times_s, cfd_times, measurement.shots):
@@ -153,6 +294,10 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         if shape0 is None:
             shape0 = shape
             cal.check_in_frame(shape, f"the images ({shots.sources[0]})")
+            try:
+                _analysis.check_smooth_px(smooth_px, shape, names["smooth_px"], f"the frames of {shots.sources[0]}")
+            except _analysis.ImageAnalysisError as exc:
+                raise CompareError(str(exc)) from None
         elif shape != shape0:
             raise CompareError(f"{shots.sources[0]}: frames of {shape[1]}x{shape[0]} px differ from the "
                                f"earlier times' {shape0[1]}x{shape0[0]} px")
@@ -164,20 +309,33 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             raise CompareError(f"{bg_name}: bit depth {bg.bit_depth or 'float'} differs from the shots' "
                                f"{shots.bit_depth or 'float'} ({shots.sources[0]})")
         frame = cal.frame(shape)
-        sub = []
-        for k, shot in enumerate(shots.shots):
-            s = shot - background if background is not None else shot - border_median(shot)
-            if float(s.max()) <= 0.0:
-                raise CompareError(f"{shots.sources[k]}: no light above the background (max "
-                                   f"{s.max():g} after subtraction): an all-dark shot")
+        raw_max = shots.shots.reshape(len(shots), -1).max(axis=1)
+        for k, shot in enumerate(shots.shots):  # in place: one float64 array per shot in all
+            shot -= background if background is not None else border_median(shot)
+            s = shot
             peak, noise = signal_to_noise(s, smooth_px)
-            if not peak > DARK_SNR * noise:
+            if float(s.max()) <= 0.0 or not peak > DARK_SNR * noise:
+                if background is not None:  # a background on another scale, not a dark shot
+                    background_mismatch(s, noise, bg_name, shots.sources[k])
+                if float(s.max()) <= 0.0:
+                    raise CompareError(f"{shots.sources[k]}: no light above the background (max "
+                                       f"{s.max():g} after subtraction): an all-dark shot")
                 raise CompareError(f"{shots.sources[k]}: no spray above the noise (peak {peak:.3g} "
                                    f"counts after background subtraction and the {smooth_px:g}-px blur, "
                                    f"noise {noise:.3g} rms): an all-dark shot; remove it")
-            sub.append(s)
+        sub = shots.shots
         mean_img = _analysis.ensemble_average(sub)
-        m_avg = _analysis.analyse_image(mean_img, frame, threshold, **ana)
+        where = f"t = {t:g} s ({shots.sources[0]}" + (f" and {len(sub) - 1} more" if len(sub) > 1 else "") + ")"
+        check_spray(mean_img, smooth_px, where)
+        m_avg = _analysis.analyse_image(mean_img, frame, threshold, keep_mask=True, **ana)
+        level = residual_background(mean_img)
+        if background is not None and m_avg.found and abs(level) > BACKGROUND_LEFT[1] * m_avg.threshold:
+            raise CompareError(
+                f"{bg_name}: after subtracting it the spray-free border of {where} sits at {level:+.4g} "
+                f"counts, {abs(level) / m_avg.threshold:.2g} x the threshold ({m_avg.threshold:.4g}; at most "
+                f"{BACKGROUND_LEFT[1]:g} x): the background does not match the shots (another bit depth, "
+                "gain or exposure?) and would move the boundary")
+        check_near_injector(m_avg, cal, where)
         per = [_analysis.analyse_image(s, frame, threshold, **ana) for s in sub]
         pens = np.array([m.penetration_m for m in per])
         cones = np.array([m.cone_angle_deg for m in per])
@@ -188,7 +346,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                                           f"{shots.saturation:g} counts", f) if x)
             shot_rows.append({"time_s": t, "shot": k, "file": shots.sources[k],
                               "penetration_m": m.penetration_m, "cone_angle_deg": m.cone_angle_deg,
-                              "saturated_px": int(shots.saturated_px[k]), "max_counts": float(shots.shots[k].max()),
+                              "saturated_px": int(shots.saturated_px[k]), "max_counts": float(raw_max[k]),
                               "boundary_found": m.found, "flag": f})
         n = len(per)
         ok_p = pens[np.isfinite(pens)]
@@ -212,6 +370,9 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             flags.append(msg)
         if background is None:
             mflags.append("no background frame: border median subtracted")
+        elif m_avg.found and abs(level) > BACKGROUND_LEFT[0] * m_avg.threshold:
+            mflags.append(f"background left: {level:+.3g} counts in the spray-free border "
+                          f"({abs(level) / m_avg.threshold:.2g} x the threshold)")
         rows.append(nan_row(time_s=t, cfd_time_s=t_cfd, source="measurement",
                              penetration_m=m_avg.penetration_m, penetration_u_m=u_p,
                              penetration_shot_std_m=s_p, penetration_u_stat_m=b_p,
@@ -252,19 +413,30 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                     tip = (m_avg.penetration_m / mm.penetration_m if m_avg.found and mm.found
                            and mm.penetration_m > 0 else float("nan"))
                     reg_rows.append({"time_s": t, **reg, "tip_ratio": tip})
+                    axis_store.append((t, mean_img, res.images[model], gm,
+                                       principal_axis(mean_img, m_avg.mask, cal.injector_px)))
             else:  # raw_mass99 (no image) or a failed model
                 row.update(penetration_m=prow["penetration_m"], cone_angle_deg=prow["cone_angle_deg"],
                            boundary_found=prow["boundary_found"])
             dp = row["penetration_m"] - m_avg.penetration_m
-            row.update(penetration_dev_m=dp,
+            um_p, um_c = model_u(cal.pixel_size_m, res_c, cfd_penetration_u_m if model != "measurement" else None)
+            row.update(penetration_dev_m=dp, model_penetration_u_m=um_p, model_cone_angle_u_deg=um_c,
                        penetration_dev_rel=dp / m_avg.penetration_m if m_avg.found else float("nan"),
-                       penetration_z=dp / u_p, cone_angle_dev_deg=row["cone_angle_deg"] - m_avg.cone_angle_deg,
-                       cone_angle_z=(row["cone_angle_deg"] - m_avg.cone_angle_deg) / u_c)
+                       penetration_z=dp / math.hypot(u_p, um_p),
+                       cone_angle_dev_deg=row["cone_angle_deg"] - m_avg.cone_angle_deg,
+                       cone_angle_z=(row["cone_angle_deg"] - m_avg.cone_angle_deg) / math.hypot(u_c, um_c))
             rows.append(row)
 
-    check = calibration_check(reg_rows, cal, reference)
-    if check.get("suspect"):
+    check = calibration_check(reg_rows, cal, reference, shape0)
+    if check.get("status") in ("suspect", "not usable") and axis_store:
+        check = axis_hypotheses(axis_store, cal, shape0, smooth_px, reference, check)
+    if check.get("status", "passed") != "passed":
         flags.insert(0, check["message"])
+        mark = (f"calibration check {check['status']}: the deviation and z include the calibration's error, "
+                "not the model's alone")
+        for r in rows:
+            if r["source"] != "measurement":
+                r["flag"] = "; ".join(x for x in (mark, r["flag"]) if x)
     result = CompareResult(rows=rows, shot_rows=shot_rows, calibration_check=check, images=images,
                            measurements=meas_all, flags=flags)
     if out_dir is not None:
@@ -274,14 +446,116 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     return result
 
 
-def calibration_check(reg_rows: list[dict], cal: Calibration, reference) -> dict:
+#: A registration is usable when its fit leaves at most this NRMSE (least-squares gain: 1 means
+#: the model explains nothing of the measured image; the test renders fit at 0.02-0.1, a wrong
+#: spray axis left 0.99), its scale lies in :data:`REG_SCALE_RANGE`, its fitted injector in the
+#: frame, and a fit beyond the tolerances lowers the NRMSE to under :data:`REG_MIN_GAIN` x the
+#: unmoved one (chosen).
+REG_MAX_NRMSE = 0.5
+REG_SCALE_RANGE = (0.5, 2.0)
+REG_MIN_GAIN = 0.8
+
+
+def registration_problem(r: dict, cal: Calibration, shape=None) -> str:
+    """Why the registration ``r`` (:func:`register`'s result) says nothing of the calibration,
+    or "" when it is usable (see :data:`REG_MAX_NRMSE`)."""
+    scale, sh = r["scale"], r["shift_px"]
+    a, b = r.get("nrmse_after", float("nan")), r.get("nrmse_before", float("nan"))
+    if not (np.isfinite(scale) and np.isfinite(sh).all() and np.isfinite(a)):
+        return "the registration failed (a blank image)"
+    if a > REG_MAX_NRMSE:
+        return (f"the best fit leaves NRMSE {a:.2f} (usable up to {REG_MAX_NRMSE:g}): the {{ref}} image does "
+                "not match the measured one")
+    lo, hi = REG_SCALE_RANGE
+    if not lo <= scale <= hi:
+        return f"the fitted scale {scale:.3g} lies outside {lo:g}..{hi:g}"
+    if shape is not None:
+        rr, cc = cal.injector_px[0] + sh[0], cal.injector_px[1] + sh[1]
+        if not (0.0 <= rr <= shape[0] and 0.0 <= cc <= shape[1]):
+            return (f"the fitted injector (row {rr:.1f}, col {cc:.1f}) lies outside the {shape[1]}x{shape[0]} px "
+                    "frame")
+    tol = CALIBRATION_TOLERANCE
+    moved = abs(scale - 1.0) > tol["scale"] or float(np.hypot(*sh)) > tol["shift_px"]
+    if moved and not a < REG_MIN_GAIN * b:
+        return f"the fit is no better than none (NRMSE {b:.2f} unmoved, {a:.2f} fitted)"
+    return ""
+
+
+def principal_axis(img: np.ndarray, mask, injector_px) -> tuple[float, float] | None:
+    """Unit (d_row, d_col) of the measured spray: the principal direction of the intensity in
+    ``mask`` about the injector (second moments), pointing away from it; None without a region."""
+    if mask is None or not mask.any():
+        return None
+    idx = np.argwhere(mask)
+    w = np.clip(img[mask], 0.0, None)
+    if not w.sum() > 0:
+        return None
+    d = idx + 0.5 - np.asarray(injector_px, float)
+    m = (d * w[:, None]).T @ d / w.sum()
+    v = np.linalg.eigh(m)[1][:, -1]
+    if float(w @ (d @ v)) < 0:
+        v = -v
+    return float(v[0]), float(v[1])
+
+
+def axis_hypotheses(store: list, cal: Calibration, shape, smooth_px: float, reference, stated: dict) -> dict:
+    """Register the reference image laid along other spray axes -- the four pixel directions and
+    the measured principal axis of each time -- and, when one fits (usable, NRMSE under
+    :data:`REG_MIN_GAIN` x the stated axis's), the check naming the axis; else ``stated``."""
+    from dataclasses import replace  # noqa: PLC0415
+
+    a0 = np.array(cal.axis_px)
+    hyps: list[np.ndarray] = []
+    for h in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] + [x[4] for x in store if x[4] is not None]:
+        h = np.asarray(h, float) / np.hypot(*h)
+        if float(h @ a0) > math.cos(math.radians(5.0)) or any(float(h @ g) > math.cos(math.radians(5.0))
+                                                             for g in hyps):
+            continue
+        hyps.append(h)
+    stated_nrmse = float(np.median([r["nrmse_after"] for r in stated.get("per_time", [])] or [np.nan]))
+    best = None
+    for h in hyps:
+        cal_h = replace(cal, axis_px=(float(h[0]), float(h[1])))
+        regs = [register(mean_img, to_measurement_grid(canon, cal_h, gm, shape), cal.injector_px,
+                         smooth_px=smooth_px) for _, mean_img, canon, gm, _ in store]
+        if any(registration_problem(r, cal_h, shape) for r in regs):
+            continue
+        score = float(np.median([r["nrmse_after"] for r in regs]))
+        if best is None or score < best[0]:
+            best = (score, h, regs)
+    if best is None or not (best[0] < REG_MIN_GAIN * stated_nrmse or not np.isfinite(stated_nrmse)):
+        return stated
+    score, h, regs = best
+    n = cal.names
+    msg = (f"calibration check: the spray runs along ({h[0]:+.3f}, {h[1]:+.3f}) (d_row, d_col), not the "
+           f"stated ({a0[0]:+.3f}, {a0[1]:+.3f}): the {reference} image fits it with NRMSE {score:.2f}, the "
+           f"stated axis with {stated_nrmse:.2f}; check {n['axis_px']} (penetrations and cone angles here are "
+           "measured along the stated axis; pixel size and injector are checked once the axis is right)")
+    out = dict(stated)
+    out.update(status="axis", suspect=True, usable=True, axis_suspect=True, scale_suspect=False,
+               shift_suspect=False, suggested_axis_px=[float(h[0]), float(h[1])], axis_nrmse=score,
+               stated_axis_nrmse=stated_nrmse, axis_per_time=[{"time_s": x[0], **r} for x, r in zip(store, regs)],
+               message=msg)
+    out.pop("suggested_pixel_size_m", None)
+    out.pop("suggested_injector_px", None)
+    return out
+
+
+def calibration_check(reg_rows: list[dict], cal: Calibration, reference, shape=None) -> dict:
     if not reg_rows:
-        return {"reference": reference, "suspect": False, "message": "no image model to register"}
+        return {"reference": reference, "suspect": False, "usable": False, "status": "passed",
+                "message": "no image model to register"}
+    for r in reg_rows:
+        r["problem"] = registration_problem(r, cal, shape).replace("{ref}", str(reference))
     scales = np.array([r["scale"] for r in reg_rows])
     shifts = np.array([r["shift_px"] for r in reg_rows])
-    ok = np.isfinite(scales)
+    ok = np.array([not r["problem"] for r in reg_rows])
     if not ok.any():
-        return {"reference": reference, "suspect": False, "message": "registration failed"}
+        why = "; ".join(f"t = {r['time_s']:g} s: {r['problem']}" for r in reg_rows)
+        return {"reference": reference, "suspect": False, "usable": False, "status": "not usable",
+                "per_time": reg_rows, "tolerance": dict(CALIBRATION_TOLERANCE),
+                "message": (f"calibration check not usable: the {reference} image does not register on the "
+                            f"measurement ({why}); neither the pixel size nor the injector is checked")}
     scale = float(np.median(scales[ok]))
     shift = np.median(shifts[ok], axis=0)
     tol = CALIBRATION_TOLERANCE
@@ -317,7 +591,11 @@ def calibration_check(reg_rows: list[dict], cal: Calibration, reference) -> dict
         f"calibration check passed: scale {scale:.3f}, shift ({shift[0]:+.1f}, {shift[1]:+.1f}) px "
         f"(tolerance {tol['scale']:g}, {tol['shift_px']:g} px)")
     msg += parts_note
+    if not ok.all():
+        msg += (" (registration not usable at " + "; ".join(f"t = {r['time_s']:g} s: {r['problem']}"
+                                                             for r in reg_rows if r["problem"]) + ")")
     return {"reference": reference, "scale": scale, "shift_px": [float(shift[0]), float(shift[1])],
+            "status": "suspect" if bad_scale or bad_shift else "passed", "usable": True,
             "per_time": reg_rows, "suspect": bool(bad_scale or bad_shift), "scale_suspect": bool(bad_scale),
             "shift_suspect": bool(bad_shift), "suggested_pixel_size_m": cal.pixel_size_m / scale,
             "suggested_injector_px": [cal.injector_px[0] + float(shift[0]), cal.injector_px[1] + float(shift[1])],
