@@ -408,10 +408,11 @@ def _trilinear(f, x, corner, h, n0, n1, n2):
 
 
 @njit(cache=True)
-def _march(o, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2):
+def _march(o, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2, smooth):
     """Along the line o + t d (d toward the camera): (P[j_ms, T_eff], P[j_ss, T_eff],
     P[j_ss, T]) with T the transmittance to the camera, by the exact voxel traversal from the
-    camera side (emission at each segment's midpoint, trilinear)."""
+    camera side (emission per voxel like the medium, or with ``smooth`` trilinear between
+    voxel centres at each segment's midpoint)."""
     lo = corner
     hi = np.empty(3)
     hi[0] = corner[0] + n0 * h[0]
@@ -469,8 +470,12 @@ def _march(o, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2):
             tm = 0.5 * (t + t_next)
             for b in range(3):
                 xm[b] = o[b] + tm * md[b]
-            ems = _trilinear(j_ms, xm, corner, h, n0, n1, n2)
-            ess = _trilinear(j_ss, xm, corner, h, n0, n1, n2)
+            if smooth:
+                ems = _trilinear(j_ms, xm, corner, h, n0, n1, n2)
+                ess = _trilinear(j_ss, xm, corner, h, n0, n1, n2)
+            else:
+                ems = j_ms[v]
+                ess = j_ss[v]
             s = sig_t[v]
             se = sig_eff[v]
             # integral of exp(-sigma s') over the segment
@@ -494,7 +499,7 @@ def _march(o, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2):
 
 @njit(cache=True, parallel=True)
 def camera_pass(rows, cols, origin, e_col, e_row, px, tele, cam_vec, lens_tan, lens_uv, foot_uv,
-                sig_t, sig_eff, j_ms, j_ss, corner, h, shape, out):
+                sig_t, sig_eff, j_ms, j_ss, corner, h, shape, smooth, out):
     """Each pixel of a rows x cols image (object-plane corner ``origin``, edge ``px``): the
     mean of :func:`_march` over footprint points ``foot_uv`` (F, 2, in [0, 1)) and lens points
     ``lens_uv`` (L, 2, on the unit disk) into ``out`` (3, rows, cols)."""
@@ -543,7 +548,7 @@ def camera_pass(rows, cols, origin, e_col, e_row, px, tele, cam_vec, lens_tan, l
                     dn = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
                     for b in range(3):
                         d[b] /= dn
-                    a0, a1, a2 = _march(f, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2)
+                    a0, a1, a2 = _march(f, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2, smooth)
                     s0 += a0
                     s1 += a1
                     s2 += a2

@@ -69,6 +69,8 @@ class FieldSettings:
     smooth_voxels : standard deviation, in voxels, of the Gaussian that smooths the light field
         (the ratio of j to the droplets' own coefficient at the light's angles, see
         :func:`_smooth_source`); 0: none.
+    trilinear : emission trilinear between voxel centres in the camera pass (False: constant
+        per voxel, as the medium and the unbiased estimator define it).
     """
 
     photons: int = 1 << 21
@@ -79,7 +81,8 @@ class FieldSettings:
     rr_weight: float = 0.05
     lens_points: int = 8
     footprint: int = 2
-    smooth_voxels: float = 1.0
+    smooth_voxels: float = 0.0
+    trilinear: bool = False
 
 
 def band_edges_rad(forward_cone_deg: float, band_deg: float) -> np.ndarray:
@@ -103,12 +106,14 @@ def _band_weights(edges: np.ndarray, lens_half_angle: float):
     solid-angle weights (S, B) for sum_b dOmega_b (unsmeared, for sigma_fwd)."""
     a = float(lens_half_angle)
     B = edges.size - 1
-    step = (edges[1] - edges[0]) / SUB_PER_BAND
-    lo = max(edges[0] - a, 0.0)
-    hi = min(edges[-1] + a, math.pi)
-    n = int(math.ceil((hi - lo) / step))
-    th = lo + (np.arange(n) + 0.5) * (hi - lo) / n
-    dth = (hi - lo) / n
+    step = (edges[1] - edges[0]) / SUB_PER_BAND  # sub-angles aligned with the band edges
+    n_lo = int(math.ceil(a / step)) if a > 0 else 0
+    lo = edges[0] - n_lo * step
+    n = n_lo + B * SUB_PER_BAND
+    th = lo + (np.arange(n) + 0.5) * step
+    th = th[th > 0]
+    n = th.size
+    dth = step
     dom = 2 * math.pi * np.sin(th) * dth  # solid angle of each sub-angle
     ib = np.clip(np.searchsorted(edges, th, side="right") - 1, 0, B - 1)
     inside = (th >= edges[0]) & (th <= edges[-1])
@@ -127,7 +132,7 @@ def _band_weights(edges: np.ndarray, lens_half_angle: float):
             sm[np.arange(n)[ok], b2[ok]] += gs * dom[ok]
     else:
         sm = plain.copy()
-    om_b = 2 * math.pi * (np.cos(edges[:-1]) - np.cos(edges[1:]))
+    om_b = plain.sum(axis=0)  # each band's solid angle by the same quadrature
     return th, sm / om_b[None], plain
 
 
@@ -462,7 +467,7 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
                    float(lens_tan), _disk_points(settings.lens_points if lens_tan > 0 else 1),
                    _footprint_points(settings.footprint), sig_t, sig_eff, j_ms, j_ss,
                    np.asarray(med.corner, float), np.asarray(med.voxel, float),
-                   np.array(med.shape, np.int64), out)
+                   np.array(med.shape, np.int64), bool(settings.trilinear), out)
     img_i = out[0] + out[1] - out[2]
     if (ri, ci) != (rows, cols):
         r = (np.arange(rows) + 0.5) * ri / rows - 0.5

@@ -1,0 +1,124 @@
+"""The field estimator of orders >= 2 (:mod:`mitsuspray.render.ms_field`).
+
+References: Mitsuba 3.9.1's stock ``volpath`` on the same medium, emitter and camera (a
+camera-side path tracer that knows nothing of the bands, the light field or the camera pass);
+analytic band integrals of an isotropic phase function; and the Mie core's own C_sca
+(efficiencies, a separate code path from the amplitudes the bands integrate).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mitsuspray import io, render, scene
+from mitsuspray.render import ms_field
+
+from test_light_tracer import _inputs, _volpath, _z_chi2
+
+
+@pytest.mark.parametrize("projection", ["telecentric", "perspective"])
+def test_field_matches_volpath(projection):
+    """Orders 1-3 by the field estimator (single scattering by the sheet integrator, orders 2-3
+    as a light field imaged by the camera pass) against volpath orders 1-3: mean and the 4 x 4
+    block pattern."""
+    inp = _inputs(projection, estimator="field")
+    ours = np.array([render.render_snapshot(None, inputs=inp, spp=64, seed=s, max_scattering_order=3,
+                                            light_photons=200_000).image for s in range(3)])
+    meta = render.render_snapshot(None, inputs=inp, spp=1, seed=0, max_scattering_order=3,
+                                  light_photons=1000).metadata["integrator"]
+    assert meta["estimator"] == "field" and meta["field"]["per_droplet"] is False
+    z, chi2, ratio = _z_chi2(ours, _volpath(inp, 3))
+    print(f"{projection}: field / volpath {ratio:.4f} z={z:.2f} chi2={chi2:.1f}")
+    assert abs(ratio - 1) < 0.03
+    assert chi2 < 60.0
+
+
+def test_field_with_forward_peaked_phase_converges_as_the_cone_narrows():
+    """Forward-peaked classes (g = 0.7, 0.95, whose lobes reach far beyond 10 deg): the light
+    kept in the camera ray (sigma_t - sigma_fwd) assumes the radiance toward the camera varies
+    little over the cone, so the bias shrinks with the cone; at 2 deg orders 1-5 agree with
+    volpath (measured -8.4 % at 10 deg, -5.6 % at 5 deg, -3.1 % at 2 deg, z -1.4)."""
+    ratios = {}
+    ref = None
+    for cone in (10.0, 2.0):
+        inp = _inputs("telecentric", albedo=0.95, g=(0.7, 0.95), seed=4, estimator="field", cone=cone)
+        ref = _volpath(inp, 5) if ref is None else ref
+        ours = np.array([render.render_snapshot(None, inputs=inp, spp=64, seed=s, max_scattering_order=5,
+                                                light_photons=200_000).image for s in range(3)])
+        z, chi2, ratios[cone] = _z_chi2(ours, ref)
+        print(f"g 0.7/0.95, cone {cone}: field / volpath {ratios[cone]:.4f} z={z:.2f} chi2={chi2:.1f}")
+    assert abs(ratios[2.0] - 1) < 0.05  # volpath's own noise through g = 0.95 is a few per cent
+    assert abs(ratios[2.0] - 1) < abs(ratios[10.0] - 1)
+
+
+def test_noise_does_not_grow_with_the_pixel_count():
+    """The same photons imaged at 16 x 16 and 64 x 64 pixels: the per-pixel relative
+    difference of two seeds stays about the same (a per-pixel estimator's would grow 4x)."""
+    inp = _inputs("telecentric", estimator="field")
+
+    def noise(res):
+        a, b = (render.render_snapshot(None, inputs=inp, spp=4, seed=s, max_scattering_order=3,
+                                       light_photons=50_000, single_scattering=False,
+                                       resolution=(res, res)).image for s in (0, 1))
+        m = 0.5 * (a + b)
+        k = m > 0.2 * m.max()
+        return float(np.sqrt(np.mean(((a - b)[k] / m[k]) ** 2) / 2))
+
+    n16, n64 = noise(16), noise(64)
+    print(f"per-pixel noise 16^2 {n16:.4f}, 64^2 {n64:.4f}")
+    assert n16 > 0  # two seeds differ
+    assert n64 < 1.5 * n16
+
+
+def test_isotropic_bands_are_the_analytic_solid_angle_shares():
+    """An isotropic phase function: every band's coefficient is sigma_s / (4 pi) and the
+    forward cone holds (1 - cos theta_c) / 2 of sigma_s."""
+    inp = _inputs("telecentric", g=(0.0, 0.0), estimator="field")
+    edges = ms_field.band_edges_rad(10.0, 1.0)
+    occ, beta, fwd = ms_field.class_bands(inp.medium, edges)
+    sig_s = inp.medium.sigma_s.ravel()[occ].astype(np.float64)
+    np.testing.assert_allclose(beta, np.repeat(sig_s[:, None] / (4 * np.pi), beta.shape[1], 1), rtol=2e-3)
+    np.testing.assert_allclose(fwd, sig_s * (1 - math.cos(math.radians(10))) / 2, rtol=2e-3)
+
+
+def test_per_droplet_bands_conserve_the_scattering_cross_section():
+    """On the bundled sample, sum_b beta_b dOmega_b + sigma_fwd of every voxel equals the
+    voxel's deposited sigma_s, whose C_sca comes from the Mie efficiencies (not the amplitudes
+    the bands integrate)."""
+    cloud = io.read_snapshot(io.sample_case_path(), time=2.5e-4)
+    sc = scene.load_scene("scenes/small_test.toml")
+    inp = render.prepare(cloud, sc)
+    edges = ms_field.band_edges_rad(10.0, 1.0)
+    occ, beta, fwd = ms_field.last_scattering_bands(cloud, inp.grid, inp.geometry, edges, 0.0)
+    om = 2 * np.pi * (np.cos(edges[:-1]) - np.cos(edges[1:]))
+    total = beta.astype(np.float64) @ om + fwd
+    sig_s = np.asarray(inp.grid.sigma_s_by_class, np.float64).sum(axis=0).ravel()[occ]
+    big = sig_s > 1e-3 * sig_s.max()
+    np.testing.assert_allclose(total[big], sig_s[big], rtol=2e-3)
+
+
+def test_same_seed_same_image_and_seeds_differ():
+    inp = _inputs("telecentric", estimator="field")
+    kw = dict(spp=4, max_scattering_order=3, light_photons=20_000, single_scattering=False)
+    a = render.render_snapshot(None, inputs=inp, seed=7, **kw).image
+    b = render.render_snapshot(None, inputs=inp, seed=7, **kw).image
+    c = render.render_snapshot(None, inputs=inp, seed=8, **kw).image
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+    assert abs(c.sum() / a.sum() - 1) < 0.05
+
+
+def test_lens_widened_bands_keep_their_mean():
+    """The lens's smearing of the bands moves light between neighbouring bands but keeps each
+    class's integral over the bands (a smooth phase function: HG g = 0.5)."""
+    inp = _inputs("telecentric", g=(0.5, 0.5), estimator="field")
+    edges = ms_field.band_edges_rad(10.0, 1.0)
+    om = 2 * np.pi * (np.cos(edges[:-1]) - np.cos(edges[1:]))
+    _, b0, _ = ms_field.class_bands(inp.medium, edges, 0.0)
+    _, b1, _ = ms_field.class_bands(inp.medium, edges, math.radians(1.5))
+    mid = slice(5, -5)  # away from the cone's edge and the backward end
+    np.testing.assert_allclose((b1[:, mid] @ om[mid]), (b0[:, mid] @ om[mid]), rtol=3e-3)
+    assert not np.allclose(b1, b0, rtol=1e-3)  # the smear did move light between bands
