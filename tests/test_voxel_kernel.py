@@ -197,3 +197,4 @@ def test_auto_kernel_without_a_parcel_spacing_warns_naming_the_key():
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         voxels.voxelize(two, t, place(_scene(), two), voxel_size_m=0.25e-3)
+

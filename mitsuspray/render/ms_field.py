@@ -82,7 +82,7 @@ class FieldSettings:
     lens_points: int = 8
     footprint: int = 2
     smooth_voxels: float = 0.0
-    trilinear: bool = False
+    trilinear: bool = True
 
 
 def band_edges_rad(forward_cone_deg: float, band_deg: float) -> np.ndarray:

@@ -163,6 +163,15 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
     half = None if width is None else width / (2.0 * h)  # box half widths in voxels
     nv = int(np.prod(dims))
     need = nv * per
+    if half is not None:  # one parcel's box weights are temporaries of m^3 voxels
+        m = weights.kernel_voxels_per_axis(half)
+        box = m**3 * weights.BOX_BYTES_PER_VOXEL
+        if box > mem_limit:
+            raise GridTooLargeError(
+                f"{src}: a deposition kernel of {float(np.max(width)) * 1e3:.4g} mm (grid.smoothing_length_mm) "
+                f"spans {m}^3 voxels of {h * 1e3:.4g} mm: one parcel's weights need {box / 2**20:.3g} MiB, "
+                f"above grid.memory_limit_MB = {mem_limit / 2**20:.4g}; use a smoothing length of at most "
+                "a few mm (the spray's own scale) or 'auto'")
     if not auto and (nv > max_voxels or need > mem_limit):
         raise GridTooLargeError(
             f"{src}: a {dims[0]}x{dims[1]}x{dims[2]} voxel grid (h = {h * 1e3:.4g} mm over "

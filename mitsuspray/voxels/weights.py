@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-__all__ = ["linear_weights", "box_weights", "deposit_weights", "DEPOSIT_SLICE", "slice_for"]
+__all__ = ["linear_weights", "box_weights", "deposit_weights", "DEPOSIT_SLICE", "slice_for",
+           "kernel_voxels_per_axis", "BOX_BYTES_PER_VOXEL"]
 
 
 def linear_weights(u: np.ndarray, n) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -78,5 +79,15 @@ def slice_for(half, S: int) -> int:
     keep the slice temporaries of an 8-voxel kernel."""
     if half is None:
         return S
-    m = int(math.ceil(2.0 * max(float(np.max(half, initial=0.5)), 0.5) - 1e-9)) + 1
-    return min(S, max(1024, S * 8 // m**3))
+    m = kernel_voxels_per_axis(half)
+    return min(S, max(1, S * 8 // m**3))
+
+
+#: Bytes of temporaries per voxel a box kernel touches (int64 index + float64 weight, and the
+#: per-axis products and the weighted copies made from them).
+BOX_BYTES_PER_VOXEL = 40
+
+
+def kernel_voxels_per_axis(half) -> int:
+    """Voxels per axis m that boxes of ``half`` widths (voxels, >= 0.5) touch at most."""
+    return int(math.ceil(2.0 * max(float(np.max(half, initial=0.5)), 0.5) - 1e-9)) + 1
