@@ -97,12 +97,9 @@ def _run_render_quick(cloud, geometry, ctx):
     spp = ctx.get("quick_spp")
     opt, grid = optics_and_grid(cloud, geometry, ctx)
     spp = sc.render.quick_spp if spp is None else spp
-    # the field estimator's photons cut in the same ratio as the samples
-    photons = max(1, round(sc.integrator.field_photons * spp / max(sc.integrator.spp, 1)))
     # seed + 1: independent of the reference's samples, so its error is not understated
     return _render(cloud, geometry, ctx, spp=spp, seed=(_seed(sc, ctx) + 1) % SEED_LIMIT, grid=grid,
-                   opt=opt, meta_key="quick",
-                   **({"light_photons": photons} if sc.integrator.estimator == "field" else {}))
+                   opt=opt, meta_key="quick")
 
 
 def _run_render(cloud, geometry, ctx):
@@ -248,7 +245,7 @@ for _spec in (
     ModelSpec("render", _run_render, ABSOLUTE, "render", "render (converged)",
               "Mitsuba render of the voxelised medium (sheet-sampling integrator): every scattering "
               "order, full Mie phase function, the scene's camera lens; single scattering exact per "
-              "droplet, orders >= 2 as a field estimated once (integrator.field_photons) and imaged "
+              "droplet, orders >= 2 as a field estimated once (integrator.field_photons_per_spp) and imaged "
               "deterministically: the reference", sets=_DEFAULTS, reference=True,
               color="black", marker="D", parcels=_VOXEL_PARCELS),
     ModelSpec("render_unbiased", _run_render_unbiased, ABSOLUTE, "render", "render (unbiased hybrid)",

@@ -186,7 +186,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
         t2 = time.perf_counter()
         ms, field_info = field_image(
             inputs, inputs.grid, image.shape[0], image.shape[1], math.tan(half_angle),
-            FieldSettings(photons=int(light_photons if light_photons is not None else isp.field_photons),
+            FieldSettings(photons=int(light_photons if light_photons is not None else spp * isp.field_photons_per_spp),
                           forward_cone_deg=cone_deg, band_deg=float(isp.field_band_deg),
                           seed=pass_seed(seed, LIGHT_PASS), max_order=order))
         image = image + ms

@@ -416,14 +416,14 @@ def _parse_integrator(sec: Section) -> IntegratorSpec:
         if isinstance(chain, bool) or not isinstance(chain, (int, float)) or chain not in (2, 3, 4):
             raise sec.err("forward_chain", f"must be \"auto\", 2, 3 or 4, got {chain!r}")
         chain = int(chain)
-    f_photons = sec.number("field_photons", d.field_photons, ge=1, le=1 << 34, integer=True)
+    f_photons = sec.number("field_photons_per_spp", d.field_photons_per_spp, ge=1, le=1 << 24, integer=True)
     f_band = sec.number("field_band_deg", d.field_band_deg, ge=0.05, le=10)
     sec.done()
     return IntegratorSpec(method=method, spp=int(spp), seed=int(seed),
                           max_scattering_order=int(order), roulette_order=int(rr),
                           sheet_lobe_fraction=float(frac), estimator=est,
                           light_photons_per_sample=float(photons), forward_cone_deg=float(cone),
-                          forward_chain=chain, field_photons=int(f_photons),
+                          forward_chain=chain, field_photons_per_spp=int(f_photons),
                           field_band_deg=float(f_band))
 
 

@@ -266,8 +266,9 @@ class IntegratorSpec:
         two estimators of ``"hybrid"`` (each path is counted once: unbiased for any angle); for
         ``"field"``, the cone about the camera direction whose scattering is kept in the camera
         ray instead of being banded (see :mod:`mitsuspray.render.ms_field`).
-    field_photons : photons the ``"field"`` estimator traces from the sheet (its noise falls
-        as 1/sqrt of this, independent of the pixel count).
+    field_photons_per_spp : photons the ``"field"`` estimator traces from the sheet per sample
+        per pixel of its single-scattering pass (``spp`` x this many; its noise falls as
+        1/sqrt of the photons, independent of the pixel count).
     field_band_deg : width of the angular bands of the ``"field"`` estimator's last
         scattering toward the camera, deg.
     forward_chain : 2, 3, 4 or ``"auto"``: the hybrid leaves to the camera-side walk the paths
@@ -288,7 +289,7 @@ class IntegratorSpec:
     light_photons_per_sample: float = 0.0625
     forward_cone_deg: float = 10.0
     forward_chain: int | str = "auto"
-    field_photons: int = 1 << 21
+    field_photons_per_spp: int = 8192
     field_band_deg: float = 1.0
 
     @property
