@@ -2,8 +2,8 @@
 bias in total and in 5-mm axial bins, on the bundled 1 ms snapshot with the scene's lens.
 
 Noise: two seeds, RMS over the spray of (a - b) / (2 mean) x sqrt(2) (one render's relative
-noise), spray = the 2-px-blurred mean above 5 % of its maximum (issue "reference at camera
-resolution"). Times are warm (kernels compiled by a first call) and share one run.
+noise), spray = the 2-px-blurred mean above 5 % of its maximum (the measure of the camera-resolution
+issue). Times are warm (kernels compiled by a first call) and share one run.
 
     python validation/bench_field.py [--quick]     -> results/field_estimator.{md,json}
 """

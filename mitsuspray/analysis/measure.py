@@ -20,8 +20,30 @@ MAX_SMOOTH_FRACTION = 0.25
 
 
 def check_smooth_px(smooth_px, shape, name: str = "smooth_px", where: str = "the image") -> float:
-    """``smooth_px`` as a float, or :class:`ImageAnalysisError` naming ``name`` when it is not a
-    number >= 0 or is wider than :data:`MAX_SMOOTH_FRACTION` of the larger side of ``shape``."""
+    """Check an image blur against the image it blurs.
+
+    Parameters
+    ----------
+    smooth_px : float
+        The Gaussian blur (sigma). [px]
+    shape : (int, int)
+        (rows, cols) of the image. [px]
+    name : str
+        The argument's name in the error message.
+    where : str
+        What the image is, in the error message.
+
+    Returns
+    -------
+    float
+        ``smooth_px`` as a float.
+
+    Raises
+    ------
+    ImageAnalysisError
+        Naming ``name`` when it is not a number >= 0 or is wider than
+        :data:`MAX_SMOOTH_FRACTION` of the larger side of ``shape``.
+    """
     try:
         v = float(smooth_px)
     except (TypeError, ValueError):

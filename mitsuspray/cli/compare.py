@@ -83,7 +83,7 @@ def compare_command(args) -> str:
 
 def run(args) -> int:
     # Arguments first, before any frame or snapshot is read (a reader's native threads still
-    # running when an early error exits could abort the process: issue 24 item 17).
+    # running when an early error exits could abort the process).
     models = tuple(m.strip() for m in args.models.split(",") if m.strip())
     try:
         check_models(models)
