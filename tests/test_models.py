@@ -50,7 +50,7 @@ def test_builtin_registry_matches_the_published_defaults():
     assert models.names("batch") == ("raw_mass99", "raw", "eq12", "incoherent", "incoherent_fwd", "incoherent_ms")
     assert models.reference() == "render"
     assert models.names(kind=models.ABSOLUTE) == ("incoherent", "incoherent_fwd", "incoherent_ms", "render_ss",
-                                                  "render_quick", "render")
+                                                  "render_quick", "render", "render_unbiased")
     assert models.names(kind=models.NO_IMAGE) == ("raw_mass99", "dbi", "raw_plv")
     assert pipeline.ALL_MODELS == models.names("pipeline")
     assert set(pipeline.EXTRA_MODELS) == {"eq12_n", "dbi", "raw_plv"}
