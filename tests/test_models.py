@@ -53,7 +53,7 @@ def test_builtin_registry_matches_the_published_defaults():
                                                   "render_quick", "render", "render_unbiased")
     assert models.names(kind=models.NO_IMAGE) == ("raw_mass99", "dbi", "raw_plv")
     assert pipeline.ALL_MODELS == models.names("pipeline")
-    assert set(pipeline.EXTRA_MODELS) == {"eq12_n", "dbi", "raw_plv"}
+    assert set(pipeline.EXTRA_MODELS) == {"eq12_n", "dbi", "raw_plv", "render_unbiased"}
     assert report.VALIDATE_MODELS == models.names("validate")
     assert batch.DEFAULT_MODELS == models.names("batch")
 
