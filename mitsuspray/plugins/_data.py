@@ -17,6 +17,7 @@ Voxel ``(i, j, k)`` covers ``corner + [i, i+1) h0 e_sheet + [j, j+1) h1 e_axis +
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -190,3 +191,85 @@ class MediumData:
 
     def center_world(self) -> np.ndarray:
         return self.corner + self.frame.T @ (0.5 * self.extent)
+
+
+@dataclass(eq=False)
+class FaceCells:
+    """The sheet's power through the cells of the grid face where it enters (see
+    :func:`face_cells`): cell (j, k), j along e_axis, k along e_normal.
+
+    power : (n1, n2) sheet power through each cell, W/m^2 x length^2, before extinction.
+    tau_row : (n1, n2) optical depth of each cell's whole row along e_sheet.
+    width_n, len_a : (n2,), (n1,) the profile's integral across each cell (length, the
+        profile's peak as 1) and the lit length of each cell along the axis.
+    """
+
+    sheet: SheetData
+    medium: MediumData
+    power: np.ndarray
+    tau_row: np.ndarray
+    width_n: np.ndarray
+    len_a: np.ndarray
+    s_lo: np.ndarray
+    s_hi: np.ndarray
+    a_lo: np.ndarray
+    s0: float
+    a0: float
+    sgn_n: float
+    sgn_a: float
+
+    def across(self, k: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Signed distances from the mid-plane of points of cells ``k`` distributed like the
+        sheet's profile across them, for uniforms ``u``."""
+        if self.sheet.profile == "gaussian":
+            from scipy.special import ndtr, ndtri  # noqa: PLC0415  (heavy optional dependency)
+
+            sg = float(self.sheet.sigma)
+            p_lo, p_hi = ndtr(self.s_lo[k] / sg), ndtr(self.s_hi[k] / sg)
+            return sg * ndtri(p_lo + u * (p_hi - p_lo))
+        return self.s_lo[k] + u * (self.s_hi[k] - self.s_lo[k])
+
+    def points(self, j: np.ndarray, k: np.ndarray, u_n: np.ndarray, u_a: np.ndarray) -> np.ndarray:
+        """Points (n, 3) on the entry face in cells (j, k): like the profile across the sheet
+        (uniforms ``u_n``), uniform along the axis (``u_a``)."""
+        f, c = self.medium.frame, self.medium.corner
+        s = self.across(k, u_n)
+        a = self.a_lo[j] + u_a * self.len_a[j]
+        return (c[None] + ((a - self.a0) / self.sgn_a)[:, None] * f[1][None]
+                + ((s - self.s0) / self.sgn_n)[:, None] * f[2][None])
+
+
+def face_cells(sheet: SheetData, medium: MediumData) -> FaceCells:
+    """The cells of the grid face where ``sheet`` enters ``medium`` (grid axes along e_sheet,
+    e_axis, e_normal), with the sheet's power through each and the optical depth of its row."""
+    f = medium.frame
+    n0, n1, n2 = medium.shape
+    h = medium.voxel
+    c = medium.corner
+    e_n, e_a = np.asarray(sheet.e_normal, float), np.asarray(sheet.e_axis, float)
+    if abs(f[2] @ e_n) < 1 - 1e-9 or abs(f[1] @ e_a) < 1 - 1e-9:
+        raise ValueError("light tracing needs the grid axes along e_sheet, e_axis, e_normal")
+    sgn_n, sgn_a = float(f[2] @ e_n), float(f[1] @ e_a)
+    s0 = float((c - sheet.center) @ e_n)
+    a0 = float((c - sheet.axis_origin) @ e_a)
+    # cell edges in sheet coordinates s (across the sheet) and a (along the axis)
+    s_edges = s0 + sgn_n * h[2] * np.arange(n2 + 1)
+    a_edges = a0 + sgn_a * h[1] * np.arange(n1 + 1)
+    s_lo_c, s_hi_c = np.minimum(s_edges[:-1], s_edges[1:]), np.maximum(s_edges[:-1], s_edges[1:])
+    a_lo_c = np.maximum(np.minimum(a_edges[:-1], a_edges[1:]), sheet.axial_lo)
+    a_hi_c = np.minimum(np.maximum(a_edges[:-1], a_edges[1:]), sheet.axial_hi)
+    len_a = np.clip(a_hi_c - a_lo_c, 0.0, None)
+    if sheet.profile == "gaussian":
+        from scipy.special import ndtr  # noqa: PLC0415  (heavy optional dependency)
+
+        sg, W = float(sheet.sigma), float(sheet.half_extent)
+        lo, hi = np.clip(s_lo_c, -W, W), np.clip(s_hi_c, -W, W)
+        width = sg * math.sqrt(2 * math.pi) * (ndtr(hi / sg) - ndtr(lo / sg))  # \u222b profile ds
+    else:
+        t2 = 0.5 * float(sheet.thickness)
+        lo, hi = np.clip(s_lo_c, -t2, t2), np.clip(s_hi_c, -t2, t2)
+        width = hi - lo
+    tau_row = (medium.sigma_t.astype(np.float64) * h[0]).sum(axis=0)  # (n1, n2)
+    power = float(sheet.irradiance_w_m2) * len_a[:, None] * width[None, :]
+    return FaceCells(sheet=sheet, medium=medium, power=power, tau_row=tau_row, width_n=width,
+                     len_a=len_a, s_lo=lo, s_hi=hi, a_lo=a_lo_c, s0=s0, a0=a0, sgn_n=sgn_n, sgn_a=sgn_a)

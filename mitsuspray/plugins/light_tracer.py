@@ -54,13 +54,12 @@ area is in the same length^2, so images are W m^-2 sr^-1 like the sheet integrat
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .._llvm import import_mitsuba
-from ._data import MediumData, SheetData
+from ._data import MediumData, SheetData, face_cells
 from ._jit import opaque_float, opaque_point
 from .size_phase import phase_for
 
@@ -118,37 +117,8 @@ def _emission(sheet: SheetData, medium: MediumData, n: int, rng: np.random.Gener
     1 - T_jk), so every photon carries the same weight: sum_jk P_jk (1 - T_jk) / n
     (W/m^2 x length^2). Returns (points (n, 3), per-photon weight before the forced flight's
     1 - T, (n,)), or empty arrays when no lit cell holds droplets."""
-    f = medium.frame
-    n0, n1, n2 = medium.shape
-    h = medium.voxel
-    c = medium.corner
-    e_n, e_a = np.asarray(sheet.e_normal, float), np.asarray(sheet.e_axis, float)
-    if abs(f[2] @ e_n) < 1 - 1e-9 or abs(f[1] @ e_a) < 1 - 1e-9:
-        raise ValueError("light tracing needs the grid axes along e_sheet, e_axis, e_normal")
-    sgn_n, sgn_a = float(f[2] @ e_n), float(f[1] @ e_a)
-    s0 = float((c - sheet.center) @ e_n)
-    a0 = float((c - sheet.axis_origin) @ e_a)
-    # cell edges in sheet coordinates s (across the sheet) and a (along the axis)
-    s_edges = s0 + sgn_n * h[2] * np.arange(n2 + 1)
-    a_edges = a0 + sgn_a * h[1] * np.arange(n1 + 1)
-    s_lo_c, s_hi_c = np.minimum(s_edges[:-1], s_edges[1:]), np.maximum(s_edges[:-1], s_edges[1:])
-    a_lo_c = np.maximum(np.minimum(a_edges[:-1], a_edges[1:]), sheet.axial_lo)
-    a_hi_c = np.minimum(np.maximum(a_edges[:-1], a_edges[1:]), sheet.axial_hi)
-    len_a = np.clip(a_hi_c - a_lo_c, 0.0, None)
-    if sheet.profile == "gaussian":
-        from scipy.special import ndtr, ndtri  # noqa: PLC0415  (heavy optional dependency)
-
-        sg, W = float(sheet.sigma), float(sheet.half_extent)
-        lo, hi = np.clip(s_lo_c, -W, W), np.clip(s_hi_c, -W, W)
-        p_lo, p_hi = ndtr(lo / sg), ndtr(hi / sg)
-        width = sg * math.sqrt(2 * math.pi) * (p_hi - p_lo)  # \u222b profile ds over the cell
-    else:
-        t2 = 0.5 * float(sheet.thickness)
-        lo, hi = np.clip(s_lo_c, -t2, t2), np.clip(s_hi_c, -t2, t2)
-        width = hi - lo
-    tau_row = (medium.sigma_t.astype(np.float64) * h[0]).sum(axis=0)  # (n1, n2)
-    P = float(sheet.irradiance_w_m2) * len_a[:, None] * width[None, :]  # power per face cell
-    Wc = P * -np.expm1(-tau_row)
+    fc = face_cells(sheet, medium)
+    Wc = fc.power * -np.expm1(-fc.tau_row)
     total = float(Wc.sum())
     if not total > 0:
         return np.zeros((0, 3)), np.zeros(0)
@@ -156,15 +126,10 @@ def _emission(sheet: SheetData, medium: MediumData, n: int, rng: np.random.Gener
     # voxels: ~14 % less time at 512^2 (validation/results/kernel_reuse.md); the order of iid
     # draws is immaterial
     cell = np.sort(rng.choice(Wc.size, size=n, p=(Wc / total).ravel()))
-    j, k = np.divmod(cell, n2)
+    j, k = np.divmod(cell, medium.shape[2])
     u = rng.random((n, 2))
-    if sheet.profile == "gaussian":
-        s = sg * ndtri(p_lo[k] + u[:, 0] * (p_hi[k] - p_lo[k]))
-    else:
-        s = lo[k] + u[:, 0] * (hi[k] - lo[k])
-    a = a_lo_c[j] + u[:, 1] * len_a[j]
-    pts = c[None] + ((a - a0) / sgn_a)[:, None] * f[1][None] + ((s - s0) / sgn_n)[:, None] * f[2][None]
-    w = total / n / -np.expm1(-tau_row[j, k])
+    pts = fc.points(j, k, u[:, 0], u[:, 1])
+    w = total / n / -np.expm1(-fc.tau_row[j, k])
     return pts, w
 
 

@@ -60,33 +60,22 @@ def _box_hit(o, d, lo, hi):
 
 
 @njit(cache=True)
-def _fly(x, d, tau_goal, sig, corner, h, n0, n1, n2, out):
-    """Free flight from x along d until optical depth ``tau_goal`` (exact voxel traversal).
-
-    Writes the collision point into ``out`` and returns (1, tau travelled) if it collides,
-    (0, tau to the grid's exit) if the ray leaves first; tau_goal = inf measures the exit depth.
-    """
-    lo = corner
+def _traverse_start(x, d, corner, h, n0, n1, n2, idx, step, tmax, tdel):
+    """Set up the exact voxel traversal of the ray x + t d (t >= 0): the first voxel ``idx``,
+    the steps and the parameters ``tmax`` of the next face per axis and ``tdel`` between
+    faces. Returns (t at entry, t at exit); entry >= exit: the ray misses the grid."""
     hi = np.empty(3)
     hi[0] = corner[0] + n0 * h[0]
     hi[1] = corner[1] + n1 * h[1]
     hi[2] = corner[2] + n2 * h[2]
-    t0, t1 = _box_hit(x, d, lo, hi)
-    if t1 <= max(t0, 0.0):
-        return 0, 0.0
+    t0, t1 = _box_hit(x, d, corner, hi)
     t = max(t0, 0.0)
+    if t1 <= t:
+        return 1.0, 0.0
     nn = (n0, n1, n2)
-    idx = np.empty(3, np.int64)
-    step = np.empty(3, np.int64)
-    tmax = np.empty(3)
-    tdel = np.empty(3)
     for a in range(3):
-        p = (x[a] + t * d[a] - corner[a]) / h[a]
-        i = int(math.floor(p))
-        if i < 0:
-            i = 0
-        if i >= nn[a]:
-            i = nn[a] - 1
+        i = int(math.floor((x[a] + t * d[a] - corner[a]) / h[a]))
+        i = min(max(i, 0), nn[a] - 1)
         idx[a] = i
         if d[a] > 0:
             step[a] = 1
@@ -100,31 +89,7 @@ def _fly(x, d, tau_goal, sig, corner, h, n0, n1, n2, out):
             step[a] = 0
             tmax[a] = 1e300
             tdel[a] = 1e300
-    tau = 0.0
-    while True:
-        a = 0
-        if tmax[1] < tmax[a]:
-            a = 1
-        if tmax[2] < tmax[a]:
-            a = 2
-        t_next = min(tmax[a], t1)
-        s = sig[(idx[0] * n1 + idx[1]) * n2 + idx[2]]
-        seg = t_next - t
-        if seg > 0 and s > 0:
-            dt = s * seg
-            if tau + dt >= tau_goal:
-                tc = t + (tau_goal - tau) / s
-                for b in range(3):
-                    out[b] = x[b] + tc * d[b]
-                return 1, tau_goal
-            tau += dt
-        if t_next >= t1:
-            return 0, tau
-        t = t_next
-        idx[a] += step[a]
-        if idx[a] < 0 or idx[a] >= nn[a]:
-            return 0, tau
-        tmax[a] += tdel[a]
+    return t, t1
 
 
 #: Optical depth beyond which a flight's expected track stops being recorded (its remaining
@@ -133,46 +98,22 @@ TAU_RECORD_MAX = 12.0
 
 
 @njit(cache=True)
-def _fly_record(x, d, tau_goal, sig, corner, h, n0, n1, n2, out, w, tele, cam_vec, theta_lo,
-                dtheta, n_bands, lut, beta, acc, inv_vol):
-    """:func:`_fly`, and along the whole line to the grid's exit the expected track length
-    estimate of the fluence: each voxel segment adds ``w integral exp(-tau) ds / V x beta_b``
-    to ``acc[lut[voxel]]`` (b: the band of d's angle to the camera direction).
-    Returns (hit, records)."""
-    lo = corner
-    hi = np.empty(3)
-    hi[0] = corner[0] + n0 * h[0]
-    hi[1] = corner[1] + n1 * h[1]
-    hi[2] = corner[2] + n2 * h[2]
-    t0, t1 = _box_hit(x, d, lo, hi)
-    if t1 <= max(t0, 0.0):
-        return 0, 0
-    t = max(t0, 0.0)
+def _fly(x, d, tau_goal, sig, corner, h, n0, n1, n2, out, record, w, tele, cam_vec, theta_lo,
+         dtheta, n_bands, lut, beta, acc, inv_vol):
+    """Free flight from x along d until optical depth ``tau_goal`` (exact voxel traversal):
+    writes the collision point into ``out``. With ``record``, also the expected track length
+    estimate of the fluence along the whole line to the grid's exit: each voxel segment adds
+    ``w integral exp(-tau) ds / V x beta_b`` to ``acc[lut[voxel]]`` (b: the band of d's angle
+    to the camera direction). Returns (1 if it collides, optical depth travelled (to the exit
+    if it does not collide; tau_goal = inf measures the exit depth), segments recorded)."""
     nn = (n0, n1, n2)
     idx = np.empty(3, np.int64)
     step = np.empty(3, np.int64)
     tmax = np.empty(3)
     tdel = np.empty(3)
-    for a in range(3):
-        p = (x[a] + t * d[a] - corner[a]) / h[a]
-        i = int(math.floor(p))
-        if i < 0:
-            i = 0
-        if i >= nn[a]:
-            i = nn[a] - 1
-        idx[a] = i
-        if d[a] > 0:
-            step[a] = 1
-            tmax[a] = (corner[a] + (i + 1) * h[a] - x[a]) / d[a]
-            tdel[a] = h[a] / d[a]
-        elif d[a] < 0:
-            step[a] = -1
-            tmax[a] = (corner[a] + i * h[a] - x[a]) / d[a]
-            tdel[a] = -h[a] / d[a]
-        else:
-            step[a] = 0
-            tmax[a] = 1e300
-            tdel[a] = 1e300
+    t, t1 = _traverse_start(x, d, corner, h, n0, n1, n2, idx, step, tmax, tdel)
+    if t1 <= t:
+        return 0, 0.0, 0
     band = -1
     if tele:
         mu_c = min(max(d[0] * cam_vec[0] + d[1] * cam_vec[1] + d[2] * cam_vec[2], -1.0), 1.0)
@@ -199,7 +140,9 @@ def _fly_record(x, d, tau_goal, sig, corner, h, n0, n1, n2, out, w, tele, cam_ve
                 for b in range(3):
                     out[b] = x[b] + tc * d[b]
                 hit = 1
-            li = lut[v]
+                if not record:
+                    return 1, tau_goal, 0
+            li = lut[v] if record else -1
             if li >= 0:
                 bb = band
                 if not tele:
@@ -216,13 +159,13 @@ def _fly_record(x, d, tau_goal, sig, corner, h, n0, n1, n2, out, w, tele, cam_ve
                     rec += 1
             tau += dt
             if hit == 1 and tau > TAU_RECORD_MAX:
-                return hit, rec
+                return hit, tau, rec
         if t_next >= t1:
-            return hit, rec
+            return hit, tau, rec
         t = t_next
         idx[a] += step[a]
         if idx[a] < 0 or idx[a] >= nn[a]:
-            return hit, rec
+            return hit, tau, rec
         tmax[a] += tdel[a]
 
 
@@ -318,11 +261,13 @@ def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_k, cdf, pdf, mu0, d
                 x[b] = starts[p, b]
                 d[b] = d0[b]
             # forced first collision
-            hit, tau_row = _fly(x, d, math.inf, sig_t, corner, h, n0, n1, n2, xc)
+            hit, tau_row, _ = _fly(x, d, math.inf, sig_t, corner, h, n0, n1, n2, xc, False, 0.0, tele,
+                                   cam_vec, theta_lo, dtheta, n_bands, lut, beta, out[c], inv_vol)
             if tau_row <= 0:
                 continue
             goal = -math.log1p(-u_first[p] * (-math.expm1(-tau_row)))
-            hit, _ = _fly(x, d, goal, sig_t, corner, h, n0, n1, n2, xc)
+            hit, _, _ = _fly(x, d, goal, sig_t, corner, h, n0, n1, n2, xc, False, 0.0, tele, cam_vec,
+                             theta_lo, dtheta, n_bands, lut, beta, out[c], inv_vol)
             if hit == 0:
                 continue
             for b in range(3):
@@ -364,8 +309,8 @@ def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_k, cdf, pdf, mu0, d
                     d[b] = nd[b]
                 st, u = _uniform(st)
                 goal = -math.log(1.0 - u)
-                hit, rec = _fly_record(x, d, goal, sig_t, corner, h, n0, n1, n2, xc, w, tele, cam_vec,
-                                       theta_lo, dtheta, n_bands, lut, beta, out[c], inv_vol)
+                hit, _, rec = _fly(x, d, goal, sig_t, corner, h, n0, n1, n2, xc, True, w, tele, cam_vec,
+                                   theta_lo, dtheta, n_bands, lut, beta, out[c], inv_vol)
                 counts[c] += rec
                 if hit == 0:
                     break
@@ -413,44 +358,23 @@ def _march(o, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2, smooth):
     P[j_ss, T]) with T the transmittance to the camera, by the exact voxel traversal from the
     camera side (emission per voxel like the medium, or with ``smooth`` trilinear between
     voxel centres at each segment's midpoint)."""
-    lo = corner
-    hi = np.empty(3)
-    hi[0] = corner[0] + n0 * h[0]
-    hi[1] = corner[1] + n1 * h[1]
-    hi[2] = corner[2] + n2 * h[2]
-    # march from the camera side: along -d from the far end
+    # march from the camera side: along -d, from a start beyond the grid on the camera side
     md = np.empty(3)
+    os_ = np.empty(3)
+    reach = 0.0
     for a in range(3):
         md[a] = -d[a]
-    t0, t1 = _box_hit(o, md, lo, hi)
-    if t1 <= t0:
-        return 0.0, 0.0, 0.0
+        reach += abs(o[a] - corner[a]) + (n0, n1, n2)[a] * h[a]
+    for a in range(3):
+        os_[a] = o[a] - reach * md[a]
     nn = (n0, n1, n2)
     idx = np.empty(3, np.int64)
     step = np.empty(3, np.int64)
     tmax = np.empty(3)
     tdel = np.empty(3)
-    t = t0
-    for a in range(3):
-        p = (o[a] + t * md[a] - corner[a]) / h[a]
-        i = int(math.floor(p))
-        if i < 0:
-            i = 0
-        if i >= nn[a]:
-            i = nn[a] - 1
-        idx[a] = i
-        if md[a] > 0:
-            step[a] = 1
-            tmax[a] = (corner[a] + (i + 1) * h[a] - o[a]) / md[a]
-            tdel[a] = h[a] / md[a]
-        elif md[a] < 0:
-            step[a] = -1
-            tmax[a] = (corner[a] + i * h[a] - o[a]) / md[a]
-            tdel[a] = -h[a] / md[a]
-        else:
-            step[a] = 0
-            tmax[a] = 1e300
-            tdel[a] = 1e300
+    t, t1 = _traverse_start(os_, md, corner, h, n0, n1, n2, idx, step, tmax, tdel)
+    if t1 <= t:
+        return 0.0, 0.0, 0.0
     tau = 0.0
     tau_e = 0.0
     a_ms = 0.0
@@ -469,7 +393,7 @@ def _march(o, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2, smooth):
             v = (idx[0] * n1 + idx[1]) * n2 + idx[2]
             tm = 0.5 * (t + t_next)
             for b in range(3):
-                xm[b] = o[b] + tm * md[b]
+                xm[b] = os_[b] + tm * md[b]
             if smooth:
                 ems = _trilinear(j_ms, xm, corner, h, n0, n1, n2)
                 ess = _trilinear(j_ss, xm, corner, h, n0, n1, n2)

@@ -49,6 +49,7 @@ from ..optics import droplet_scattering
 from ..voxels import weights as _weights
 from ..voxels.grid import GridTooLargeError
 from ..voxels.weights import deposit_weights, slice_for
+from ..plugins._data import face_cells
 from .camera import camera_data
 from .inputs import SCENE_UNIT_M
 
@@ -261,35 +262,8 @@ def _emission_stratified(sheet, medium, n: int, rng):
     uniform); a pixel's noise from where photons start and first scatter mostly cancels.
     Returns (points (n, 3), weights before the forced flight's 1 - T (n,), first-collision
     uniforms (n,))."""
-    f = medium.frame
-    n0, n1, n2 = medium.shape
-    h = medium.voxel
-    c = medium.corner
-    e_n, e_a = np.asarray(sheet.e_normal, float), np.asarray(sheet.e_axis, float)
-    sgn_n, sgn_a = float(f[2] @ e_n), float(f[1] @ e_a)
-    s0 = float((c - sheet.center) @ e_n)
-    a0 = float((c - sheet.axis_origin) @ e_a)
-    s_edges = s0 + sgn_n * h[2] * np.arange(n2 + 1)
-    a_edges = a0 + sgn_a * h[1] * np.arange(n1 + 1)
-    s_lo_c, s_hi_c = np.minimum(s_edges[:-1], s_edges[1:]), np.maximum(s_edges[:-1], s_edges[1:])
-    a_lo_c = np.maximum(np.minimum(a_edges[:-1], a_edges[1:]), sheet.axial_lo)
-    a_hi_c = np.minimum(np.maximum(a_edges[:-1], a_edges[1:]), sheet.axial_hi)
-    len_a = np.clip(a_hi_c - a_lo_c, 0.0, None)
-    gauss = sheet.profile == "gaussian"
-    if gauss:
-        from scipy.special import ndtr, ndtri  # noqa: PLC0415  (heavy optional dependency)
-
-        sg, W = float(sheet.sigma), float(sheet.half_extent)
-        lo, hi = np.clip(s_lo_c, -W, W), np.clip(s_hi_c, -W, W)
-        p_lo, p_hi = ndtr(lo / sg), ndtr(hi / sg)
-        width = sg * math.sqrt(2 * math.pi) * (p_hi - p_lo)
-    else:
-        t2 = 0.5 * float(sheet.thickness)
-        lo, hi = np.clip(s_lo_c, -t2, t2), np.clip(s_hi_c, -t2, t2)
-        width = hi - lo
-    tau_row = (medium.sigma_t.astype(np.float64) * h[0]).sum(axis=0)
-    P = float(sheet.irradiance_w_m2) * len_a[:, None] * width[None, :]
-    Wc = (P * -np.expm1(-tau_row)).ravel()
+    fc = face_cells(sheet, medium)
+    Wc = (fc.power * -np.expm1(-fc.tau_row)).ravel()
     total = float(Wc.sum())
     if not total > 0 or n < 1:
         return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
@@ -299,14 +273,9 @@ def _emission_stratified(sheet, medium, n: int, rng):
     rank = np.arange(n) - start
     shift = rng.random((Wc.size, 3))
     u = np.mod(shift[cell] + rank[:, None] * np.asarray(_R3)[None, :], 1.0)
-    j, k = np.divmod(cell, n2)
-    if gauss:
-        s = sg * ndtri(p_lo[k] + u[:, 0] * (p_hi[k] - p_lo[k]))
-    else:
-        s = lo[k] + u[:, 0] * (hi[k] - lo[k])
-    a = a_lo_c[j] + u[:, 1] * len_a[j]
-    pts = c[None] + ((a - a0) / sgn_a)[:, None] * f[1][None] + ((s - s0) / sgn_n)[:, None] * f[2][None]
-    w = total / n / -np.expm1(-tau_row[j, k])
+    j, k = np.divmod(cell, medium.shape[2])
+    pts = fc.points(j, k, u[:, 0], u[:, 1])
+    w = total / n / -np.expm1(-fc.tau_row[j, k])
     return pts, w, u[:, 2]
 
 
@@ -328,20 +297,8 @@ def _sheet_source(inputs, mu_cam) -> np.ndarray:
     out = np.zeros(med.shape)
     if med.beta is None:
         return out
-    c = med.corner
-    # across the sheet (axis 2) and along the axis (axis 1): the profile's share of each voxel
-    z_edges = c[2] + h[2] * np.arange(n2 + 1) - float(sheet.center[2])
-    if sheet.profile == "gaussian":
-        from scipy.special import ndtr  # noqa: PLC0415  (heavy optional dependency)
-
-        sg, W = float(sheet.sigma), float(sheet.half_extent)
-        zc = np.clip(z_edges, -W, W)
-        frac_n = sg * math.sqrt(2 * math.pi) * np.diff(ndtr(zc / sg)) / h[2]
-    else:
-        t2 = 0.5 * float(sheet.thickness)
-        frac_n = np.diff(np.clip(z_edges, -t2, t2)) / h[2]
-    a_edges = c[1] + h[1] * np.arange(n1 + 1) - float(sheet.axis_origin[1])
-    frac_a = np.diff(np.clip(a_edges, sheet.axial_lo, sheet.axial_hi)) / h[1]
+    fc = face_cells(sheet, med)  # the profile's share of each voxel across and along
+    frac_n, frac_a = fc.width_n / h[2], fc.len_a / h[1]
     s = med.sigma_t.astype(np.float64)
     tau0 = med.tau_sheet_entry()
     x = s * h[0]
@@ -482,6 +439,7 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
             "forward_cone_deg": float(settings.forward_cone_deg),
             "occupied_voxels": int(occ_r.size),
             "per_droplet": bool(grid is not None and len(inputs.cloud)), "internal_shape": [ri, ci],
+            "single_scattering_pass_mean": float(out[2].mean()),
             "forward_chain_share": float(out[1].sum() - out[2].sum()) / max(float(img_i.sum()), 1e-300),
             "seconds": {"bands": t1 - t0, "photons": t2 - t1, "camera_pass": t3 - t2}}
     return img, info
