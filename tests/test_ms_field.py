@@ -54,6 +54,34 @@ def test_field_with_forward_peaked_phase_converges_as_the_cone_narrows():
     assert abs(ratios[2.0] - 1) < abs(ratios[10.0] - 1)
 
 
+def test_field_with_the_exact_single_scattering_grid_matches_volpath():
+    """With a beta grid attached (single scattering exact, so the field's sheet source and its
+    forward-cone share enter), forward-peaked classes g = 0.6 / 0.9, orders 1-3: within volpath's
+    noise at a 2 deg cone (measured 0.997; 1.063 at 10 deg, the cone approximation's bias)."""
+    from test_render_beta_orders import _hg_table, _scene
+
+    sc, geo = _scene()
+    sc = scene.with_overrides(sc, {"integrator.forward_cone_deg": 2.0})
+    rng = np.random.default_rng(3)
+    sig_t = 150.0 * (0.3 + 1.4 * rng.random((16, 16, 16)))
+    frac = rng.random((16, 16, 16))
+    sig_s = np.stack([0.95 * sig_t * frac, 0.95 * sig_t * (1 - frac)])
+    opt = _hg_table([0.6, 0.9])
+    inp = render.inputs_from_arrays(geo, sc, sig_t, sig_s, [-8e-3] * 3, 1e-3, opt)
+    mu_nodes = np.array([-0.01, 0.01])
+    pk = np.array([np.interp(mu_nodes, opt.mu, opt.phase[k]) for k in range(2)])
+    inp.medium.set_beta(np.einsum("kp,kxyz->pxyz", pk, sig_s) * render.SCENE_UNIT_M, mu_nodes, 0)
+    ours = [render.render_snapshot(None, inputs=inp, spp=64, seed=s, max_scattering_order=3,
+                                   light_photons=200_000).image.mean() for s in range(3)]
+    ref = [render.render_snapshot(None, inputs=inp, spp=1024, seed=s, method="volpath",
+                                  max_scattering_order=3).image.mean() for s in range(100, 104)]
+    z = (np.mean(ours) - np.mean(ref)) / np.hypot(np.std(ours, ddof=1) / np.sqrt(3),
+                                                  np.std(ref, ddof=1) / 2)
+    print(f"beta grid, cone 2 deg: field / volpath {np.mean(ours) / np.mean(ref):.4f}, z = {z:.2f}")
+    assert abs(np.mean(ours) / np.mean(ref) - 1) < 0.03
+    assert abs(z) < 4
+
+
 def test_noise_does_not_grow_with_the_pixel_count():
     """The same photons imaged at 16 x 16 and 64 x 64 pixels: the per-pixel relative
     difference of two seeds stays about the same (a per-pixel estimator's would grow 4x)."""

@@ -52,8 +52,10 @@ def test_higher_orders_with_exact_single_grid_match_volpath():
     inp.medium.set_beta(beta, mu_nodes, 0)
 
     def mean(method, spp, seeds):
+        # the hybrid: its camera-side walk runs the next-event segments this test is about
         ims = [render.render_snapshot(None, inputs=inp, spp=spp, seed=s, method=method,
-                                      max_scattering_order=3).image.mean() for s in seeds]
+                                      max_scattering_order=3, estimator="hybrid").image.mean()
+               for s in seeds]
         return np.mean(ims), np.std(ims, ddof=1) / np.sqrt(len(ims))
 
     ma, ea = mean("sheet", 64, range(4))

@@ -285,7 +285,7 @@ class IntegratorSpec:
     max_scattering_order: int = 256
     roulette_order: int = 16
     sheet_lobe_fraction: float = 0.5
-    estimator: str = "hybrid"
+    estimator: str = "field"
     light_photons_per_sample: float = 0.0625
     forward_cone_deg: float = 10.0
     forward_chain: int | str = "auto"
