@@ -198,3 +198,20 @@ def test_auto_kernel_without_a_parcel_spacing_warns_naming_the_key():
         warnings.simplefilter("error", UserWarning)
         voxels.voxelize(two, t, place(_scene(), two), voxel_size_m=0.25e-3)
 
+
+
+def test_a_smoothing_length_wider_than_the_snapshot_is_refused_before_allocating():
+    """grid.smoothing_length_mm = 200 on the sample (49 mm across its parcels) (the old code allocated ~12 GiB of box
+    weights and died with a numpy traceback): refused, naming the key, the length and the span."""
+    import time
+
+    from mitsuspray import io, scene
+
+    cloud = io.read_snapshot(io.sample_case_path(), time=1e-3)
+    spec = scene.with_overrides(scene.default_scene(), {"grid.smoothing_length_mm": 200.0})
+    geom = scene.place(spec, cloud)
+    t0 = time.perf_counter()
+    with pytest.raises(voxels.GridTooLargeError, match=r"grid\.smoothing_length_mm = 200 is wider than the "
+                                                        r"whole snapshot \(\d+\.\d+ mm across"):
+        voxels.voxelize(cloud, build_optics(spec, cloud), geom)
+    assert time.perf_counter() - t0 < 30

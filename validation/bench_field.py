@@ -25,7 +25,7 @@ OUT = Path(__file__).parent / "results"
 
 def noise(a, b):
     m = 0.5 * (a + b)
-    k = gaussian_filter(m, 2) > 0.05 * gaussian_filter(m, 2).max()
+    k = (gaussian_filter(m, 2) > 0.05 * gaussian_filter(m, 2).max()) & (m > 0)  # relative noise needs m > 0
     return float(np.sqrt(np.mean(((a - b)[k] / m[k]) ** 2) / 2))
 
 

@@ -67,9 +67,6 @@ class FieldSettings:
     max_order : scatterings per photon path followed.
     rr_weight : Russian roulette below this fraction of a photon's first weight.
     lens_points, footprint : lens-disk points and footprint points per axis of each ray bundle.
-    smooth_voxels : standard deviation, in voxels, of the Gaussian that smooths the light field
-        (the ratio of j to the droplets' own coefficient at the light's angles, see
-        :func:`_smooth_source`); 0: none.
     trilinear : emission trilinear between voxel centres in the camera pass (False: constant
         per voxel, as the medium and the unbiased estimator define it).
     """
@@ -82,7 +79,6 @@ class FieldSettings:
     rr_weight: float = 0.05
     lens_points: int = 8
     footprint: int = 2
-    smooth_voxels: float = 0.0
     trilinear: bool = True
 
 
@@ -97,6 +93,12 @@ def band_edges_rad(forward_cone_deg: float, band_deg: float) -> np.ndarray:
 #: in theta, solid-angle weights), enough for the ripple of the largest droplets (period ~
 #: pi / x rad, ~1 deg at x = 175).
 SUB_PER_BAND = 6
+
+
+#: Most distinct diameters whose band coefficients come from exact Mie one by one; beyond,
+#: tables on this many sizes uniform in size parameter (:func:`mitsuspray.optics.droplet_scattering`):
+#: each diameter costs the amplitudes at ~1000 sub-angles.
+MAX_EXACT_BAND_DIAMETERS = 8192
 
 
 def _band_weights(edges: np.ndarray, lens_half_angle: float):
@@ -183,7 +185,7 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     optics = grid.optics
     # a chunk's (parcels x sub-angles) table stays ~32 MB
     S = max(1, min(slice_for(half_all, int(_weights.DEPOSIT_SLICE)), (1 << 22) // max(mu_sub.size, 1)))
-    exact = int(np.unique(cloud.diameter).size) <= 8192
+    exact = int(np.unique(cloud.diameter).size) <= MAX_EXACT_BAND_DIAMETERS
     for a in range(0, len(cloud), S):
         sl = slice(a, a + S)
         q = geometry.to_scene(cloud.position[sl])
@@ -195,7 +197,7 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
         if not touch.any():
             continue
         _, c_sca, dcs = droplet_scattering(optics, cloud.diameter[sl][touch], mu_sorted,
-                                           None, exact=exact, max_exact=8192)
+                                           None, exact=exact, max_exact=MAX_EXACT_BAND_DIAMETERS)
         dcs_th = np.empty_like(dcs)
         dcs_th[:, order] = dcs
         band = dcs_th @ W_sm  # (n, B) band-averaged dC/dOmega, m^2/sr
@@ -321,29 +323,6 @@ def _sheet_source(inputs, mu_cam) -> np.ndarray:
     return out
 
 
-def _smooth_source(j, beta, occ_r, shape, sigma_vox):
-    """Smooth the light field, not the droplets: ``j = beta_ref x phi`` with ``beta_ref`` each
-    voxel's own coefficient weighted by the snapshot's angular distribution of the light (the
-    bands' share of j over all voxels), and ``phi`` smoothed by a Gaussian of ``sigma_vox``
-    voxels as a normalised convolution (``G * j / G * beta_ref``)."""
-    from scipy.ndimage import gaussian_filter  # noqa: PLC0415  (heavy optional dependency)
-
-    jo = j[occ_r]
-    if not (jo > 0).any():
-        return j
-    # the global angular distribution: each band's mean beta weighted by where j is
-    w_b = (beta.astype(np.float64) * jo[:, None]).sum(axis=0)
-    w_b = w_b / max(w_b.sum(), 1e-300)
-    ref = np.zeros(j.size)
-    ref[occ_r] = beta.astype(np.float64) @ w_b
-    num = gaussian_filter(j.reshape(shape), sigma_vox, mode="constant", truncate=3.0)
-    den = gaussian_filter(ref.reshape(shape), sigma_vox, mode="constant", truncate=3.0)
-    out = np.where(den > 0, ref.reshape(shape) * num / np.where(den > 0, den, 1.0), 0.0)
-    # the normalised convolution keeps each neighbourhood's total; rescale to keep the whole
-    out *= j.sum() / max(out.sum(), 1e-300)
-    return out.ravel()
-
-
 def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: FieldSettings):
     """Orders >= 2 of ``inputs`` on a rows x cols image by the field estimator.
 
@@ -396,8 +375,6 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
         n_coll = int(counts.sum())
     j_ms = np.zeros(n0 * n1 * n2)
     j_ms[occ_r] = acc.sum(axis=0)
-    if settings.smooth_voxels > 0:
-        j_ms = _smooth_source(j_ms, beta_r, occ_r, med.shape, settings.smooth_voxels)
     t2 = time.perf_counter()
 
     # the chief ray's scattering angle at each voxel (for the sheet's single scattering)

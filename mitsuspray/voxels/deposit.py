@@ -130,6 +130,14 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
                           "the image depends on the voxel size; give grid.smoothing_length_mm (the "
                           "parcel's physical extent, mm) for such a snapshot", UserWarning, stacklevel=2)
     w_max = float(width.max(initial=0.0)) if width is not None else 0.0
+    span = float(ext.max()) if ext.size else 0.0
+    if not isinstance(smoothing, str) and w_max > max(span, 0.0) and w_max > 0.0 and span > 0.0:
+        # a parcel spread wider than the whole cloud: a grid padded by the kernel and box
+        # weights of (width / voxel)^3 per parcel, for no physical meaning
+        raise GridTooLargeError(
+            f"{src}: grid.smoothing_length_mm = {w_max * 1e3:.4g} is wider than the whole snapshot "
+            f"({span * 1e3:.4g} mm across its parcels); a parcel stands for droplets spread over about its "
+            "own share of the spray: give a length of the order of the parcel spacing (mm) or 'auto'")
     if resolution is None and voxel_size_m is None:
         if gs.resolution is not None:
             resolution = gs.resolution
