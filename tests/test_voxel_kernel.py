@@ -215,3 +215,60 @@ def test_a_smoothing_length_wider_than_the_snapshot_is_refused_before_allocating
                                                         r"whole snapshot \(\d+\.\d+ mm across"):
         voxels.voxelize(cloud, build_optics(spec, cloud), geom)
     assert time.perf_counter() - t0 < 30
+
+
+def test_gaussian_kernel_keeps_the_mass_and_has_the_truncated_normal_moments():
+    """The "gaussian" kernel of a box of width w: weights sum to 1 and, per axis, the
+    deposited variance is that of a normal of sigma = w / sqrt(12) truncated at 3 sigma,
+    sigma^2 (1 - 6 phi(3) / (2 Phi(3) - 1)) (the truncated-normal variance, analytic)."""
+    from math import erf, exp, pi, sqrt
+
+    from mitsuspray.voxels.weights import gaussian_weights
+
+    rng = np.random.default_rng(5)
+    dims = np.array([64, 64, 64])
+    u = 20 + 20 * rng.random((50, 3))
+    half = 1.0 + 4.0 * rng.random(50)
+    idx, w = gaussian_weights(u, half, dims)
+    np.testing.assert_allclose(w.sum(axis=1), 1.0, rtol=1e-12)
+    z, rem = np.divmod(idx, 64 * 64)
+    y, x = np.divmod(rem, 64)
+    sig = 2 * half / sqrt(12)
+    phi3, Phi3 = exp(-4.5) / sqrt(2 * pi), 0.5 * (1 + erf(3 / sqrt(2)))
+    var_t = sig**2 * (1 - 6 * phi3 / (2 * Phi3 - 1))
+    for c, a in ((x, 0), (y, 1), (z, 2)):
+        mean = (w * (c + 0.5)).sum(1)
+        # voxel-centre sums of a Gaussian of sigma >= 0.58 voxels alias by < exp(-2 pi^2 sigma^2)
+        np.testing.assert_allclose(mean, u[:, a], atol=2e-3)
+        # the voxel average of a smooth density adds the voxel's own 1/12 to the variance
+        var = (w * (c + 0.5 - mean[:, None]) ** 2).sum(1)
+        np.testing.assert_allclose(var, var_t + 1 / 12, rtol=0.03)
+
+
+def test_gaussian_kernel_deposit_integrates_to_n_cext_and_matches_monte_carlo_normals():
+    """One parcel, the "gaussian" kernel of a 1.3-mm box on 0.25-mm voxels: sigma_t integrates
+    to n C_ext, and the voxel shares match normal points (sigma = 1.3 mm / sqrt(12) per axis,
+    kept within 3 sigma) histogrammed on the same voxels."""
+    g0 = place(_scene(kernel="gaussian"), None, origin=[0, 0, 0], axis=[0, -1, 0], check=False)
+    p = g0.origin + 0.01 * g0.e_axis + np.array([1.1e-4, -0.7e-4, 0.37e-4])
+    c = ParcelCloud(position=[p, p + 0.004 * g0.e_axis], diameter=[20e-6, 20e-6], count=[500.0, 1e-9],
+                    origin=g0.origin, axis=g0.e_axis)
+    t = build_optics(SRC, c, n_bins=1, n_mu=2001, sub_diameters=2)
+    g = place(_scene(kernel="gaussian"), c)
+    ell, h = 1.3e-3, 0.25e-3
+    grid = voxels.voxelize(c, t, g, voxel_size_m=h, smoothing_length=ell, kernel="gaussian")
+    ce, _ = t.parcel_cross_sections(c.diameter)
+    total = grid.sigma_t.astype(np.float64).sum() * h**3
+    assert total == pytest.approx(float((c.count * ce).sum()), rel=1e-6)
+    rng = np.random.default_rng(1)
+    sig = ell / np.sqrt(12.0)
+    pts = rng.normal(0.0, sig, (6_000_000, 3))
+    pts = g.to_scene(np.asarray(p)[None])[0] + pts[(np.abs(pts) <= 3 * sig).all(axis=1)]
+    nx, ny, nz = grid.resolution
+    edges = [grid.lower[d] + h * np.arange(n + 1) for d, n in enumerate((nx, ny, nz))]
+    hist, _ = np.histogramdd(pts, bins=edges)
+    want = hist.transpose(2, 1, 0) / len(pts) * float(c.count[0] * ce[0]) / h**3
+    big = want > 0.05 * want.max()
+    # each voxel's Monte Carlo share to 4 of its own Poisson standard deviations
+    err = 4 * want[big] / np.sqrt(hist.transpose(2, 1, 0)[big])
+    assert (np.abs(grid.sigma_t[big] - want[big]) < err + 1e-3 * want.max()).all()

@@ -184,7 +184,7 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     half_all = None if kw is None else np.asarray(kw, float) / (2.0 * h)
     optics = grid.optics
     # a chunk's (parcels x sub-angles) table stays ~32 MB
-    S = max(1, min(slice_for(half_all, int(_weights.DEPOSIT_SLICE)), (1 << 22) // max(mu_sub.size, 1)))
+    S = max(1, min(slice_for(half_all, int(_weights.DEPOSIT_SLICE), grid.kernel), (1 << 22) // max(mu_sub.size, 1)))
     exact = int(np.unique(cloud.diameter).size) <= MAX_EXACT_BAND_DIAMETERS
     for a in range(0, len(cloud), S):
         sl = slice(a, a + S)

@@ -200,8 +200,9 @@ class GridSpec:
     resolution : (nx, ny, nz) along (e_sheet, e_axis, e_normal); None = from voxel_size_m.
     max_voxels, memory_limit_bytes : refuse (explicit size) or coarsen (automatic size) grids
         above these limits, checked before anything is allocated.
-    kernel : ``"cic"`` (cloud-in-cell, trilinear weights to the 8 nearest voxel centres) or
-        ``"ngp"`` (nearest grid point).
+    kernel : ``"cic"`` (cloud-in-cell, trilinear weights to the 8 nearest voxel centres; a box
+        of the smoothing length), ``"gaussian"`` (an isotropic truncated Gaussian of the box's
+        variance) or ``"ngp"`` (nearest grid point).
     n_size_bins : number of droplet-size classes (they serve the higher scattering orders;
         single scattering is exact per droplet).
     size_class_edges : ``"log"`` (log-spaced over the snapshot's range) or ``"light"`` (equal

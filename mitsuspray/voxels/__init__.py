@@ -25,6 +25,10 @@ A parcel of ``n`` droplets of extinction cross section ``C_ext`` contributes
   for ``w = h`` (``l <= h`` or ``"voxel"``) this is the classic cloud-in-cell deposit, the
   trilinear weights ``prod (1 - |u - u_c|)`` to the 8 voxels whose centres surround the
   parcel.
+* ``"gaussian"``: an isotropic Gaussian of the same variance as that cube (sigma = w / sqrt(12)
+  per axis), truncated at 3 sigma, integrated exactly over the voxels
+  (:func:`mitsuspray.voxels.weights.gaussian_weights`): smooth, where the cube's faces show
+  as squares once pixels are finer than w (validation/results/kernel_gaussian.md).
 * ``"ngp"`` (nearest grid point): all of it to the voxel containing the parcel.
 
 Why a physical width: a CFD parcel is a point standing for droplets spread over its

@@ -40,7 +40,7 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
         for ``voxel_size_m`` / the scene's grid / automatic.
     voxel_size_m : float, optional
         Explicit cubic voxel edge. [m]
-    kernel : {"cic", "ngp"}, optional
+    kernel : {"cic", "gaussian", "ngp"}, optional
         Deposition kernel (module docstring).
     smoothing_length : str or float, optional
         Width of the box each parcel is spread over with ``"cic"``: ``"auto"``, ``"local"``,
@@ -90,7 +90,7 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
     src = getattr(cloud, "source", "<cloud>")
     cloud.require_nonempty("voxelise")
     kernel = (kernel or gs.kernel).lower()
-    if kernel not in ("cic", "ngp"):
+    if kernel not in ("cic", "gaussian", "ngp"):
         raise ValueError(f"kernel must be 'cic' or 'ngp', got {kernel!r}")
     max_voxels = int(max_voxels if max_voxels is not None else gs.max_voxels)
     mem_limit = int(memory_limit_bytes if memory_limit_bytes is not None else gs.memory_limit_bytes)
@@ -117,7 +117,7 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
     info: dict = {}
     smoothing = gs.smoothing_length if smoothing_length is None else smoothing_length
     width = None
-    if kernel == "cic":
+    if kernel in ("cic", "gaussian"):
         try:
             width = smoothing_lengths(geometry.to_scene(pos), smoothing)
         except ValueError as e:
@@ -130,6 +130,7 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
                           "the image depends on the voxel size; give grid.smoothing_length_mm (the "
                           "parcel's physical extent, mm) for such a snapshot", UserWarning, stacklevel=2)
     w_max = float(width.max(initial=0.0)) if width is not None else 0.0
+    reach_m = w_max * weights.kernel_support(kernel)  # the kernel's full support (padding)
     span = float(ext.max()) if ext.size else 0.0
     if not isinstance(smoothing, str) and w_max > max(span, 0.0) and w_max > 0.0 and span > 0.0:
         # a parcel spread wider than the whole cloud: a grid padded by the kernel and box
@@ -149,7 +150,7 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
             raise ValueError(f"resolution must be >= 3 voxels per axis, got {res.tolist()}")
         h = float(np.max(np.maximum(ext, 1e-12) / (res - 2))) * (1 + 1e-9)
         for _ in range(20):  # wide kernels need more padding: fit the padded grid into res
-            pad = pad_voxels(w_max, h)
+            pad = pad_voxels(reach_m, h)
             if (grid_dims(ext, h, pad) <= res).all():
                 break
             free = res - 2 * pad
@@ -164,15 +165,15 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
     else:
         s_nn = median_spacing(geometry.to_scene(pos), exclude_coincident=True)
         h, info = voxel_size_for(ext, s_nn, geometry.pixel_size_m, K, max_voxels=max_voxels,
-                                  memory_limit_bytes=mem_limit, width_max_m=w_max)
+                                  memory_limit_bytes=mem_limit, width_max_m=reach_m)
         auto = True
-    pad = pad_voxels(w_max, h)
+    pad = pad_voxels(reach_m, h)
     dims = grid_dims(ext, h, pad)  # with a given resolution, dims <= resolution by the choice of h
     half = None if width is None else width / (2.0 * h)  # box half widths in voxels
     nv = int(np.prod(dims))
     need = nv * per
     if half is not None:  # one parcel's box weights are temporaries of m^3 voxels
-        m = weights.kernel_voxels_per_axis(half)
+        m = weights.kernel_voxels_per_axis(half * weights.kernel_support(kernel))
         box = m**3 * weights.BOX_BYTES_PER_VOXEL
         if box > mem_limit:
             raise GridTooLargeError(
@@ -198,7 +199,7 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
     bounds = np.concatenate([[0], np.cumsum(np.bincount(cls, minlength=K)[:K])])
     del cls
     vol = h**3
-    S_dep = slice_for(half, S)
+    S_dep = slice_for(half, S, kernel)
     t1 = time.perf_counter()
     st64 = np.zeros(nv)
     ss64 = np.zeros(nv)

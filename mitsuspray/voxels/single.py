@@ -89,7 +89,7 @@ def single_scattering_grid(cloud, grid: VoxelGrid, geometry, beta_mu, beta_slab_
     acc = np.zeros((P, n_slab))
     kw = getattr(grid, "kernel_width_m", None)
     half_all = None if kw is None else np.asarray(kw, float) / (2.0 * h)
-    S = slice_for(half_all, int(weights.DEPOSIT_SLICE))
+    S = slice_for(half_all, int(weights.DEPOSIT_SLICE), grid.kernel)
     for a in range(0, len(cloud), S):
         sl = slice(a, a + S)
         q = geometry.to_scene(cloud.position[sl])

@@ -7,7 +7,8 @@ import math
 import numpy as np
 
 __all__ = ["linear_weights", "box_weights", "deposit_weights", "DEPOSIT_SLICE", "slice_for",
-           "kernel_voxels_per_axis", "BOX_BYTES_PER_VOXEL"]
+           "kernel_voxels_per_axis", "BOX_BYTES_PER_VOXEL", "gaussian_weights", "kernel_support",
+           "GAUSS_SUPPORT"]
 
 
 def linear_weights(u: np.ndarray, n) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -44,6 +45,43 @@ def box_weights(u: np.ndarray, half: np.ndarray, dims: np.ndarray) -> tuple[np.n
     return flat.reshape(len(u), -1), w.reshape(len(u), -1)
 
 
+#: Half support of the ``"gaussian"`` kernel in units of the box's half width: the Gaussian of
+#: the box's variance (sigma = w / sqrt(12)) truncated at 3 sigma = sqrt(3) w / 2.
+GAUSS_SUPPORT = math.sqrt(3.0)
+
+
+def kernel_support(kernel: str) -> float:
+    """Half support of ``kernel`` per unit box half width (1 for the box)."""
+    return GAUSS_SUPPORT if kernel == "gaussian" else 1.0
+
+
+def gaussian_weights(u: np.ndarray, half: np.ndarray, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Isotropic truncated Gaussians of the variance of the boxes ``[u - half, u + half]``
+    (sigma = 2 half / sqrt(12) voxels, cut at 3 sigma and renormalised), integrated exactly
+    over the voxels: flat indices and weights (n, m^3) per unit volume, as :func:`box_weights`.
+    A smooth kernel: the box's faces show as squares once pixels are finer than its width."""
+    from scipy.special import ndtr  # noqa: PLC0415  (heavy optional dependency)
+
+    sig = np.asarray(half, float)[:, None] * (2.0 / math.sqrt(12.0))
+    reach = 3.0 * sig
+    m = int(math.ceil(2.0 * float(reach.max()) - 1e-9)) + 1
+    i0 = np.floor(u - reach).astype(np.int64)
+    js = np.arange(m)
+    per_axis = []
+    for d in range(3):
+        idx = i0[:, d:d + 1] + js[None, :]
+        lo = np.maximum(idx, u[:, d:d + 1] - reach)
+        hi = np.minimum(idx + 1.0, u[:, d:d + 1] + reach)
+        w = np.where(hi > lo, ndtr((hi - u[:, d:d + 1]) / sig) - ndtr((lo - u[:, d:d + 1]) / sig), 0.0)
+        w /= w.sum(axis=1, keepdims=True)
+        per_axis.append((np.clip(idx, 0, dims[d] - 1), w))
+    (ix, wx), (iy, wy), (iz, wz) = per_axis
+    nx, ny = int(dims[0]), int(dims[1])
+    flat = ((iz[:, :, None, None] * ny + iy[:, None, :, None]) * nx + ix[:, None, None, :])
+    w = wz[:, :, None, None] * wy[:, None, :, None] * wx[:, None, None, :]
+    return flat.reshape(len(u), -1), w.reshape(len(u), -1)
+
+
 def deposit_weights(u: np.ndarray, dims: np.ndarray, kernel: str,
              half: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Flat voxel indices (n, c) and weights (n, c) of the voxels a parcel at continuous voxel
@@ -51,6 +89,9 @@ def deposit_weights(u: np.ndarray, dims: np.ndarray, kernel: str,
     the 8 corners of trilinear cloud-in-cell (C order (dz, dy, dx)), or with ``half`` (n,)
     the half widths in voxels of wider boxes, :func:`box_weights`."""
     nx, ny = int(dims[0]), int(dims[1])
+    if kernel == "gaussian":
+        h_ = np.full(len(u), 0.5) if half is None else np.maximum(half, 0.5)
+        return gaussian_weights(u, h_, dims)
     if kernel == "cic" and half is not None and float(np.max(half, initial=0.0)) > 0.5 + 1e-9:
         return box_weights(u, np.maximum(half, 0.5), dims)
     if kernel == "ngp":
@@ -74,12 +115,12 @@ def deposit_weights(u: np.ndarray, dims: np.ndarray, kernel: str,
 DEPOSIT_SLICE = 1 << 20
 
 
-def slice_for(half, S: int) -> int:
+def slice_for(half, S: int, kernel: str = "cic") -> int:
     """Parcels per slice so that kernels of ``half`` widths (voxels) touching m^3 > 8 voxels
     keep the slice temporaries of an 8-voxel kernel."""
-    if half is None:
+    if half is None and kernel != "gaussian":
         return S
-    m = kernel_voxels_per_axis(half)
+    m = kernel_voxels_per_axis(kernel_support(kernel) * np.asarray(0.5 if half is None else half))
     return min(S, max(1, S * 8 // m**3))
 
 
