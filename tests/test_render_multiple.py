@@ -46,7 +46,7 @@ def test_orders_two_and_up_scale_as_tau_squared_in_the_thin_limit():
         sig_t = np.full((n, n, n), tau / 16e-3)  # tau across the cube along any axis
         inp = render.inputs_from_arrays(geo, sc, sig_t, 0.9 * sig_t, [-8e-3] * 3, 4e-3, opt)
         return render.render_snapshot(None, inputs=inp, spp=256, seed=seed, max_scattering_order=3,
-                                      single_scattering=False).image.mean()
+                                      single_scattering=False, light_photons=1 << 18).image.mean()
 
     taus = (0.05, 0.1, 0.2, 0.4)
     seeds = range(8)

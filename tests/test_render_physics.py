@@ -366,12 +366,14 @@ def test_hard_cases_multiple_scattering_full_phase():
     """The default physics (every order, full Mie tables of 1-400 um droplets, thin lens) on
     the hard snapshot: optical depth ~20 across the core, a sparse tip, nParticle < 1. Finite
     and non-negative; the seed-to-seed difference falls as spp grows (16 -> 256: 0.25 for a
-    finite variance; measured 0.34 with the hybrid estimator, 0.55 with the camera-side walk
+    finite variance; measured 0.30 with the field estimator at 1024 photons per spp, 0.34 with the
+    hybrid estimator, 0.55 with the camera-side walk
     alone, whose 400 um classes keep a heavy tail, see validation/results/ms_variance.md); the
     brightest pixel of the mean is not an isolated
     spike; multiple scattering is a large share of the light."""
     scene = _scene(res=24, bins=6, n_mu=20001, order=256)
-    scene = scene_from_dict({**scene.raw, "camera": {**scene.raw["camera"], "lens": "thin"}})
+    scene = scene_from_dict({**scene.raw, "camera": {**scene.raw["camera"], "lens": "thin"},
+                             "integrator": {**scene.raw.get("integrator", {}), "field_photons_per_spp": 1024}})
     cloud = _hard_cloud(core_count=400.0)
     inputs = render.prepare(cloud, scene)
     tau = inputs.grid_info["max_optical_depth_normal"]
