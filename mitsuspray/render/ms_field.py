@@ -326,7 +326,28 @@ def _sheet_source(inputs, mu_cam) -> np.ndarray:
 def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: FieldSettings):
     """Orders >= 2 of ``inputs`` on a rows x cols image by the field estimator.
 
-    Returns (image (rows, cols) float64 W m^-2 sr^-1, info dict)."""
+    Parameters
+    ----------
+    inputs : RenderInputs
+        From :func:`mitsuspray.render.prepare` (or :func:`inputs_from_arrays`: the size classes
+        then give the band coefficients).
+    grid : VoxelGrid or None
+        The grid the medium was made from (per-droplet bands); None: the size classes.
+    rows, cols : int
+        Pixels of the image, over the scene camera's field of view.
+    lens_tan : float
+        tan of the lens's object-side acceptance half angle (0: pinhole or telecentric).
+    settings : FieldSettings
+        Photons, forward cone, bands, seed, order cap, ray bundle.
+
+    Returns
+    -------
+    image : numpy.ndarray
+        (rows, cols) float64 radiance of orders >= 2. [W m^-2 sr^-1 per W/m^2 of sheet
+        irradiance, as the render]
+    info : dict
+        Photons, recorded segments, bands, internal grid, seconds per step.
+    """
     from scipy.ndimage import map_coordinates  # noqa: PLC0415  (heavy optional dependency)
 
     from . import _field_kernels as fk  # noqa: PLC0415  (heavy optional dependency: numba)
