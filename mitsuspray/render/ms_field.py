@@ -19,9 +19,11 @@ estimator of :func:`mitsuspray.render.render_snapshot`):
    of d to the voxel's emission ``j(v)`` toward the camera, W m^-2 per unit length and sr.
    Consistent: as photons grow, ``j`` tends to the voxel average of
    ``integral beta(theta) L_d dOmega`` over the bands (L_d: light scattered at least once).
-3. **A deterministic camera pass** (:func:`_camera`): each pixel integrates ``j`` (trilinear
-   between voxel centres) times the transmittance to the lens along stratified rays over its
-   footprint and the lens disk, through the exact voxel traversal. Light inside the forward
+3. **A deterministic camera pass** (:func:`mitsuspray.render._field_kernels.camera_pass`):
+   each pixel integrates ``j`` (constant per voxel, as the medium's coefficients;
+   ``trilinear`` interpolates between voxel centres, which moves emission by up to half a
+   voxel toward less shelter in a dense core) times the transmittance to the lens along
+   stratified rays over its footprint and the lens disk, through the exact voxel traversal. Light inside the forward
    cone of the camera direction is not banded (its diffraction peak would make the band
    estimate heavy-tailed); it is kept in the camera ray instead: the ray's extinction is
    ``sigma_t - sigma_fwd`` (what a droplet scatters by less than the cone angle stays in the
@@ -67,8 +69,10 @@ class FieldSettings:
     max_order : scatterings per photon path followed.
     rr_weight : Russian roulette below this fraction of a photon's first weight.
     lens_points, footprint : lens-disk points and footprint points per axis of each ray bundle.
-    trilinear : emission trilinear between voxel centres in the camera pass (False: constant
-        per voxel, as the medium and the unbiased estimator define it).
+    trilinear : emission trilinear between voxel centres in the camera pass (False, the
+        default: constant per voxel, as the medium and the unbiased estimator define it;
+        trilinear read the sample's first 5-mm bin at 0.25 ms 15 % brighter than the hybrid,
+        validation/results/field_bias.md).
     """
 
     photons: int = 1 << 21
@@ -79,7 +83,7 @@ class FieldSettings:
     rr_weight: float = 0.05
     lens_points: int = 8
     footprint: int = 2
-    trilinear: bool = True
+    trilinear: bool = False
 
 
 def band_edges_rad(forward_cone_deg: float, band_deg: float) -> np.ndarray:
