@@ -25,8 +25,8 @@ the paper's. Other sources are cited in full in the docstring that uses them;
 ``docs/references.md`` lists them all.
 """
 
-__version__ = "0.1.0"
 
-from .parcels import ParcelCloud, ParcelDataError  # noqa: E402
+from mitsuspray._version import __version__  # noqa: E402
+from mitsuspray.parcels import ParcelCloud, ParcelDataError  # noqa: E402
 
 __all__ = ["ParcelCloud", "ParcelDataError", "__version__"]

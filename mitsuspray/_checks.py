@@ -120,33 +120,3 @@ def check_output_file(path, arg: str = "--out") -> Path:
         if why := _can_write_in(base):
             raise OutputPathError(f"{arg} {p}: cannot write there, {base} {why}")
     return p
-
-
-def input_folder(path) -> Path | None:
-    """The folder an input occupies: a case or snapshot folder (an OpenFOAM case's root also
-    for ``<case>/<time>`` or ``.../lagrangian/<cloud>``), or None for a single file."""
-    p = Path(path).expanduser()
-    if not p.is_dir():
-        return None
-    from .io.openfoam.case import locate_case_root  # noqa: PLC0415  (keeps this module light)
-
-    return locate_case_root(p)[0]
-
-
-def check_output_outside_input(path, inputs, arg: str = "--out") -> Path:
-    """Refuse an output at or inside an input case folder (or the input file itself) with an
-    :class:`OutputPathError` naming both: nothing is ever written into an input folder."""
-    p = Path(path).expanduser()
-    target = p.resolve()
-    for inp in inputs:
-        if inp is None or not Path(inp).expanduser().exists():
-            continue
-        folder = input_folder(inp)
-        if folder is None:
-            if target == Path(inp).expanduser().resolve():
-                raise OutputPathError(f"{arg} {p}: is the input file {inp}; choose another name")
-            continue
-        if target == folder.resolve() or target.is_relative_to(folder.resolve()):
-            raise OutputPathError(f"{arg} {p}: is inside the input case {folder}; nothing is "
-                                  "written into an input folder, choose a place outside it")
-    return p

@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from ._checks import check_output_file
+from mitsuspray._checks import check_output_file
 
 __all__ = ["temporary_name", "remove_dead_temporaries", "atomic_path", "atomic_write_bytes", "atomic_write_text",
-           "json_default", "json_default_repr", "json_object_hook", "plain_json"]
+           "json_default", "json_default_repr", "json_object_hook", "plain_json", "atomic_savefig"]
 
 
 def temporary_name(path: Path) -> Path:
@@ -199,3 +199,13 @@ def strict_json_text(obj: Any, **kw) -> str:
     """Standard JSON of ``obj`` (encoded as by :func:`json_default_repr`; NaN and infinities
     as ``null``)."""
     return json.dumps(finite_or_null(plain_json(obj)), allow_nan=False, **kw)
+
+
+def atomic_savefig(fig, out_png) -> Path:
+    """Save a matplotlib figure as a PNG (150 dpi) atomically; returns the path."""
+    out = Path(out_png)
+    if out.suffix.lower() != ".png":
+        raise ValueError(f"out_png must end in .png, got {str(out_png)!r}")
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=150, format="png")
+    return out

@@ -107,7 +107,7 @@ def configure() -> tuple[Path, tuple[int, int, int]]:
     if "drjit" in sys.modules and "DRJIT_LIBLLVM_PATH" not in os.environ:
         raise LLVMNotFoundError(
             "drjit was imported before mitsuspray could choose a libLLVM; import "
-            "mitsuspray.render (or call mitsuspray._llvm.configure()) before drjit."
+            "mitsuspray.engine (or call mitsuspray._llvm.configure()) before drjit."
         )
     path, version = find_libllvm()
     os.environ["DRJIT_LIBLLVM_PATH"] = str(path)

@@ -4,18 +4,22 @@
 For one :class:`~mitsuspray.parcels.ParcelCloud` and one scene it
 
 1. places the scene for the cloud (:func:`mitsuspray.scene.place`);
-2. makes each model's image on the scene's camera -- or, for ``raw_mass99``, the raw-CFD
-   99 %-liquid-mass penetration (:func:`mitsuspray.cfd_metrics.liquid_penetration`);
+2. makes each model's image on the scene's camera -- or, for a model without image, its
+   numbers (e.g. the raw-CFD 99 %-liquid-mass penetration);
 3. analyses every image with the same rule (:func:`mitsuspray.analysis.analyse_image`);
-4. compares each image with the converged render (``render``) when it was run: normalised L2
-   error and SSIM (:func:`mitsuspray.analysis.image_errors`), and the penetration deviation.
+4. compares each image with the registry's reference (the converged render) when it was run:
+   normalised L2 error and SSIM (:func:`mitsuspray.analysis.image_errors`), and the
+   penetration deviation;
+5. with ``out_dir``, writes the images, the rows and every model's own outputs (its
+   ``outputs`` hook).
 
 Models
 ------
 The models are those of the registry (:mod:`mitsuspray.models`): ``run_snapshot`` runs each
 one's ``run`` function, analyses its image with the analysis the model declares
 (:data:`ANALYSES`), and fills ``nrmse_abs`` for the models whose images are absolute radiance.
-The built-in ones are listed in :mod:`mitsuspray.models.builtin`.
+The built-in ones are listed in :mod:`mitsuspray.models`. The models share one
+:class:`mitsuspray.models.SnapshotContext` per snapshot.
 
 ``seconds`` is the wall time of the model alone (image and its optics/grid), not of the
 analysis; the image analysis time is in ``analysis_seconds``.
@@ -31,17 +35,15 @@ from typing import Sequence
 
 import numpy as np
 
-from . import analysis as _analysis
-from . import dbi
-from . import models as _models
-from . import scene as _scene
-from .models import shortcut as _shortcut
-from ._checks import check_count, check_seed
-from ._files import atomic_write_bytes, strict_json_text
-from ._llvm import DEFAULT_VARIANT, import_mitsuba
-from .parcels import ParcelCloud
+from mitsuspray import analysis as _analysis
+from mitsuspray import models as _models
+from mitsuspray import scene as _scene
+from mitsuspray._checks import check_count, check_seed
+from mitsuspray._files import atomic_write_bytes, strict_json_text
+from mitsuspray._llvm import DEFAULT_VARIANT, import_mitsuba
+from mitsuspray.parcels import ParcelCloud
 
-__all__ = ["ALL_MODELS", "EXTRA_MODELS", "SS_OVERRIDES", "SHORTCUT_ONLY", "PipelineError", "SnapshotResult",
+__all__ = ["ALL_MODELS", "EXTRA_MODELS", "SHORTCUT_ONLY", "PipelineError", "SnapshotResult",
            "run_snapshot", "REFERENCE_MODEL", "ROW_COLUMNS", "ANALYSES", "IMAGE_MODELS", "ABSOLUTE_MODELS", "blank_row",
            "snapshot_dir", "check_models"]
 
@@ -49,7 +51,7 @@ __all__ = ["ALL_MODELS", "EXTRA_MODELS", "SS_OVERRIDES", "SHORTCUT_ONLY", "Pipel
 # registry at call time (mitsuspray.models), so a model registered later is seen by them.
 #: ``run_snapshot``'s default models (the registry's ``"pipeline"`` set).
 ALL_MODELS = _models.names("pipeline")
-#: Registered models outside that default (opt-in): ``eq12_n``, ``dbi``, ``raw_plv``.
+#: Registered models outside that default (opt-in).
 EXTRA_MODELS = tuple(m for m in _models.names() if m not in ALL_MODELS)
 #: The fast subset (the registry's ``"shortcut"`` set).
 SHORTCUT_ONLY = _models.names("shortcut")
@@ -57,7 +59,6 @@ REFERENCE_MODEL = _models.reference()
 #: Models that make an image, and those whose image is absolute radiance (``nrmse_abs``).
 IMAGE_MODELS = _models.names(kind=(_models.ABSOLUTE, _models.RELATIVE))
 ABSOLUTE_MODELS = _models.names(kind=_models.ABSOLUTE)
-SS_OVERRIDES = _models.SS_OVERRIDES
 #: Columns of every row, in this order (results.csv).
 ROW_COLUMNS = ("time_s", "model", "penetration_m", "cone_angle_deg", "seconds", "area_m2",
                "nrmse", "ssim", "nrmse_abs", "penetration_dev", "boundary_found", "flag",
@@ -83,9 +84,12 @@ class SnapshotResult:
     """Everything :func:`run_snapshot` produced for one snapshot.
 
     rows : one dict per model with :data:`ROW_COLUMNS` (SI units; NaN where undefined).
-    images : model -> (rows, cols) float64 image (``raw_mass99`` has none).
+    images : model -> (rows, cols) float64 image (models without image have none).
     measurements : model -> :class:`mitsuspray.analysis.SprayMeasurement`.
     geometry : the placed scene (:class:`mitsuspray.scene.SceneGeometry`).
+    metadata : the scene's name, the snapshot's source and what the models add (e.g. the
+        renders' settings and timings).
+    files : the files the models' ``outputs`` hooks wrote, by key.
     """
 
     time_s: float
@@ -94,6 +98,7 @@ class SnapshotResult:
     measurements: dict = field(default_factory=dict)
     geometry: object = None
     metadata: dict = field(default_factory=dict)
+    files: dict = field(default_factory=dict)
 
     def row(self, model: str) -> dict:
         for r in self.rows:
@@ -137,7 +142,7 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
                  threshold: str | float = _analysis.DEFAULT_RULE, fraction: float | None = None,
                  region: str = "largest", cone_distance="half_penetration",
                  smooth_px: float = _analysis.DEFAULT_SMOOTH_PX,
-                 eq12_params: _shortcut.Eq12Params | None = None, quick_spp: int | None = None,
+                 eq12_params=None, quick_spp: int | None = None,
                  spp: int | None = None, seed: int | None = None, mass_fraction: float = 0.99,
                  reference: str | None = None, save_images: bool = True,
                  on_error: str = "raise") -> SnapshotResult:
@@ -156,13 +161,13 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
         for all models (see :func:`mitsuspray.analysis.analyse_image`); ``smooth_px`` (default
         :data:`mitsuspray.analysis.DEFAULT_SMOOTH_PX`, pixels of Gaussian sigma) stands in for
         the experiment's 20-injection average on a single, sparse CFD realisation.
-    eq12_params : :class:`mitsuspray.shortcut.Eq12Params` (the paper's free parameters).
+    eq12_params : :class:`mitsuspray.models.eq12.Eq12Params` (the paper's free parameters).
     quick_spp, spp, seed : render sample counts (default: the scene's ``render.quick_spp`` and
-        ``integrator.spp``; ``render_ss`` uses ``spp`` too) and seed (default the scene's;
-        ``render_quick`` uses seed + 1 so its noise is independent of the reference's).
-    mass_fraction : liquid-mass fraction of ``raw_mass99`` (0.99, the paper's).
-    reference : the model the others are compared with (default: the registry's reference,
-        ``render``); errors are NaN when it was not run or found no boundary.
+        ``integrator.spp``) and seed (default the scene's; the quick render uses seed + 1 so its
+        noise is independent of the reference's).
+    mass_fraction : liquid-mass fraction of the raw-CFD penetration (0.99, the paper's).
+    reference : the model the others are compared with (default: the registry's reference);
+        errors are NaN when it was not run or found no boundary.
     on_error : ``"raise"`` (default) or ``"row"``: a model that raises a ``ValueError`` (e.g.
         the render refusing an all-dark image) gets a row with NaN numbers and the message in
         ``flag`` ("error: ...") and the other models still run.
@@ -194,8 +199,8 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
     frame = _analysis.ImageFrame.from_geometry(geometry)
     rule = {"threshold": threshold, "fraction": fraction, "region": region,
             "cone_distance": cone_distance, "smooth_px": smooth_px}
-    ctx: dict = {"eq12_params": eq12_params, "quick_spp": quick_spp, "full_spp": spp, "seed": seed,
-                 "mass_fraction": mass_fraction}
+    ctx = _models.SnapshotContext(eq12_params=eq12_params, quick_spp=quick_spp, full_spp=spp, seed=seed,
+                                  mass_fraction=mass_fraction)
     t_s = float(cloud.time)
     rows: list[dict] = []
     images: dict[str, np.ndarray] = {}
@@ -206,8 +211,8 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
     for spec in specs:
         row = blank_row(t_s, spec.name, len(cloud))
         t0 = time.perf_counter()
-        ctx["used_prep"] = False
-        had_prep = "grid" in ctx
+        ctx.used_prep = False
+        had_prep = ctx.grid is not None
         try:
             out = spec.run(cloud, geometry, ctx)
         except ValueError as exc:
@@ -218,8 +223,8 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
             rows.append(row)
             continue
         row["seconds"] = time.perf_counter() - t0
-        if ctx["used_prep"] and had_prep:  # shared optics/grid built by an earlier model
-            row["seconds"] += ctx["prep_seconds"]
+        if ctx.used_prep and had_prep:  # shared optics/grid built by an earlier model
+            row["seconds"] += ctx.prep_seconds
         if not spec.has_image:
             row.update(out)
             rows.append(row)
@@ -249,17 +254,18 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
             if spec.kind == _models.ABSOLUTE:
                 nb = float(np.linalg.norm(ref_img))
                 row["nrmse_abs"] = float(np.linalg.norm(images[model] - ref_img) / nb)
+    metadata = {"scene": sc.name, "source": cloud.source}
+    for spec in specs:
+        if spec.metadata is not None:
+            metadata.update(spec.metadata(ctx))
     result = SnapshotResult(time_s=t_s, rows=rows, images=images, measurements=meas, geometry=geometry,
-                            metadata={"scene": sc.name, "source": cloud.source,
-                                      "render": ctx.get("render_meta", {}),
-                                      **({"dbi": ctx["dbi_summary"]} if "dbi_summary" in ctx else {})})
+                            metadata=metadata)
     if out_dir is not None:
         _write_snapshot(result, Path(out_dir), save_images)
-        if "dbi_result" in ctx:  # DBI: tau image and the side-by-side figure
-            d = snapshot_dir(Path(out_dir), t_s)
-            if save_images:
-                _atomic_save_npy(d / "dbi_tau.npy", ctx["dbi_result"].tau)
-            dbi.dbi_figure(ctx["dbi_result"], d / "dbi.png")
+        folder = snapshot_dir(Path(out_dir), t_s)
+        for spec in specs:  # each model's own files (e.g. DBI's tau image and figure)
+            if spec.outputs is not None:
+                result.files.update(spec.outputs(ctx, folder, save_images))
     return result
 
 

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from .parcels import ParcelCloud
+from mitsuspray.parcels import ParcelCloud
 
 __all__ = ["synthetic_spray"]
 

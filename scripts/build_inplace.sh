@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Build the native Mie core (mitsuspray._mie) with CMake into build/inplace and copy the
-# extension next to the Python sources, so that `PYTHONPATH=<repo>` imports mitsuspray.mie
+# extension next to the Python sources, so that `PYTHONPATH=<repo>` imports mitsuspray.optics.mie
 # without installing.  Usage: bash scripts/build_inplace.sh [python]  (default: /work/venv
 # python if present, else python3).
 set -euo pipefail

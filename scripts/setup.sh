@@ -15,4 +15,4 @@ fi
 python -m pip install -q --upgrade pip
 # Build the native Mie core and install mitsuspray with what the tests need.
 python -m pip install -q -e ".[test]"
-python -c "import mitsuspray.mie, mitsuspray._llvm as l; print('mitsuspray ready; libLLVM', l.configure()[1])"
+python -c "import mitsuspray.optics.mie, mitsuspray._llvm as l; print('mitsuspray ready; libLLVM', l.configure()[1])"

@@ -229,7 +229,7 @@ def test_image_errors():
 
 
 def test_read_exr_through_render_module(tmp_path):
-    from mitsuspray import render
+    from mitsuspray import engine as render
     img = cone_image() * 3.5e-4  # radiance-like float values
     res = render.RenderResult(image=img, seconds=0.0, spp=1, seed=0, metadata={})
     paths = render.save_render(res, tmp_path / "shot.exr")

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mitsuspray import cache
+from mitsuspray.optics import cache
 
 
 @pytest.fixture
@@ -182,7 +182,7 @@ def _worker(args):
     root, delay = args
     import time as _time
 
-    from mitsuspray import cache as c
+    from mitsuspray.optics import cache as c
 
     c.configure(root=root, enabled=True)
 
@@ -352,9 +352,9 @@ def test_damaged_mie_entries_are_recomputed_with_a_warning(root, damage, caplog)
     _rewrite_entry(path, change, new_manifest=new_manifest)
     cache.clear_memory()
     cross_sections._XS_CACHE.clear()
-    with caplog.at_level("WARNING", logger="mitsuspray.cache"):
+    with caplog.at_level("WARNING", logger="mitsuspray.optics.cache"):
         back = optics.build_optics(source, d, n_bins=3, n_mu=201)
-    warned = [r.getMessage() for r in caplog.records if r.name == "mitsuspray.cache"]
+    warned = [r.getMessage() for r in caplog.records if r.name == "mitsuspray.optics.cache"]
     assert len(warned) == 1 and str(path) in warned[0] and "recomputing" in warned[0], warned
     assert reason in warned[0], warned
     np.testing.assert_array_equal(back.phase, good.phase)
@@ -365,9 +365,9 @@ def test_damaged_mie_entries_are_recomputed_with_a_warning(root, damage, caplog)
     cache.clear_memory()
     cross_sections._XS_CACHE.clear()
     before = cache.stats()["hits"]
-    with caplog.at_level("WARNING", logger="mitsuspray.cache"):
+    with caplog.at_level("WARNING", logger="mitsuspray.optics.cache"):
         optics.build_optics(source, d, n_bins=3, n_mu=201)
-    assert not [r for r in caplog.records if r.name == "mitsuspray.cache"]
+    assert not [r for r in caplog.records if r.name == "mitsuspray.optics.cache"]
     assert cache.stats()["hits"] >= before + 2  # mie-xs and optics-phase from disk
 
 

@@ -11,7 +11,7 @@ import json
 import numpy as np
 import pytest
 
-from mitsuspray.cfd_metrics import (cone_angle_from_parcels, liquid_penetration,
+from mitsuspray.analysis.cfd import (cone_angle_from_parcels, liquid_penetration,
                                     projected_liquid_volume, summary)
 from mitsuspray.io import read_case, sample_case_path, sample_dir
 from mitsuspray.parcels import ParcelCloud, ParcelDataError

@@ -71,7 +71,7 @@ def test_cli_figure_mie_intensity(tmp_path, capsys):
 
 
 def test_figure_numbers_consistent():
-    from mitsuspray.figures import mie_intensity_data
+    from mitsuspray.report.mie_figure import mie_intensity_data
 
     d = mie_intensity_data(n_diameters=800)
     # the fitted D^2 law holds within the tolerance up to the breakdown diameter
@@ -88,7 +88,7 @@ def test_figure_numbers_consistent():
     # on every 40th diameter: perpendicular |S1|^2, parallel |S2|^2 (B&H normalisation =
     # miepython's "wiscombe"), unpolarised (|S1|^2 + |S2|^2) / 2 (eq. 2).  Tolerance: miepython's
     # own error at 90 deg, up to 9e-8 for x ~ 300 against the 50-digit mpmath series
-    # (validation/mie_reference.py), which mitsuspray.mie matches to 2e-13 on these diameters.
+    # (validation/mie_reference.py), which mitsuspray.optics.mie matches to 2e-13 on these diameters.
     for k in range(0, len(dm), 40):
         s1, s2 = miepython.S1_S2(d["m"], float(d["x"][k]), np.array([0.0]), norm="wiscombe")
         perp, par = abs(s1[0]) ** 2, abs(s2[0]) ** 2
@@ -100,7 +100,7 @@ def test_figure_numbers_consistent():
 def test_figure_rayleigh_limit():
     # x << 1 (Bohren & Huffman sec. 5.2): S1 = -i x^3 (m^2 - 1) / (m^2 + 2) and S2 = S1 cos(theta),
     # so at 90 deg I_perp = x^6 |(m^2 - 1)/(m^2 + 2)|^2 and I_par vanishes (to O(x^2) relative).
-    from mitsuspray.figures import mie_intensity_data
+    from mitsuspray.report.mie_figure import mie_intensity_data
 
     d = mie_intensity_data(d_min_m=2e-9, d_max_m=2e-8, n_diameters=60)
     m = d["m"]
@@ -114,7 +114,7 @@ def test_figure_rayleigh_limit():
 
 
 def test_figure_bad_output_name(tmp_path):
-    from mitsuspray.figures import figure_mie_intensity
+    from mitsuspray.report.mie_figure import figure_mie_intensity
 
     with pytest.raises(ValueError, match="png"):
         figure_mie_intensity(tmp_path / "x.jpg")

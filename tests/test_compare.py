@@ -10,7 +10,9 @@ import csv
 import numpy as np
 import pytest
 
-from mitsuspray import analysis, compare, frames, io, pipeline, scene, sensor
+from mitsuspray import analysis, compare, io, pipeline, scene
+from mitsuspray.instrument import frames
+from mitsuspray.instrument import sensor
 
 TIMES = (0.00025, 0.0005)  # the 1 ms tip leaves the small scene's frame
 N_SHOTS = 20

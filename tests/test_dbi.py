@@ -17,7 +17,8 @@ import pytest
 
 import miepython
 
-from mitsuspray import dbi, render
+from mitsuspray.engine import dbi
+from mitsuspray import engine as render
 from mitsuspray.scene import SceneError, place, scene_from_dict
 
 from test_render_physics import MieOptics, _cloud, _lattice  # noqa: E402
@@ -230,7 +231,7 @@ def test_pipeline_reports_dbi_and_raw_plv_liquid_length_next_to_mie_penetration(
     assert dbi_row["penetration_m"] * 1e3 == pytest.approx(ll["dbi_render"]["0.0002"])
     assert raw_plv["penetration_m"] * 1e3 == pytest.approx(ll["raw_cfd_plv"]["0.0002"])
     # independent: the raw-CFD PLV of cfd_metrics on the same line of sight and pixels
-    from mitsuspray import cfd_metrics
+    from mitsuspray.analysis import cfd as cfd_metrics
 
     g = res.geometry
     ref = cfd_metrics.projected_liquid_volume(cloud, line_of_sight=g.camera_dir,
@@ -386,7 +387,7 @@ def test_dbi_kernels_serve_every_snapshot():
     snapshot)."""
     from mitsuspray._llvm import configure
     from mitsuspray.io import sample_snapshot
-    from mitsuspray.report.validation import VALIDATE_BACKLIGHT
+    from mitsuspray.models.dbi import VALIDATE_BACKLIGHT
     from mitsuspray.scene import default_scene, with_overrides
 
     configure()  # picks the libLLVM before drjit loads
@@ -412,7 +413,8 @@ def test_liquid_running_past_the_frame_is_flagged_as_a_lower_bound():
     # threshold in the last row (a hostile test: 2.6 mm for a 10-mm slab seen over 3 mm)
     from types import SimpleNamespace
 
-    from mitsuspray.models import builtin
+    from mitsuspray.models import SnapshotContext
+    from mitsuspray.models import dbi as dbi_model
 
     geom = SimpleNamespace(injector_px=(0.0, 4.0), pixel_size_m=1e-3)
     plv = np.zeros((8, 8))
@@ -424,7 +426,8 @@ def test_liquid_running_past_the_frame_is_flagged_as_a_lower_bound():
     assert dbi.frame_limited(short) == {0.2e-3: False, 2e-3: False}
     res = SimpleNamespace(metrics={"liquid_length_m": {"dbi_render": dbi.liquid_length(plv, geom)},
                                    "liquid_length_frame_limited": dbi.frame_limited(plv)})
-    row = builtin._dbi_row("dbi")(None, SimpleNamespace(scene=None), {"dbi_result": res, "dbi_spp": 4})
+    ctx = SnapshotContext(shared={"dbi": {"result": res, "spp": 4}})
+    row = dbi_model._row("dbi")(None, SimpleNamespace(scene=None), ctx)
     assert row["flag"] == "liquid length at the frame edge (a lower bound)"
     assert row["penetration_m"] == pytest.approx(7.5e-3)
 
@@ -494,7 +497,7 @@ def test_liquid_length_is_robust_to_pixel_noise(noise):
     # it, reading the frame edge. The ECN processing smooths first.
     from types import SimpleNamespace
 
-    from mitsuspray.cfd_metrics import farthest_crossing
+    from mitsuspray.analysis.cfd import farthest_crossing
 
     geom = SimpleNamespace(injector_px=(0.0, 32.0), pixel_size_m=1e-3)  # 1 px = 1 mm
     plv = _tapered_spray_plv()
@@ -521,7 +524,7 @@ def test_liquid_length_is_robust_to_pixel_noise(noise):
 
 def test_dbi_render_reports_the_liquid_length_noise():
     from mitsuspray.io import sample_snapshot
-    from mitsuspray.report.validation import VALIDATE_BACKLIGHT
+    from mitsuspray.models.dbi import VALIDATE_BACKLIGHT
     from mitsuspray.scene import default_scene, with_overrides
 
     sc = with_overrides(default_scene(), {**VALIDATE_BACKLIGHT, "camera.resolution": [48, 80],

@@ -1,10 +1,10 @@
-"""The diffusion estimate of multiple scattering (mitsuspray.diffusion): analytic limits.
+"""The diffusion estimate of multiple scattering (mitsuspray.models.diffusion): analytic limits.
 
 References used here: the 1-D slab solution of the diffusion equation with a uniform source and
 Marshak (vacuum) boundaries, derived in closed form below; energy balance of the discrete
 equation (source = leakage + absorption); the optically thin limit (orders >= 2 scale as
 tau^2, so the diffuse term / single scattering grows linearly with the droplet count);
-``shortcut.incoherent_image`` as the thin limit of the whole model; the spherical convolution
+``INC.incoherent_image`` as the thin limit of the whole model; the spherical convolution
 of Henyey-Greenstein phase functions (HG(g1) * HG(g2) = HG(g1 g2), their Legendre moments are
 g^l); and the total light toward the camera from a homogeneous box of droplets lit by a
 collimated sheet, from a photon random walk written here on the project's general random-walk
@@ -19,7 +19,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mitsuspray import diffusion, optics, render, shortcut, voxels
+from mitsuspray import optics
+from mitsuspray.models import diffusion
+from mitsuspray import engine as render
+from mitsuspray.models import incoherent as INC
+from mitsuspray import medium as voxels
 from mitsuspray.parcels import ParcelCloud
 from mitsuspray.scene import load_scene, place, scenes_dir
 from mitsuspray.synthetic import synthetic_spray
@@ -122,7 +126,7 @@ def test_thin_limit_is_single_scattering(small):
     thin = _scaled(cloud, 1e-4)
     geo, opt, grid, img, parts = _parts(sc, thin)
     assert grid.max_optical_depths()["along_sheet"] < 1e-3
-    ss = shortcut.incoherent_image(thin, geo, opt, grid)  # untruncated optics, its own code path
+    ss = INC.incoherent_image(thin, geo, opt, grid)  # untruncated optics, its own code path
     assert img.sum() == pytest.approx(ss.sum(), rel=2e-3)
     assert np.abs(img - ss).max() < 5e-3 * ss.max()
 
@@ -204,14 +208,14 @@ def test_forward_lobe_kept_in_the_beam_removes_the_cone_fraction_of_extinction(s
     f_code = removed / float(grid.sigma_s.sum(dtype=np.float64))
     assert 0.4 < f_ref < 0.7  # the diffraction lobe holds about half of C_sca at x ~ 97
     assert f_code == pytest.approx(f_ref, rel=5e-3)
-    inc = shortcut.incoherent_image(mono, geo, opt, grid)
+    inc = INC.incoherent_image(mono, geo, opt, grid)
     assert grid.max_optical_depths()["along_sheet"] > 1.0  # dense enough that extinction matters
     assert img.sum() > 1.2 * inc.sum()
     assert np.all(img >= inc - 1e-6 * inc.max())
     thin = _scaled(mono, 1e-6)  # f tau ~ 1e-5: exp(f tau) - 1 below the tolerance
     grid_thin = voxels.voxelize(thin, opt, geo)
     img_thin = diffusion.forward_lobe_image(thin, geo, opt, grid_thin)
-    inc_thin = shortcut.incoherent_image(thin, geo, opt, grid_thin)
+    inc_thin = INC.incoherent_image(thin, geo, opt, grid_thin)
     assert img_thin.sum() == pytest.approx(inc_thin.sum(), rel=2e-3)
 
 
@@ -239,7 +243,7 @@ def _walk_toward_camera(cloud, sc, geo, opt, grid, n, cone_deg=10.0, seed=3):
     standard error: sheet photons (the scene's profile, across the sheet and over its axial
     extent) launched into the grid box along e_sheet, random-walked to the box faces, tallied
     within ``cone_deg`` of the direction to the camera."""
-    from mitsuspray.plugins.random_walk import random_walk
+    from mitsuspray.engine.plugins.random_walk import random_walk
 
     inp = render.prepare(cloud, sc, geometry=geo, grid=grid, optics=opt, exact_single=False)
     med, sh = inp.medium, inp.sheet  # render frame (e_sheet, e_axis, e_normal), mm

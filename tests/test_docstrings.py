@@ -35,18 +35,23 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 PHYSICS_MODULES = [
-    "mitsuspray.mie",
-    "mitsuspray.materials",
-    "mitsuspray.index_law",
-    "mitsuspray.models.shortcut",
+    "mitsuspray.optics.mie",
+    "mitsuspray.optics.materials",
+    "mitsuspray.optics.index_law",
+    "mitsuspray.models.raw",
+    "mitsuspray.models.eq12",
+    "mitsuspray.models.incoherent",
+    "mitsuspray.models.projection",
+    "mitsuspray.models.dbi",
+    "mitsuspray.scene.sensor",
     "mitsuspray.models.neighbours",
-    "mitsuspray.cfd_metrics",
-    "mitsuspray.backlight",
-    "mitsuspray.dbi",
-    "mitsuspray.sensor",
+    "mitsuspray.analysis.cfd",
+    "mitsuspray.scene.backlight",
+    "mitsuspray.engine.dbi",
+    "mitsuspray.instrument.sensor",
     "mitsuspray.analysis",
-    "mitsuspray.diffusion",
-    "mitsuspray.voxels",
+    "mitsuspray.models.diffusion",
+    "mitsuspray.medium",
     "mitsuspray.optics",
 ]
 

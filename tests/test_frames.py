@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import tifffile
 
-from mitsuspray import frames as F
+from mitsuspray.instrument import frames as F
 
 
 def spot(shape=(40, 30), peak=1000.0):
@@ -52,7 +52,7 @@ def test_multipage_tiff_and_npy_stacks(tmp_path):
 
 
 def test_exr_frame(tmp_path):
-    from mitsuspray import render
+    from mitsuspray import engine as render
 
     img = spot() * 1e-6
     paths = render.save_render(render.RenderResult(image=img, seconds=0, spp=1, seed=0), tmp_path / "r.exr")

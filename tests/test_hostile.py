@@ -27,9 +27,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mitsuspray import _checks, batch, cache, cli
+from mitsuspray import _checks, batch, cli
+from mitsuspray.optics import cache
 from mitsuspray._files import atomic_paths
-from mitsuspray.cfd_metrics import projected_liquid_volume
+from mitsuspray.analysis.cfd import projected_liquid_volume
 from mitsuspray.io import SnapshotReadError, read_case, read_snapshot, sample_case_path, sample_dir
 from mitsuspray.parcels import ParcelCloud
 
@@ -255,7 +256,8 @@ def test_unusable_cache_warns_once_and_computes(tmp_path, caplog):
 def test_unwritable_output_is_refused_before_any_work(tmp_path, capsys, scene_file, monkeypatch):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    from mitsuspray import render, report
+    from mitsuspray import report
+    from mitsuspray import engine as render
 
     def must_not_run(*a, **k):
         raise AssertionError("work started before the output was checked")
@@ -280,7 +282,8 @@ def test_output_on_a_file_system_that_refuses_writes_is_refused_before_any_work(
                                                                                  monkeypatch):
     """/proc passes os.access for root (CI runs as root) but no folder can be made there: the
     check tries for real, so the render never starts."""
-    from mitsuspray import render, report
+    from mitsuspray import report
+    from mitsuspray import engine as render
 
     def must_not_run(*a, **k):
         raise AssertionError("work started before the output was checked")
@@ -336,7 +339,7 @@ def test_duplicate_csv_column_is_named(tmp_path, capsys):
 
 
 def test_film_memory_checked_before_rendering(tmp_path, monkeypatch):
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray.scene import load_scene, with_overrides
 
     sc = with_overrides(load_scene(Path(__file__).parents[1] / "scenes" / "small_test.toml"),
@@ -539,7 +542,9 @@ def test_frames_temporary_of_a_killed_render_is_removed_by_the_next_run(tmp_path
     script = textwrap.dedent(f"""
         import sys, time
         import numpy as np
-        from mitsuspray import render, scene as S, sensor as Z
+        from mitsuspray import scene as S
+        from mitsuspray import engine as render
+        from mitsuspray.instrument import sensor as Z
         sc = S.load_scene(S.scenes_dir() / "small_test.toml")
         geom = S.place(sc, None, origin=(0, 0, 0), axis=(0, -1, 0))
         img = np.zeros(geom.image_shape)
@@ -570,7 +575,8 @@ def test_frames_temporary_of_a_killed_render_is_removed_by_the_next_run(tmp_path
     other = tmp_path / f".other_frames.{proc.pid}.0123abcd.tmp"  # not this folder's
     other.mkdir()
 
-    from mitsuspray import render, sensor
+    from mitsuspray import engine as render
+    from mitsuspray.instrument import sensor
     from mitsuspray import scene as S
 
     sc = S.load_scene(S.scenes_dir() / "small_test.toml")
@@ -623,7 +629,7 @@ def test_compare_bad_models_exit_cleanly_under_an_address_space_limit(tmp_path):
     # before anything is read: even an all-dark shot, which reading would refuse, is not read.
     import resource
 
-    from mitsuspray.frames import write_tiff_frames
+    from mitsuspray.instrument.frames import write_tiff_frames
 
     shot = tmp_path / "dark_0500us.tif"
     write_tiff_frames(shot, np.full((1, 64, 64), 20, np.uint16), bit_depth=12)

@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from mitsuspray import materials
-from mitsuspray.index_law import IndexLawError, parse_index_law
+from mitsuspray.optics import materials
+from mitsuspray.optics.index_law import IndexLawError, parse_index_law
 from mitsuspray.scene import SceneError, load_scene, scene_from_dict, scenes_dir
 
 

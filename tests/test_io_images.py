@@ -83,7 +83,7 @@ def test_tone_map_white_point():
 def test_analysing_a_camera_image_never_starts_drjit(tmp_path):
     """A fresh interpreter reads an EXR (written by save_render) and analyses it; neither
     Mitsuba nor Dr.Jit may be imported."""
-    from mitsuspray import render
+    from mitsuspray import engine as render
 
     img = np.zeros((80, 60))
     img[10:60, 25:35] = 1e-4  # a bright column below the injector

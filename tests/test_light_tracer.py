@@ -13,9 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from mitsuspray import render
-from mitsuspray.plugins.light_tracer import light_trace
-from mitsuspray.render.camera import camera_data
+from mitsuspray import engine as render
+from mitsuspray.engine.plugins.light_tracer import light_trace
+from mitsuspray.engine.camera import camera_data
 from mitsuspray.scene import SceneError, place, scene_from_dict
 
 from test_render_integrator import _hg, _random_medium

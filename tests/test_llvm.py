@@ -71,7 +71,8 @@ def test_version_is_read_from_the_library_itself():
     from pathlib import Path
 
     path, version = _llvm.find_libllvm()
-    m = re.search(r"libLLVM(?:-(\d+)|\.so\.(\d+)(?:\.(\d+))?)", Path(path).name)
+    pattern = r"libLLVM(?:-(\d+)|\.so\.(\d+)(?:\.(\d+))?)"
+    m = re.search(pattern, Path(path).name) or re.search(pattern, Path(path).resolve().name)  # libLLVM.so -> .so.23.1
     assert m, path
     assert version[0] == int(m.group(1) or m.group(2))
     if m.group(3) is not None:

@@ -1,10 +1,10 @@
-"""mitsuspray.materials: tabulated values from the cited sources and bad input."""
+"""mitsuspray.optics.materials: tabulated values from the cited sources and bad input."""
 
 from __future__ import annotations
 
 import pytest
 
-from mitsuspray import materials as mat
+from mitsuspray.optics import materials as mat
 
 
 # IUPAC calibration-liquid table (Marsh 1987, reprinted in the CRC Handbook, "Index of

@@ -1,4 +1,4 @@
-"""mitsuspray.mie: published values, identities, properties and bad input."""
+"""mitsuspray.optics.mie: published values, identities, properties and bad input."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from mitsuspray import mie
+from mitsuspray.optics import mie
 
 # --------------------------------------------------------------------------- published
 # Bohren & Huffman (1983), Appendix A, p. 482 (BHMIE output): water-like sphere m = 1.55,
@@ -184,7 +184,7 @@ def test_efficiencies_broadcast_against_miepython():
     # library miepython 3 (Prahl; accepts either sign of k) on the same (m, x).  Tolerances are
     # miepython's own error: against the 50-digit mpmath series (validation/mie_reference.py)
     # it is off by 4e-10 in Q_ext and 4e-8 in Q_back at m = 1.5 + 0.01i, x = 50, where
-    # mitsuspray.mie agrees to 4e-15.
+    # mitsuspray.optics.mie agrees to 4e-15.
     import miepython  # peer library, in the [test] extra
 
     m = np.array([[1.33], [1.5 + 0.01j]])

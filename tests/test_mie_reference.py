@@ -1,4 +1,4 @@
-"""mitsuspray.mie against the independent 50-digit mpmath series.
+"""mitsuspray.optics.mie against the independent 50-digit mpmath series.
 
 Reference: tests/data/mie_reference.json, written by validation/mie_reference.py (textbook
 recurrences at >= 50 significant digits; rerun it to regenerate).  Accuracy targets:
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mitsuspray import mie
+from mitsuspray.optics import mie
 
 REF = json.loads((Path(__file__).parent / "data" / "mie_reference.json").read_text())
 CASES = REF["cases"]

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
 
-from mitsuspray import analysis, batch, models, pipeline, report, shortcut
+from mitsuspray import analysis, batch, models, pipeline, report
+from mitsuspray.models import raw as RAW
 from mitsuspray.cli import build_parser
 from mitsuspray.io import read_case, sample_case_path
 from mitsuspray.scene import load_scene, place, scenes_dir
@@ -21,7 +22,7 @@ BLUR_PX = 3.0
 def _run_toy(cloud, geometry, ctx):
     """A toy model: the raw mass image blurred by a 3 px Gaussian (wider than the analysis
     blur, so its boundary differs from ``raw``'s)."""
-    return gaussian_filter(shortcut.raw_image(cloud, geometry), BLUR_PX), None
+    return gaussian_filter(RAW.raw_image(cloud, geometry), BLUR_PX), None
 
 
 @pytest.fixture
@@ -121,7 +122,7 @@ def test_a_registered_model_reaches_validate_batch_report_and_cli(toy_model, tmp
     # and differs from raw's, so a row mixed up with raw's would be caught.
     cloud = read_case(case).snapshot(t)
     geometry = place(sc, cloud)
-    img = gaussian_filter(shortcut.raw_image(cloud, geometry), BLUR_PX)
+    img = gaussian_filter(RAW.raw_image(cloud, geometry), BLUR_PX)
     m = analysis.analyse_image(img, analysis.ImageFrame.from_geometry(geometry),
                                smooth_px=analysis.DEFAULT_SMOOTH_PX)
     assert float(rows[TOY]["penetration_m"]) == pytest.approx(m.penetration_m, rel=1e-12)

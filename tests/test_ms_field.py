@@ -1,4 +1,4 @@
-"""The field estimator of orders >= 2 (:mod:`mitsuspray.render.ms_field`).
+"""The field estimator of orders >= 2 (:mod:`mitsuspray.engine.ms_field`).
 
 References: Mitsuba 3.9.1's stock ``volpath`` on the same medium, emitter and camera (a
 camera-side path tracer that knows nothing of the bands, the light field or the camera pass);
@@ -13,8 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from mitsuspray import io, render, scene
-from mitsuspray.render import ms_field
+from mitsuspray import io, scene
+from mitsuspray import engine as render
+from mitsuspray.engine import ms_field
 
 from test_light_tracer import _inputs, _volpath, _z_chi2
 

@@ -3,12 +3,14 @@
 import numpy as np
 import pytest
 
-from mitsuspray import cache, mie, optics
+from mitsuspray import optics
+from mitsuspray.optics import cache
+from mitsuspray.optics import mie
 from mitsuspray.optics import OpticsError, build_optics, parcel_cross_sections, truncate
 from mitsuspray.synthetic import synthetic_spray
 
 # Isooctane in air at 650 nm (value used for these tests only; the scene takes it from
-# mitsuspray.materials). Absorbing variant for the truncation's absorption bookkeeping.
+# mitsuspray.optics.materials). Absorbing variant for the truncation's absorption bookkeeping.
 M = 1.39 + 0j
 WL = 650e-9
 NMED = 1.000277
@@ -38,7 +40,7 @@ def test_bins_fit_the_range_and_index():
 def test_bin_cross_sections_are_averages_not_centre_samples():
     d = np.array([10e-6, 80e-6])
     t = build_optics(SRC, d, n_bins=3, n_mu=2001, sub_diameters=6)
-    # Reference: direct Mie (mitsuspray.mie) at 400 diameters uniform in log d across each bin
+    # Reference: direct Mie (mitsuspray.optics.mie) at 400 diameters uniform in log d across each bin
     # (the table's stated weighting without counts), independent of the table's 6 nodes.
     for k in range(t.n_bins):
         dd = np.exp(np.linspace(np.log(t.edges_m[k]), np.log(t.edges_m[k + 1]), 401))
@@ -54,7 +56,7 @@ def test_bin_cross_sections_are_averages_not_centre_samples():
 def test_counts_weighting_follows_the_snapshot():
     # With counts, a class holds the snapshot's own distinct diameters and droplet numbers, so
     # its cross sections and phase function are the exact n C_sca-weighted mixture of those
-    # droplets. Reference: direct Mie (mitsuspray.mie) at the three diameters.
+    # droplets. Reference: direct Mie (mitsuspray.optics.mie) at the three diameters.
     d = np.array([10e-6, 10.01e-6, 40e-6, 10e-6])
     n = np.array([5.0, 5.0, 1.0, 2.0])
     t = build_optics(SRC, d, n_bins=2, counts=n, n_mu=2001, sub_diameters=4)
@@ -136,7 +138,7 @@ def test_phase_tables_are_normalised_and_match_mie(wide_table):
 def test_bin_average_at_90_degrees_converges():
     # p(90 deg) of single droplets swings by factors of several with size (paper Fig. 1), so a
     # bin's mean needs hundreds of diameters. Reference: 8000 diameters uniform in log d per
-    # bin, direct Mie (mitsuspray.mie), C_sca-weighted; the table uses its default 512.
+    # bin, direct Mie (mitsuspray.optics.mie), C_sca-weighted; the table uses its default 512.
     t = build_optics(SRC, [5e-6, 40e-6], n_bins=3, n_mu=4001)
     mu = np.array([-0.5, 0.0, 0.5])
     for k in range(t.n_bins):

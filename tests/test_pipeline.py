@@ -170,7 +170,8 @@ def test_render_is_multiple_scattering_and_render_ss_single(small_scene, cloud):
     """``render`` (the reference) is the multiple-scattering image, ``render_ss`` the same
     scene with single scattering only, on the same optics and grid; both are default models
     of validate; the removed ``render_ms`` name is refused with a message saying why."""
-    from mitsuspray import report, render
+    from mitsuspray import report
+    from mitsuspray import engine as render
 
     assert {"render", "render_ss", "render_quick"} <= set(pipeline.ALL_MODELS)
     assert "render_ss" in report.VALIDATE_MODELS

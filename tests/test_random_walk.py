@@ -20,8 +20,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mitsuspray.plugins import MediumData
-from mitsuspray.plugins.random_walk import ABSORBED, MISSED, UNFINISHED, random_walk
+from mitsuspray.engine.plugins import MediumData
+from mitsuspray.engine.plugins.random_walk import ABSORBED, MISSED, UNFINISHED, random_walk
 from rt_reference import (henyey_greenstein, isotropic_slab,  # tests/rt_reference.py
                           semi_infinite_plane_albedo, semi_infinite_reflected_cosines,
                           slab_single_scattering)
@@ -188,7 +188,7 @@ def test_free_flight_distances_follow_the_exact_transmittance():
     through the box, with tau(s) from a dense midpoint sum of the nearest-voxel sigma_t along
     the ray (NumPy, 2 10^5 steps: an independent quadrature)."""
     from mitsuspray._llvm import import_mitsuba
-    from mitsuspray.plugins._jit import JitMedium
+    from mitsuspray.engine.plugins._jit import JitMedium
 
     mi = import_mitsuba("llvm_ad_mono")
     import drjit as dr  # noqa: PLC0415 (after mitsuspray chose the libLLVM)

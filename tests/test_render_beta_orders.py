@@ -13,7 +13,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from mitsuspray import render
+from mitsuspray import engine as render
 from mitsuspray.scene import place, scene_from_dict
 
 

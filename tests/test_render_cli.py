@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mitsuspray import cli
-from mitsuspray.render import read_exr
+from mitsuspray.engine import read_exr
 
 SCENE_TOML = """
 name = "cli_test"
@@ -140,7 +140,7 @@ def test_render_table_without_injector_needs_origin_and_axis(tmp_path, scene_fil
 
 
 def _no_render(monkeypatch):
-    from mitsuspray import render
+    from mitsuspray import engine as render
 
     monkeypatch.setattr(render, "render_snapshot", lambda *a, **k: pytest.fail("rendered first"))
 
@@ -176,7 +176,7 @@ def test_frames_past_the_memory_limit_are_refused_before_the_render(tmp_path, sn
 
 def test_out_of_memory_is_one_line_naming_the_limit(tmp_path, snapshot, capsys, monkeypatch):
     # a raised grid.memory_limit_MB with a 5000^2 camera: a MemoryError traceback after 27 s
-    from mitsuspray import render
+    from mitsuspray import engine as render
 
     def oom(*a, **k):
         raise MemoryError()

@@ -14,7 +14,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mitsuspray import render
+from mitsuspray import engine as render
 from mitsuspray.parcels import ParcelCloud
 from mitsuspray.scene import SceneError, place, scene_from_dict
 from mitsuspray.synthetic import synthetic_spray
@@ -145,7 +145,7 @@ def test_size_phase_passes_chi2():
     """Mitsuba's own chi^2 goodness-of-fit test of sample() against eval_pdf() for the
     size-resolved phase function at a point holding a 30/70 mixture of two classes."""
     mi = render.load_mitsuba()
-    from mitsuspray.plugins import MediumData, register_data
+    from mitsuspray.engine.plugins import MediumData, register_data
 
     opt = _hg([0.7, -0.3], M=4001)
     n = 3
@@ -167,7 +167,7 @@ def test_size_phase_value_matches_mixture():
     mi = render.load_mitsuba()
     import drjit as dr
 
-    from mitsuspray.plugins import MediumData, register_data
+    from mitsuspray.engine.plugins import MediumData, register_data
 
     opt = _hg([0.7, -0.3], M=4001)
     n = 3

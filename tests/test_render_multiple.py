@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mitsuspray import render
+from mitsuspray import engine as render
 from mitsuspray.scene import place, scene_from_dict
 
 

@@ -14,7 +14,7 @@ import pytest
 import miepython  # peer library, in the [test] extra
 from rt_reference import chandrasekhar_H  # tests/rt_reference.py
 
-from mitsuspray import render  # noqa: E402
+from mitsuspray import engine as render  # noqa: E402
 from mitsuspray.parcels import ParcelCloud  # noqa: E402
 from mitsuspray.scene import place, scene_from_dict  # noqa: E402
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mitsuspray import scene as S
-from mitsuspray import sensor as Z
+from mitsuspray.instrument import sensor as Z
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +140,8 @@ def test_bad_radiance_is_refused(small_scene):
 def test_write_camera_frames_folder(small_scene, tmp_path):
     import tomllib
 
-    from mitsuspray import frames, render
+    from mitsuspray.instrument import frames
+    from mitsuspray import engine as render
 
     geom = S.place(small_scene, None, origin=(0, 0, 0), axis=(0, -1, 0))
     rows, cols = geom.image_shape
@@ -173,7 +174,7 @@ def test_write_camera_frames_folder(small_scene, tmp_path):
 
 
 def _render_of(scene, value):
-    from mitsuspray import render
+    from mitsuspray import engine as render
 
     geom = S.place(scene, None, origin=(0, 0, 0), axis=(0, -1, 0))
     img = np.zeros(geom.image_shape)

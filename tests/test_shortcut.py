@@ -3,9 +3,13 @@
 import numpy as np
 import pytest
 
-from mitsuspray import cache
+from mitsuspray.optics import cache
 from mitsuspray.models import neighbours as N
-from mitsuspray.models import shortcut as S
+from mitsuspray.models import eq12 as EQ12
+from mitsuspray.models import incoherent as INC
+from mitsuspray.models import neighbours as NB
+from mitsuspray.models import projection as PROJ
+from mitsuspray.models import raw as RAW
 from mitsuspray.parcels import ParcelCloud
 from mitsuspray.synthetic import synthetic_spray
 
@@ -55,22 +59,22 @@ def test_splat_conserves_and_places():
     c = rng.uniform(2, 20, 1000)
     w = rng.random(1000)
     for kernel in ("bilinear", "pixel"):
-        img = S.splat(r, c, w, (32, 24), kernel)
+        img = PROJ.splat(r, c, w, (32, 24), kernel)
         assert img.sum() == pytest.approx(w.sum(), rel=1e-12)
-    img = S.splat(np.array([5.5]), np.array([7.5]), np.array([3.0]), (10, 10), "bilinear")
+    img = PROJ.splat(np.array([5.5]), np.array([7.5]), np.array([3.0]), (10, 10), "bilinear")
     assert img[5, 7] == 3.0 and img.sum() == 3.0  # a point at a pixel centre stays in it
-    img = S.splat(np.array([5.0]), np.array([7.5]), np.array([2.0]), (10, 10), "bilinear")
+    img = PROJ.splat(np.array([5.0]), np.array([7.5]), np.array([2.0]), (10, 10), "bilinear")
     assert img[4, 7] == img[5, 7] == 1.0  # on the border between two pixels: half each
-    img = S.splat(np.array([5.9, -3.0]), np.array([7.1, 2.0]), np.array([1.0, 9.0]), (10, 10), "pixel")
+    img = PROJ.splat(np.array([5.9, -3.0]), np.array([7.1, 2.0]), np.array([1.0, 9.0]), (10, 10), "pixel")
     assert img[5, 7] == 1.0 and img.sum() == 1.0  # the out-of-frame point is dropped
-    with pytest.raises(S.ShortcutError, match="kernel"):
-        S.splat(r, c, w, (32, 24), "gauss")
+    with pytest.raises(PROJ.ShortcutError, match="kernel"):
+        PROJ.splat(r, c, w, (32, 24), "gauss")
 
 
 def test_raw_image_is_mass():
     geo = OrthoGeometry()
     cloud = synthetic_spray(2000, penetration_m=0.04, seed=2)
-    img = S.raw_image(cloud, geo)
+    img = RAW.raw_image(cloud, geo)
     assert img.shape == geo.image_shape
     # All parcels are inside the 64 x 48 mm field: the image holds the whole liquid mass.
     assert img.sum() == pytest.approx(cloud.liquid_mass, rel=1e-10)
@@ -81,15 +85,15 @@ def test_shelter_rank_matches_brute_force():
     r = rng.uniform(0, 4, 300)
     c = rng.uniform(0, 4, 300)
     z = rng.random(300)
-    rank = S.shelter_rank(r, c, z, bin_px=1.0)
+    rank = NB.shelter_rank(r, c, z, bin_px=1.0)
     same = (np.floor(r)[:, None] == np.floor(r)[None, :]) & (np.floor(c)[:, None] == np.floor(c)[None, :])
     brute = (same & (z[None, :] < z[:, None])).sum(axis=1)
     np.testing.assert_array_equal(rank, brute)
-    rank2 = S.shelter_rank(r, c, z, bin_px=2.0)
+    rank2 = NB.shelter_rank(r, c, z, bin_px=2.0)
     same2 = (np.floor(r / 2)[:, None] == np.floor(r / 2)[None, :]) & (np.floor(c / 2)[:, None] == np.floor(c / 2)[None, :])
     np.testing.assert_array_equal(rank2, (same2 & (z[None, :] < z[:, None])).sum(axis=1))
-    np.testing.assert_allclose(S.sheltering_factor([0, 1, 3], "geometric", 0.5), [1, 0.5, 0.125])
-    np.testing.assert_allclose(S.sheltering_factor([0, 1, 3], "inverse"), [1, 0.5, 0.25])
+    np.testing.assert_allclose(EQ12.sheltering_factor([0, 1, 3], "geometric", 0.5), [1, 0.5, 0.125])
+    np.testing.assert_allclose(EQ12.sheltering_factor([0, 1, 3], "inverse"), [1, 0.5, 0.25])
 
 
 def test_isolated_filter_matches_brute_force():
@@ -101,9 +105,9 @@ def test_isolated_filter_matches_brute_force():
     dist = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
     neighbours = (dist <= radius).sum(axis=1) - 1
     for k in (1, 2, 3):
-        np.testing.assert_array_equal(S.isolated_parcel_mask(pos, radius, k), neighbours < k)
-    assert S.isolated_parcel_mask(pos[:5], radius, 2).all()
-    assert not S.isolated_parcel_mask(pos, radius, 0).any()
+        np.testing.assert_array_equal(NB.isolated_parcel_mask(pos, radius, k), neighbours < k)
+    assert NB.isolated_parcel_mask(pos[:5], radius, 2).all()
+    assert not NB.isolated_parcel_mask(pos, radius, 0).any()
 
 
 def test_eq12_two_parcels_one_pixel():
@@ -112,11 +116,11 @@ def test_eq12_two_parcels_one_pixel():
     geo = OrthoGeometry()
     pos = [[0.0, 0.0, 0.01], [0.0, -0.2e-3, 0.01]]  # second is farther from the camera (+y side)
     cloud = cloud_of(pos, n=2.0)
-    img = S.eq12_image(cloud, geo, phase_of_diameter=np.ones_like, gamma_step=0.5,
+    img = EQ12.eq12_image(cloud, geo, phase_of_diameter=np.ones_like, gamma_step=0.5,
                        filter_min_neighbours=0, kernel="pixel")
     assert img[14, 24] == pytest.approx(np.sqrt(4.0) + np.sqrt(0.5 * 4.0))
     assert img.sum() == pytest.approx(img[14, 24])
-    inv = S.eq12_image(cloud, geo, phase_of_diameter=np.ones_like, gamma_rule="inverse",
+    inv = EQ12.eq12_image(cloud, geo, phase_of_diameter=np.ones_like, gamma_rule="inverse",
                        filter_min_neighbours=0, kernel="pixel")
     assert inv[14, 24] == pytest.approx(2.0 + np.sqrt(0.5 * 4.0))
 
@@ -126,16 +130,16 @@ def test_eq12_filter_and_sheet_only():
     core = np.random.default_rng(5).normal([0, 0, 0.02], 0.3e-3, (200, 3))
     lone = np.array([[0.0, 0.0, 0.05]])
     cloud = cloud_of(np.vstack([core, lone]))
-    parts = S.eq12_parcel_intensity(cloud, geo, S.Eq12Params(filter_radius_m=1e-3, filter_min_neighbours=2),
+    parts = EQ12.eq12_parcel_intensity(cloud, geo, EQ12.Eq12Params(filter_radius_m=1e-3, filter_min_neighbours=2),
                                     phase_of_diameter=np.ones_like)
     assert parts["keep"][:200].all() and not parts["keep"][200]
-    img = S.eq12_image(cloud, geo, phase_of_diameter=np.ones_like, filter_radius_m=1e-3)
+    img = EQ12.eq12_image(cloud, geo, phase_of_diameter=np.ones_like, filter_radius_m=1e-3)
     assert img[50:56].sum() == 0.0  # the lone parcel at z = 50 mm is gone
-    kept = S.eq12_parcel_intensity(cloud, geo, S.Eq12Params(sheet_only=True, filter_min_neighbours=0),
+    kept = EQ12.eq12_parcel_intensity(cloud, geo, EQ12.Eq12Params(sheet_only=True, filter_min_neighbours=0),
                                    phase_of_diameter=np.ones_like)["keep"]
     np.testing.assert_array_equal(kept, np.abs(cloud.position[:, 1]) <= geo.sheet_half)
-    with pytest.raises(S.ShortcutError, match="gamma_step"):
-        S.Eq12Params(gamma_step=0.0)
+    with pytest.raises(PROJ.ShortcutError, match="gamma_step"):
+        EQ12.Eq12Params(gamma_step=0.0)
 
 
 def test_eq12_sheltering_dims_the_far_side_only():
@@ -144,7 +148,7 @@ def test_eq12_sheltering_dims_the_far_side_only():
     rng = np.random.default_rng(6)
     pos = np.column_stack([rng.uniform(-3e-3, 3e-3, 5000), rng.uniform(-1e-3, 1e-3, 5000),
                            rng.uniform(0.01, 0.02, 5000)])
-    parts = S.eq12_parcel_intensity(cloud_of(pos), geo, S.Eq12Params(filter_min_neighbours=0),
+    parts = EQ12.eq12_parcel_intensity(cloud_of(pos), geo, EQ12.Eq12Params(filter_min_neighbours=0),
                                     phase_of_diameter=np.ones_like)
     # Analytic expectation: the 1 mm pixel bins tile the slab's 6 x 10 mm face exactly (60
     # bins), so each of the other 4999 parcels shares a parcel's bin with probability 1/60 and
@@ -172,7 +176,7 @@ def test_eq12_mie_phase_against_miepython():
     cloud = cloud_of([[0, 0, 0.01], [0, 0, 0.02], [0, 0, 0.03]])
     cloud = ParcelCloud(position=cloud.position, diameter=d, count=np.ones(3))
     m, wl = 1.3915, 650e-9
-    parts = S.eq12_parcel_intensity(cloud, geo, S.Eq12Params(filter_min_neighbours=0, n_table=20000),
+    parts = EQ12.eq12_parcel_intensity(cloud, geo, EQ12.Eq12Params(filter_min_neighbours=0, n_table=20000),
                                     m=m, wavelength_m=wl, n_medium=1.0)
     # Reference: miepython 3.3 (peer library): dC_sca/dOmega = p(90 deg) C_sca with p the
     # unpolarised phase function normalised to 1 over 4 pi sr (norm="one") and
@@ -210,7 +214,7 @@ def test_incoherent_thin_cloud_matches_analytic_single_scattering():
     q = np.column_stack([rng.uniform(-3e-3, 3e-3, k), rng.uniform(0.01, 0.03, k), rng.uniform(-0.4e-3, 0.4e-3, k)])
     geo = scene.place(sc, None, origin=(0, 0, 0), axis=(0, 0, 1))
     cloud = _scene_cloud(geo, q, 12e-6, 1e-3)  # optically thin: tau ~ 1e-7
-    img = S.incoherent_image(cloud, geo)
+    img = INC.incoherent_image(cloud, geo)
     # Reference: sum over parcels of n C_sca p(90 deg) E / A_pixel with C_sca and the
     # unpolarised p(90 deg) (1/sr) from the peer library miepython on the same droplet (the
     # shortcut uses the optics table's cell-averaged phase and interpolated C_sca).
@@ -245,8 +249,8 @@ def test_incoherent_slab_between_sheet_and_camera_dims_by_beer_lambert():
     alone = _scene_cloud(geo, lit, d, 1e-3)
     both = ParcelCloud(position=geo.to_world(np.vstack([lit, slab])), diameter=np.full(300 + ns, d),
                        count=np.r_[np.full(300, 1e-3), np.full(ns, n_slab)], origin=geo.origin, axis=geo.e_axis)
-    i_alone = S.incoherent_image(alone, geo, tab).sum()
-    i_both, parts = S.incoherent_image(both, geo, tab, return_parts=True)
+    i_alone = INC.incoherent_image(alone, geo, tab).sum()
+    i_both, parts = INC.incoherent_image(both, geo, tab, return_parts=True)
     # The slab lies outside the 1 mm sheet (no scattering) but between the sheet and the camera:
     # Beer-Lambert exp(-tau) with tau = N n C_ext / area = 1; random parcel placement makes the
     # column depth fluctuate by ~ 1/sqrt(parcels per column) ~ 10 % per column, averaged over
@@ -264,8 +268,8 @@ def test_isolated_filter_auto_radius_poisson():
     rng = np.random.default_rng(11)
     pos = rng.uniform(0, 0.01, (20000, 3))
     far = 0.05 + rng.uniform(0, 0.05, (5, 3)) * np.arange(1, 6)[:, None]
-    iso, radius = S.isolated_parcel_mask(np.vstack([pos, far]), None, 2, return_radius=True)
-    spacing = S.median_spacing(pos)
+    iso, radius = NB.isolated_parcel_mask(np.vstack([pos, far]), None, 2, return_radius=True)
+    spacing = NB.median_spacing(pos)
     assert radius == pytest.approx(3 * spacing, rel=0.05)
     assert iso[:20000].mean() < 2e-3 and iso[20000:].all()
 
@@ -303,10 +307,10 @@ def test_cell_list_filter_is_the_kdtree_filter_exactly(seed):
             ref = N._isolated_kdtree(pos, radius, k, 3.0)
             assert fast[1] == ref[1]
             np.testing.assert_array_equal(fast[0], ref[0])
-            np.testing.assert_array_equal(S.isolated_parcel_mask(pos, radius, k), ref[0])
+            np.testing.assert_array_equal(NB.isolated_parcel_mask(pos, radius, k), ref[0])
     # brute force on a subset (all pairs): 3000 parcels of the dilute edge and the core
     sub = pos[::10]
-    iso, radius = S.isolated_parcel_mask(sub, None, 2, return_radius=True)
+    iso, radius = NB.isolated_parcel_mask(sub, None, 2, return_radius=True)
     d = sub[:, None, :] - sub[None, :, :]
     d2 = (d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]) + d[..., 2] * d[..., 2]
     others = (d2 < radius**2).sum(axis=1) - 1
@@ -323,7 +327,7 @@ def test_clustered_cloud_falls_back_to_the_kdtree():
     rng = np.random.default_rng(3)
     pos = np.vstack([rng.normal(0, 1e-6, (20000, 3)), [[1.0, 0, 0], [0, 1.0, 0]]])
     assert N._isolated_cells(pos, None, 2, 3.0) is None
-    got, radius = S.isolated_parcel_mask(pos, None, 2, return_radius=True)
+    got, radius = NB.isolated_parcel_mask(pos, None, 2, return_radius=True)
     ref = N._isolated_kdtree(pos, None, 2, 3.0)
     assert radius == ref[1]
     np.testing.assert_array_equal(got, ref[0])
@@ -340,7 +344,7 @@ def test_compiled_sorts_equal_the_numpy_sorts():
     rng = np.random.default_rng(6)
     row, col = rng.uniform(0, 40, (2, 50000))
     depth = np.round(rng.normal(0, 1, 50000), 1)
-    got = S.shelter_rank(row, col, depth, 1.0)
+    got = NB.shelter_rank(row, col, depth, 1.0)
     bi, bj = np.floor(row).astype(np.int64), np.floor(col).astype(np.int64)
     want = N._shelter_rank_sorted((bi - bi.min()) * (int((bj - bj.min()).max()) + 1) + bj - bj.min(), depth)
     np.testing.assert_array_equal(got, want)
@@ -353,9 +357,9 @@ def test_eq12_image_is_the_same_with_and_without_the_compiled_kernels(monkeypatc
 
     cloud = synthetic_spray(40000, penetration_m=0.05, seed=8)
     geo = place(default_scene(), cloud)
-    fast = S.eq12_image(cloud, geo)
+    fast = EQ12.eq12_image(cloud, geo)
     with N.kdtree_path():
-        slow = S.eq12_image(cloud, geo)
+        slow = EQ12.eq12_image(cloud, geo)
     assert N._cell_kernels() is not None  # switched back on after the block
     assert fast.sum() > 0
     np.testing.assert_array_equal(fast, slow)
@@ -376,9 +380,9 @@ def test_missing_numba_is_an_error_not_a_silent_kdtree_run(monkeypatch):
     monkeypatch.delenv("MITSUSPRAY_CELL_FILTER", raising=False)
     pos = _cloud_with_an_isolated_parcel()
     with pytest.raises(N.NumbaUnavailableError, match="numba.*MITSUSPRAY_CELL_FILTER=0"):
-        S.isolated_parcel_mask(pos, 1e-4, 1)
+        NB.isolated_parcel_mask(pos, 1e-4, 1)
     with pytest.raises(ImportError, match="numba"):
-        S.shelter_rank(np.zeros(3), np.zeros(3), np.arange(3.0))
+        NB.shelter_rank(np.zeros(3), np.zeros(3), np.arange(3.0))
 
 
 def test_kdtree_path_is_an_explicit_choice(monkeypatch):
@@ -391,11 +395,11 @@ def test_kdtree_path_is_an_explicit_choice(monkeypatch):
     monkeypatch.setattr(N, "_CELL_KERNELS", None)
     monkeypatch.setenv("MITSUSPRAY_CELL_FILTER", "0")
     pos = _cloud_with_an_isolated_parcel()
-    iso = S.isolated_parcel_mask(pos, 5e-4, 1)
+    iso = NB.isolated_parcel_mask(pos, 5e-4, 1)
     d2 = ((pos[:, None, :] - pos[None, :, :]) ** 2).sum(axis=2)
     np.testing.assert_array_equal(iso, (d2 < 5e-4**2).sum(axis=1) - 1 < 1)
     assert iso[-1] and iso.sum() == 1
-    np.testing.assert_array_equal(S.shelter_rank(np.zeros(3), np.zeros(3), np.array([2.0, 0.0, 1.0])),
+    np.testing.assert_array_equal(NB.shelter_rank(np.zeros(3), np.zeros(3), np.array([2.0, 0.0, 1.0])),
                                   [2, 0, 1])
 
 
@@ -413,23 +417,23 @@ def test_incoherent_parts_have_one_shape_and_size_shares_handles_an_unlit_cloud(
     geo = place(default_scene(), lit_cloud)
     dark = replace(lit_cloud, position=lit_cloud.position + 0.05 * geo.e_normal)
     assert not (geo.sheet_irradiance(dark.position) > 0).any()
-    img_lit, parts_lit = S.incoherent_image(lit_cloud, geo, return_parts=True)
-    img, parts = S.incoherent_image(dark, geo, return_parts=True)
+    img_lit, parts_lit = INC.incoherent_image(lit_cloud, geo, return_parts=True)
+    img, parts = INC.incoherent_image(dark, geo, return_parts=True)
     assert img.shape == img_lit.shape and not img.any() and img_lit.sum() > 0
     assert set(parts) == set(parts_lit)
     assert parts["lit"].shape == (len(dark),) and not parts["lit"].any()
     assert all(len(parts[k]) == 0 for k in parts if k != "lit")
     empty = lit_cloud.subset(np.zeros(len(lit_cloud), dtype=bool))
-    img0, parts0 = S.incoherent_image(empty, geo, return_parts=True)
+    img0, parts0 = INC.incoherent_image(empty, geo, return_parts=True)
     assert not img0.any() and set(parts0) == set(parts_lit) and parts0["lit"].shape == (0,)
 
-    shares = size_shares(dark, geo)
+    shares = size_shares(dark, geo, ("raw", "incoherent"))
     assert np.isnan(shares["incoherent"])
     d = dark.diameter
     big = d >= np.quantile(d, 0.9)
     mass = dark.count * d**3  # density and pi/6 cancel in the share
     assert shares["raw"] == pytest.approx(mass[big].sum() / mass.sum(), rel=1e-12)
-    assert 0.0 < size_shares(lit_cloud, geo)["incoherent"] < 1.0
+    assert 0.0 < size_shares(lit_cloud, geo, ("incoherent",))["incoherent"] < 1.0
 
 
 def test_kdtree_path_block_switches_the_kernels_off_and_back(monkeypatch):
@@ -442,8 +446,8 @@ def test_kdtree_path_block_switches_the_kernels_off_and_back(monkeypatch):
     monkeypatch.delenv("MITSUSPRAY_CELL_FILTER", raising=False)
     pos = _cloud_with_an_isolated_parcel()
     with N.kdtree_path():
-        iso = S.isolated_parcel_mask(pos, 5e-4, 1)
+        iso = NB.isolated_parcel_mask(pos, 5e-4, 1)
     d2 = ((pos[:, None, :] - pos[None, :, :]) ** 2).sum(axis=2)
     np.testing.assert_array_equal(iso, (d2 < 5e-4**2).sum(axis=1) - 1 < 1)
     with pytest.raises(N.NumbaUnavailableError):
-        S.isolated_parcel_mask(pos, 5e-4, 1)
+        NB.isolated_parcel_mask(pos, 5e-4, 1)

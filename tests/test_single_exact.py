@@ -2,7 +2,7 @@
 
 The reference is written here in NumPy and shares nothing with the render but the placement
 of the voxel grid (its lower corner and edge, read from the prepared inputs): its own Mie
-calls (``mitsuspray.mie`` amplitudes used directly, tied to the peer library miepython on a
+calls (``mitsuspray.optics.mie`` amplitudes used directly, tied to the peer library miepython on a
 subset), its own nearest-grid-point binning, and the exact integral over every voxel of
 ``beta E T_sheet T_cam`` for piecewise-constant extinction, a top-hat sheet along grid axis 0
 and a telecentric camera along grid axis 2:
@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mitsuspray import mie, render
+from mitsuspray.optics import mie
+from mitsuspray import engine as render
 from mitsuspray.parcels import ParcelCloud
 from mitsuspray.scene import place, scene_from_dict
 
@@ -236,7 +237,7 @@ def test_angle_nodes_cover_the_camera_rays():
 
 def test_beta_grid_is_the_per_droplet_sum_at_every_angle():
     """The deposited beta at every node and slab voxel equals an independent NGP sum of
-    n dC_sca/dOmega / V (mitsuspray.mie amplitudes used directly) at that angle."""
+    n dC_sca/dOmega / V (mitsuspray.optics.mie amplitudes used directly) at that angle."""
     scene = _perspective_scene()
     cloud = _thin_sheet_cloud(20)
     geom = place(scene, cloud)
@@ -348,7 +349,7 @@ def test_single_scattering_grid_too_large_names_the_scene_key():
     cloud = _thin_sheet_cloud(8)
     geom = place(scene, cloud)
     from mitsuspray.optics import build_optics
-    from mitsuspray.voxels import GridTooLargeError, single_scattering_grid, voxelize
+    from mitsuspray.medium import GridTooLargeError, single_scattering_grid, voxelize
 
     grid = voxelize(cloud, build_optics(scene, cloud), geom)
     mu = render.single_scattering_mu_nodes(geom, np.radians(2.0))

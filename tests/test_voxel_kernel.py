@@ -1,4 +1,4 @@
-"""The deposition kernel of a physical width (mitsuspray.voxels: grid.smoothing_length_mm).
+"""The deposition kernel of a physical width (mitsuspray.medium: grid.smoothing_length_mm).
 
 References, all independent of the code under test: Monte Carlo points drawn uniformly in the
 promised box and histogrammed onto the voxel edges (numpy); brute-force nearest-neighbour
@@ -14,7 +14,9 @@ import math
 import numpy as np
 import pytest
 
-from mitsuspray import cache, render, voxels
+from mitsuspray.optics import cache
+from mitsuspray import engine as render
+from mitsuspray import medium as voxels
 from mitsuspray.optics import build_optics
 from mitsuspray.parcels import ParcelCloud
 from mitsuspray.scene import SceneError, place, scene_from_dict
@@ -223,7 +225,7 @@ def test_gaussian_kernel_keeps_the_mass_and_has_the_truncated_normal_moments():
     sigma^2 (1 - 6 phi(3) / (2 Phi(3) - 1)) (the truncated-normal variance, analytic)."""
     from math import erf, exp, pi, sqrt
 
-    from mitsuspray.voxels.weights import gaussian_weights
+    from mitsuspray.medium.weights import gaussian_weights
 
     rng = np.random.default_rng(5)
     dims = np.array([64, 64, 64])

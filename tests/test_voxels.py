@@ -1,14 +1,16 @@
-"""Parcels -> voxel grids: conservation, geometry, optical depths, limits (mitsuspray.voxels)."""
+"""Parcels -> voxel grids: conservation, geometry, optical depths, limits (mitsuspray.medium)."""
 
 import numpy as np
 import pytest
 
-from mitsuspray import cache, mie, voxels
+from mitsuspray.optics import cache
+from mitsuspray.optics import mie
+from mitsuspray import medium as voxels
 from mitsuspray.optics import build_optics
 from mitsuspray.parcels import ParcelCloud
 from mitsuspray.scene import place, scene_from_dict
 from mitsuspray.synthetic import synthetic_spray
-from mitsuspray.voxels import (GridTooLargeError, lookup, optical_depth_along,
+from mitsuspray.medium import (GridTooLargeError, lookup, optical_depth_along,
                                optical_depth_to_camera, optical_depth_to_sheet_entry, voxelize)
 
 M, WL, NMED = 1.39 + 0j, 650e-9, 1.000277

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from mitsuspray import io, render, scene
+from mitsuspray import io, scene
+from mitsuspray import engine as render
 
 OUT = Path(__file__).parent / "results"
 

@@ -1,6 +1,6 @@
 """Benchmark: the ``incoherent`` shortcut's time per snapshot, as a ratio to a baseline.
 
-Times :func:`mitsuspray.shortcut.incoherent_image` (optics table and voxel grid prebuilt, as
+Times :func:`mitsuspray.models.INC.incoherent_image` (optics table and voxel grid prebuilt, as
 the pipeline shares them with the render; best of ``--repeat`` after one warm-up call, which
 builds any cached Mie table) on the bundled sample at 1 ms (5000 parcels) and on a synthetic
 spray of ``--parcels`` parcels, with ``numpy.histogram2d`` of the same projected positions as
@@ -21,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mitsuspray import optics, scene as _scene, shortcut, voxels
+from mitsuspray import optics, scene as _scene
+from mitsuspray.models import incoherent as INC
+from mitsuspray import medium as voxels
 from mitsuspray.io import sample_snapshot
 from mitsuspray.synthetic import synthetic_spray
 
@@ -57,7 +59,7 @@ def main(argv=None):
             np.histogram2d(r, c, bins=(rows, cols), range=((0, rows), (0, cols)))
 
         def model():
-            return shortcut.incoherent_image(cloud, geo, table, grid)
+            return INC.incoherent_image(cloud, geo, table, grid)
 
         t0 = time.perf_counter()
         img = model()

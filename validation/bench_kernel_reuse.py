@@ -29,7 +29,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def _first_renders(out):
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray.io import sample_snapshot
     from mitsuspray.scene import default_scene
 
@@ -61,9 +61,9 @@ def _first_renders(out):
 
 
 def _photon_order(out, pairs=6):
-    import mitsuspray.plugins.light_tracer as lt
-    from mitsuspray import render
-    from mitsuspray.render.camera import camera_data
+    import mitsuspray.engine.plugins.light_tracer as lt
+    from mitsuspray import engine as render
+    from mitsuspray.engine.camera import camera_data
 
     import bench_render as B  # noqa: PLC0415  (same directory)
 

@@ -1,4 +1,4 @@
-"""Benchmark of mitsuspray.mie against Python-accessible Mie codes (one run, one machine).
+"""Benchmark of mitsuspray.optics.mie against Python-accessible Mie codes (one run, one machine).
 
 Cases:
   (a) phase table: 500 diameters log-spaced 1-100 um (x = pi d / 650 nm, 4.8-483) x 1801
@@ -72,7 +72,7 @@ class MitsusprayAdapter(Adapter):
 
     def setup(self):
         sys.path.insert(0, str(ROOT))
-        from mitsuspray import mie
+        from mitsuspray.optics import mie
 
         self.mie = mie
 

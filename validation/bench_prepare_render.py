@@ -1,6 +1,6 @@
 """Benchmark: prepare + render of the default scene on the bundled sample, this tree vs another.
 
-Times :func:`mitsuspray.render.prepare` and :func:`mitsuspray.render.render_snapshot` (64 spp,
+Times :func:`mitsuspray.engine.prepare` and :func:`mitsuspray.engine.render_snapshot` (64 spp,
 the scene's default) on the sample at 0.25, 0.5 and 1 ms, median of ``--repeat`` after one
 warm-up (kernel compilation, disk caches), and appends the numbers under ``--tag`` to
 validation/results/bench_prepare_render.json. To time an older version of the code, export it
@@ -39,7 +39,8 @@ def main(argv=None):
     import numpy as np
 
     import mitsuspray
-    from mitsuspray import render, scene as S
+    from mitsuspray import scene as S
+    from mitsuspray import engine as render
     from mitsuspray.io import sample_snapshot
 
     sc = S.default_scene()

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mitsuspray import render
+from mitsuspray import engine as render
 from mitsuspray.scene import default_scene, with_overrides
 
 RESULTS = Path(__file__).resolve().parent / "results"

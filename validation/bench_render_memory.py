@@ -1,6 +1,6 @@
 """Peak resident memory of a render versus film size and samples per pixel.
 
-Backs ``mitsuspray.render.FILM_BYTES_PER_PIXEL`` (the film pre-check): renders the bundled
+Backs ``mitsuspray.engine.FILM_BYTES_PER_PIXEL`` (the film pre-check): renders the bundled
 sample at 1 ms with ``scenes/small_test.toml`` at several resolutions and spp, one pass, each
 in a fresh process, and reports the growth of the peak resident set over the state after
 ``prepare`` (optics and voxels built), per pixel.
@@ -19,7 +19,7 @@ ONE = """
 import json, resource, sys
 from mitsuspray.io import sample_snapshot
 from mitsuspray.scene import load_scene
-from mitsuspray import render
+from mitsuspray import engine as render
 cloud = sample_snapshot(0.001)
 sc = load_scene(sys.argv[3])
 inp = render.prepare(cloud, sc)

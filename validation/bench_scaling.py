@@ -107,7 +107,8 @@ class Stage:
 # ------------------------------------------------------------------ synthetic clouds
 def sample_shape() -> dict:
     """Penetration, D32, liquid mass, injector and axis of the bundled sample at ~1 ms."""
-    from mitsuspray import cfd_metrics, io
+    from mitsuspray import io
+    from mitsuspray.analysis import cfd as cfd_metrics
 
     s = io.sample_snapshot()
     origin, axis = s.injector()
@@ -157,7 +158,10 @@ def run_point(spec: dict) -> None:
     """Run one measurement point; print one JSON line per stage."""
     from mitsuspray import optics as _optics
     from mitsuspray import scene as _scene_mod
-    from mitsuspray import shortcut, voxels
+    from mitsuspray.models import eq12 as EQ12
+    from mitsuspray.models import incoherent as INC
+    from mitsuspray.models import raw as RAW
+    from mitsuspray import medium as voxels
 
     point = {"kind": spec["kind"], "n": int(spec["n"])}
     if "voxel_size_mm" in spec:
@@ -169,7 +173,7 @@ def run_point(spec: dict) -> None:
         cloud = chunked_synthetic_spray(point["n"], shape, seed=spec.get("seed", 0))
     with Stage(point, "place", optional=False):
         geometry = _scene_mod.place(sc, cloud)
-    from mitsuspray import cache as _cache
+    from mitsuspray.optics import cache as _cache
 
     before = _cache.stats()
     st = Stage(point, "optics", optional=False)
@@ -190,21 +194,21 @@ def run_point(spec: dict) -> None:
                             grid_mib=grid.nbytes / 2**20 if hasattr(grid, "nbytes") else None)
     if "raw" in stages:
         with Stage(point, "raw"):
-            shortcut.raw_image(cloud, geometry)
+            RAW.raw_image(cloud, geometry)
     if "incoherent" in stages and grid is not None:
         with Stage(point, "incoherent"):
-            shortcut.incoherent_image(cloud, geometry, table, grid)
+            INC.incoherent_image(cloud, geometry, table, grid)
     if "render_quick" in stages and grid is not None:
         st = Stage(point, "render_quick")
         with st:
-            from mitsuspray import render
+            from mitsuspray import engine as render
 
             res = render.render_snapshot(cloud, sc, spp=sc.render.quick_spp, geometry=geometry,
                                          grid=grid, optics=table)
             st.extra.update(spp=int(res.spp), image_shape=list(np.shape(res.image)))
     if "eq12" in stages:  # last: the slowest at 1e7 (neighbour counting)
         with Stage(point, "eq12"):
-            shortcut.eq12_image(cloud, geometry)
+            EQ12.eq12_image(cloud, geometry)
 
 
 def run_workers_point(spec: dict) -> None:
@@ -234,7 +238,8 @@ def run_workers_point(spec: dict) -> None:
 def run_cache_point(spec: dict) -> None:
     """build_optics on the sample snapshot: no cache, first call (miss + write), disk hit
     (fresh process state: memory layer cleared), memory hit."""
-    from mitsuspray import cache, io, optics
+    from mitsuspray import io, optics
+    from mitsuspray.optics import cache
 
     sc = _scene()
     cloud = io.sample_snapshot()
@@ -319,7 +324,7 @@ def _render_available() -> bool:
         _llvm.find_libllvm()
         import importlib.util
 
-        return importlib.util.find_spec("mitsuspray.render") is not None
+        return importlib.util.find_spec("mitsuspray.engine") is not None
     except Exception:
         return False
 

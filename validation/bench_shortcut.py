@@ -73,9 +73,9 @@ def main(argv=None) -> dict:
     runs = {"raw": lambda: shortcut.raw_image(cloud, geo),
             "eq12": lambda: shortcut.eq12_image(cloud, geo)}
     try:
-        from mitsuspray import optics, voxels
-
-        from mitsuspray import cache
+        from mitsuspray import optics
+        from mitsuspray import medium as voxels
+        from mitsuspray.optics import cache
 
         with cache.settings(enabled=False):  # the one-off computation, not a cache read
             optics.clear_cross_section_cache()

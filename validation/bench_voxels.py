@@ -1,4 +1,4 @@
-"""Voxelisation speed: mitsuspray.voxels.voxelize vs a plain np.add.at CIC baseline.
+"""Voxelisation speed: mitsuspray.medium.voxelize vs a plain np.add.at CIC baseline.
 
 Both deposit the same 1e6-parcel synthetic spray on the same grid and produce the same
 fields: sigma_t and sigma_s per size class (8 classes), the baseline with 8 np.add.at calls
@@ -8,7 +8,7 @@ same run (the machine is shared, so absolute numbers vary; the ratio is the figu
 
 Memory (``--memory-n 10000000``): each of two child processes builds the same chunked
 synthetic cloud (validation/bench_scaling.chunked_synthetic_spray) and voxelises it, one with
-the current mitsuspray.voxels, one with the file at ``--memory-ref`` (default: the commit
+the current mitsuspray.medium, one with the file at ``--memory-ref`` (default: the commit
 before slice-wise deposition, read with ``git show``). Each reports the process peak
 (``resource.getrusage(RUSAGE_SELF).ru_maxrss``, which includes building the cloud), the
 call's own peak (Linux VmHWM reset just before the call) and the resident set at the call's
@@ -56,7 +56,7 @@ def _baseline(q, w_ext, w_sca, cls, n_classes, lower, h, shape):
     return sig_t, by_class
 
 
-#: Commit of mitsuspray/voxels.py before slice-wise deposition (the memory reference).
+#: Commit of mitsuspray/medium.py before slice-wise deposition (the memory reference).
 MEMORY_REF = "3c0edb4"
 _HERE = Path(__file__).resolve().parent
 
@@ -77,7 +77,7 @@ def _memory_child(n: int, module_file: str, save: str) -> None:
     from mitsuspray.scene import default_scene, place
 
     if module_file == "-":
-        from mitsuspray import voxels as vox
+        from mitsuspray import medium as vox
     else:  # the reference version, loaded as a sibling module of the package
         spec = importlib.util.spec_from_file_location("mitsuspray._voxels_reference", module_file)
         vox = importlib.util.module_from_spec(spec)
@@ -117,10 +117,10 @@ def _memory(n: int, ref: str, repeat: int) -> dict:
         ref_file.write_text(Path(ref).read_text())
         ref_name = ref
     else:
-        ref_file.write_text(subprocess.run(["git", "show", f"{ref}:mitsuspray/voxels.py"],
+        ref_file.write_text(subprocess.run(["git", "show", f"{ref}:mitsuspray/medium.py"],
                                            cwd=_HERE.parent, check=True, capture_output=True,
                                            text=True).stdout)
-        ref_name = f"git {ref}:mitsuspray/voxels.py"
+        ref_name = f"git {ref}:mitsuspray/medium.py"
     env = {**os.environ, "PYTHONPATH": str(_HERE.parent)}
     runs: dict = {"current": [], "reference": []}
     for _ in range(repeat):  # alternate, so a load change hits both
@@ -164,7 +164,7 @@ def main(argv=None) -> int:
     from mitsuspray.optics import build_optics
     from mitsuspray.scene import default_scene, place
     from mitsuspray.synthetic import synthetic_spray
-    from mitsuspray.voxels import voxelize
+    from mitsuspray.medium import voxelize
 
     cloud = synthetic_spray(args.n)
     scene = default_scene()

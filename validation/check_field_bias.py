@@ -10,7 +10,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from mitsuspray import analysis, io, render, scene
+from mitsuspray import analysis, io, scene
+from mitsuspray import engine as render
 
 from bench_field import bins
 

@@ -41,7 +41,7 @@ RESULTS = HERE / "results"
 def _box(out):
     from test_light_tracer import _inputs, _volpath, _z_chi2
 
-    from mitsuspray import render
+    from mitsuspray import engine as render
 
     for proj, cone, order, n_vol in (("telecentric", 30.0, 6, 12), ("telecentric", 3.0, 6, 12),
                                      ("perspective", 10.0, 5, 48)):
@@ -67,12 +67,12 @@ def _box(out):
 def _dense(out):
     from study_ms_truncation import _axial_bins, _snapshots
 
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray import scene as S
     from mitsuspray._checks import pass_seed
-    from mitsuspray.plugins.light_tracer import light_trace
-    from mitsuspray.render.camera import camera_data
-    from mitsuspray.render.driver import LIGHT_PASS
+    from mitsuspray.engine.plugins.light_tracer import light_trace
+    from mitsuspray.engine.camera import camera_data
+    from mitsuspray.engine.driver import LIGHT_PASS
 
     sc = S.with_overrides(S.default_scene(), {"integrator.forward_chain": 2})
     cloud = [c for label, c in _snapshots(20000) if label == "dense synthetic"][0]
@@ -110,12 +110,12 @@ def _dense3(out, seeds=(1, 2, 3, 4)):
 
     from study_ms_truncation import _axial_bins, _snapshots
 
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray import scene as S
     from mitsuspray._checks import pass_seed
-    from mitsuspray.plugins.light_tracer import light_trace
-    from mitsuspray.render.camera import camera_data
-    from mitsuspray.render.driver import LIGHT_PASS
+    from mitsuspray.engine.plugins.light_tracer import light_trace
+    from mitsuspray.engine.camera import camera_data
+    from mitsuspray.engine.driver import LIGHT_PASS
 
     sc = S.default_scene()
     cloud = [c for label, c in _snapshots(20000) if label == "dense synthetic"][0]
@@ -158,7 +158,7 @@ def _dense_n34(out, seeds=(1, 2, 3, 4)):
 
     from study_ms_truncation import _axial_bins, _snapshots
 
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray import scene as S
 
     cloud = [c for label, c in _snapshots(20000) if label == "dense synthetic"][0]
@@ -188,7 +188,7 @@ def _dense_n34(out, seeds=(1, 2, 3, 4)):
 def _tail(out):
     from study_ms_truncation import _axial_bins, _snapshots
 
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray import scene as S
 
     base = S.default_scene()

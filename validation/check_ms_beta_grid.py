@@ -31,7 +31,7 @@ def main(argv=None) -> int:
                     help="ms_beta_grid.json of the same check run on the code before the fix "
                          "(shown as a column)")
     args = ap.parse_args(argv)
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray import scene as S
     from mitsuspray._llvm import import_mitsuba
     from mitsuspray.io import read_case, sample_case_path

@@ -4,7 +4,7 @@ Run on two commits and diff the files: validation/results/plv_bounded_grid.md.
 """
 import json, sys
 from mitsuspray.io import read_case, sample_case_path, sample_dir
-from mitsuspray.cfd_metrics import projected_liquid_volume, summary
+from mitsuspray.analysis.cfd import projected_liquid_volume, summary
 out = {}
 for name in [str(sample_case_path()), str(sample_dir()/"sprayCloud_0.001.csv")]:
     kw = {}

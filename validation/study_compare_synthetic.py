@@ -37,7 +37,9 @@ N_SHOTS = 20
 
 
 def main(argv=None) -> int:
-    from mitsuspray import analysis, compare, frames, io, pipeline, scene, sensor
+    from mitsuspray import analysis, compare, io, pipeline, scene
+    from mitsuspray.instrument import frames
+    from mitsuspray.instrument import sensor
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=10)

@@ -34,7 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mitsuspray import dbi, render
+from mitsuspray.engine import dbi
+from mitsuspray.models.dbi import dbi_figure
+from mitsuspray import engine as render
 from mitsuspray.io import sample_snapshot
 from mitsuspray.scene import load_scene, scenes_dir
 
@@ -76,7 +78,7 @@ def main(spp: int = SPP) -> dict:
               f"{m['mean_tau_corrected']:.4f}  LL {m['liquid_length_mm']['dbi_render']}",
               flush=True)
         if not fig_done and sweep == "A" and ov["backlight.emission_half_angle_deg"] == 90.0:
-            dbi.dbi_figure(res, OUT / "dbi_sample_8p5deg.png")
+            dbi_figure(res, OUT / "dbi_sample_8p5deg.png")
             fig_done = True
     out = {"scene": str(path), "snapshot": str(cloud.source), "time_s": float(cloud.time),
            "spp": spp, "grid": inp0.grid_info, "cases": rows}

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mitsuspray import analysis, io, render, scene
+from mitsuspray import analysis, io, scene
+from mitsuspray import engine as render
 
 OUT = Path(__file__).parent / "results"
 

@@ -93,7 +93,8 @@ def main(argv=None) -> int:
         _write_md(json.loads((RESULTS / "model_choices.json").read_text()))
         return 0
     warnings.simplefilter("ignore", UserWarning)
-    from mitsuspray import mie, render
+    from mitsuspray.optics import mie
+    from mitsuspray import engine as render
     from mitsuspray import scene as S
     from mitsuspray.io import sample_snapshot
     from mitsuspray.optics import build_optics

@@ -29,7 +29,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def main(argv=None) -> int:
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray import scene as S
     from mitsuspray.analysis import ImageFrame, analyse_image
 

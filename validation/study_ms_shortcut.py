@@ -41,10 +41,11 @@ import numpy as np
 
 from scipy.ndimage import gaussian_filter
 
-from mitsuspray import analysis, diffusion, models, pipeline
+from mitsuspray import analysis, models, pipeline
+from mitsuspray.models import diffusion
 from mitsuspray._files import atomic_write_bytes
 from mitsuspray.io import read_case, sample_case_path
-from mitsuspray.models.builtin import optics_and_grid
+from mitsuspray.models import SnapshotContext
 from mitsuspray.scene import default_scene
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -84,8 +85,8 @@ def clouds(with_synthetic: bool, parcels: int):
 def _walk(cloud, geometry, optics, grid, n_photons: int, seed: int):
     """Sheet photons through the project's random-walk core: (result, power per photon in
     m^2 per W m^-2 of sheet irradiance, unit vector toward the camera in grid axes)."""
-    from mitsuspray import render
-    from mitsuspray.plugins.random_walk import random_walk
+    from mitsuspray import engine as render
+    from mitsuspray.engine.plugins.random_walk import random_walk
 
     inp = render.prepare(cloud, geometry.scene, geometry=geometry, grid=grid, optics=optics,
                          exact_single=False)
@@ -148,7 +149,7 @@ def _extrapolated(res, power, e_cam, a_small: float = 5.0, a_large: float = CONE
 def random_walk_intensity(cloud, geometry, optics, grid, n_photons: int, cone_deg: float = CONE_DEG,
                           seed: int = 3):
     """Power per unit solid angle toward the camera, m^2 sr^-1 per W m^-2 of sheet irradiance,
-    from the project's general random-walk core (:func:`mitsuspray.plugins.random_walk.random_walk`,
+    from the project's general random-walk core (:func:`mitsuspray.engine.plugins.random_walk.random_walk`,
     exact free flight, full phase tables, no camera and no next-event estimation): sheet
     photons launched at the grid's entry face with the sheet profile, tallied where they leave
     the grid within ``cone_deg`` of the direction to the camera (telecentric camera at 90 deg:
@@ -169,7 +170,7 @@ def volpath_check(spp: int, photons: int, out: Path, cmd: str, render_seeds: int
     (``walk_seeds`` seeds of ``photons`` each, tallied in a 10 deg and a 5 deg cone) on the
     bundled sample's last snapshot: three estimators of the total light toward the camera.
     Writes volpath_check.{md,json}."""
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray import scene as scene_mod
     from mitsuspray.scene import place
 
@@ -178,7 +179,7 @@ def volpath_check(spp: int, photons: int, out: Path, cmd: str, render_seeds: int
     sc = scene_mod.with_overrides(default_scene(), {"camera.lens": "pinhole"})
     cloud = list(read_case(sample_case_path()))[-1]
     geo = place(sc, cloud)
-    opt, grid = optics_and_grid(cloud, geo, {})
+    opt, grid = SnapshotContext().optics_and_grid(cloud, geo)
     pix2 = float(geo.pixel_size_m) ** 2
     res = {"snapshot_time_s": float(cloud.time), "spp": spp, "volpath_spp": volpath_spp,
            "photons": photons, "walk_seeds": walk_seeds, "render_seeds": render_seeds}
@@ -325,8 +326,7 @@ def run(reference: str, spp: int, with_synthetic: bool, parcels: int, photons: i
                                             if img is not None and models.get(m).kind == models.ABSOLUTE
                                             else np.nan)})
         # variants on the same optics and grid, analysed as run_snapshot does
-        ctx = {}
-        opt, grid = optics_and_grid(cloud, res.geometry, ctx)
+        opt, grid = SnapshotContext().optics_and_grid(cloud, res.geometry)
         ref_img = res.images[reference]
         _, parts = diffusion.incoherent_ms_image(cloud, res.geometry, opt, grid, return_parts=True)
         ms_share = {"incoherent_ms (diffuse part)": float(parts["diffuse"].sum() / (parts["single"].sum()
@@ -414,7 +414,7 @@ def report(rows, vrows, wrows, reference, spp, wall, cmd):
          "`incoherent_ms` = single scattering with the forward 10 deg lobe kept in the beam "
          "(delta-M) plus the light scattered outside the lobe transported order by order (P1 "
          "streaming, 4 orders, then P1 diffusion) on the grid coarsened 3x, each order "
-         "scattered toward the camera with its own phase factor (mitsuspray/diffusion.py).", ""]
+         "scattered toward the camera with its own phase factor (mitsuspray/models/diffusion.py).", ""]
     if wrows:
         L += ["## Total light toward the camera against an independent Monte Carlo", "",
               f"Random walk: the project's general random-walk core (exact free flight, full phase "

@@ -79,7 +79,7 @@ def _render(cloud, sc, spp, seed, inputs=None, **kw):
     same optics and grid) skips the preparation, with ``sc`` replacing its scene."""
     from dataclasses import replace
 
-    from mitsuspray import render
+    from mitsuspray import engine as render
 
     if inputs is not None:
         inputs = replace(inputs, scene=sc)
@@ -141,7 +141,7 @@ def main(argv=None) -> int:
     figs = []
     for label, cloud in snaps:
         print(f"== {label}: {len(cloud)} parcels", flush=True)
-        from mitsuspray import render
+        from mitsuspray import engine as render
 
         inp = render.prepare(cloud, sc0)
         ref, t_ref, rr = _render(cloud, sc0, args.spp, 1, inputs=inp)
@@ -198,7 +198,7 @@ def main(argv=None) -> int:
 def _seeds_only(args):
     """Two seeds of the default render at ``--res`` / ``--spp`` (total, worst 5-mm bin,
     penetration), for the snapshots selected with ``--only``."""
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray import scene as S
     from mitsuspray.analysis import ImageFrame, analyse_image
 
@@ -236,7 +236,7 @@ def lens_on_monodisperse(spp=64):
     """Single scattering of a thin cloud of 20 um droplets (one size: the optics table holds the
     droplet's own p(theta), no size average) through a pinhole, f/16 and f/2.8: the cone
     average of p(theta) about 90 deg is what the lens changes when the sizes are sharp."""
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray import scene as S
     from mitsuspray.parcels import ParcelCloud
 

@@ -28,8 +28,8 @@ CHANNELS = ("o1", "o2_phase", "o2_lobe", "o3_4", "o5_16", "o17up")
 def samples(inputs, res, passes, extra=None, seed0=1, spp=1):
     """(passes, rows, cols, channels) estimates of ``spp`` samples each and the render
     seconds."""
-    from mitsuspray import render
-    from mitsuspray.plugins import release_data
+    from mitsuspray import engine as render
+    from mitsuspray.engine.plugins import release_data
 
     sc = inputs.scene
     isp = sc.integrator
@@ -99,7 +99,7 @@ def analyse(S, axial_mm, spp=1):
 
 
 def cases(which):
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray import scene as S
     from mitsuspray.io import read_case, sample_case_path
     from mitsuspray.synthetic import synthetic_spray

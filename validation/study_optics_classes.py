@@ -34,7 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from study_single_exact import bin_edges, voxel_weights  # noqa: E402
 
-from mitsuspray import render  # noqa: E402
+from mitsuspray import engine as render  # noqa: E402
 from mitsuspray.io import sample_snapshot  # noqa: E402
 from mitsuspray.optics import build_optics  # noqa: E402
 from mitsuspray.parcels import ParcelCloud  # noqa: E402
@@ -70,7 +70,7 @@ def class_error(cloud, scene, inp, optics, W, ijk, rows, edges, a_lo, h):
     k = optics.bin_index(cloud.diameter)
     a_mid = a_lo[ijk[:, 1]] + 0.5 * h
     b = np.clip(np.searchsorted(edges, a_mid, side="right") - 1, 0, len(edges) - 2)
-    from mitsuspray import mie
+    from mitsuspray.optics import mie
 
     m, wl, nmed = complex(scene.relative_index()), scene.wavelength_m, float(scene.n_medium())
     x = np.pi * cloud.diameter * nmed / wl

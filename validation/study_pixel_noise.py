@@ -100,9 +100,9 @@ def main(argv=None) -> int:
     if args.seeds < 4:
         raise SystemExit("--seeds must be >= 4 (the bias takes two disjoint halves of the seeds)")
 
-    from mitsuspray import render
-    from mitsuspray.diffusion import incoherent_ms_image
-    from mitsuspray.voxels import voxelize
+    from mitsuspray import engine as render
+    from mitsuspray.models.diffusion import incoherent_ms_image
+    from mitsuspray.medium import voxelize
 
     cloud, src = B._snapshot()
     inp, _ = B._inputs(cloud, args.res)

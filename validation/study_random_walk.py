@@ -1,4 +1,4 @@
-"""The random-walk core (mitsuspray.plugins.random_walk) against published slab benchmarks,
+"""The random-walk core (mitsuspray.engine.plugins.random_walk) against published slab benchmarks,
 with more photons than the tests use.
 
 1. MCML slab (Wang, Jacques & Zheng, Comput. Methods Programs Biomed. 47:131, 1995, from van
@@ -28,8 +28,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from rt_reference import henyey_greenstein, isotropic_slab, semi_infinite_plane_albedo  # noqa: E402
 
-from mitsuspray.plugins import MediumData  # noqa: E402
-from mitsuspray.plugins.random_walk import random_walk  # noqa: E402
+from mitsuspray.engine.plugins import MediumData  # noqa: E402
+from mitsuspray.engine.plugins.random_walk import random_walk  # noqa: E402
 
 TOP, BOTTOM = 4, 5
 MCML = {"Rd": 0.09739, "Tt": 0.66096}

@@ -4,7 +4,7 @@
    nearest-grid-point voxels, rendered (sheet integrator, single scattering) with the exact
    per-droplet coefficient beta (the default) and with the size classes (before), against an
    independent exact per-droplet single-scattering computation written here (own Mie calls
-   through ``mitsuspray.mie.amplitudes``, own NGP binning on the render's grid placement, exact
+   through ``mitsuspray.optics.mie.amplitudes``, own NGP binning on the render's grid placement, exact
    sheet and camera transmittance and the exact integral of ``beta E T_sheet T_cam`` over every
    voxel). Totals and 17-row (5.1 mm) axial bins of the image.
 2. Node spacing. For cameras whose rays span a range of angles, beta is stored on nodes
@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mitsuspray import mie, render
+from mitsuspray.optics import mie
+from mitsuspray import engine as render
 from mitsuspray.io import sample_snapshot
 from mitsuspray.scene import default_scene, place, with_overrides
 

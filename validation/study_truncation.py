@@ -68,8 +68,8 @@ def main(argv=None) -> int:
     from mitsuspray import optics as opt
     from mitsuspray.analysis import analyse_image
     from mitsuspray.scene import default_scene, place
-    from mitsuspray.shortcut import incoherent_image
-    from mitsuspray.voxels import voxelize
+    from mitsuspray.models.incoherent import incoherent_image
+    from mitsuspray.medium import voxelize
 
     scene = default_scene()
     if args.synthetic:

@@ -49,7 +49,7 @@ PIXELS_MM = (1.2, 0.6, 0.3)
 
 def _box_axis_weights(u, half):
     """Overlap of [u - half, u + half] with unit voxel intervals, per unit length (independent
-    of mitsuspray.voxels): (first voxel index, (n, m) weights)."""
+    of mitsuspray.medium): (first voxel index, (n, m) weights)."""
     m = int(math.ceil(2 * half.max() - 1e-9)) + 1
     i0 = np.floor(u - half).astype(int)
     idx = i0[:, None] + np.arange(m)[None, :]
@@ -121,10 +121,9 @@ def _diagnostic(cloud, inp, grid, h):
 
 
 def _render_pair(cloud, sc, h, spp_ss, spp_ms, seed):
-    from mitsuspray import render
+    from mitsuspray import engine as render
     from mitsuspray.analysis import ImageFrame, analyse_image
-    from mitsuspray.voxels import voxelize
-
+    from mitsuspray.medium import voxelize
     from mitsuspray import scene as S
     from mitsuspray.optics import build_optics
 

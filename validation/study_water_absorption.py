@@ -17,7 +17,8 @@ import json
 import math
 from pathlib import Path
 
-from mitsuspray import materials, mie
+from mitsuspray.optics import materials
+from mitsuspray.optics import mie
 
 OUT = Path(__file__).parent / "results"
 WAVELENGTHS_NM = (355.0, 532.0, 650.0, 1064.0)
@@ -43,7 +44,7 @@ def main() -> None:
     OUT.mkdir(exist_ok=True)
     (OUT / "water_absorption.json").write_text(json.dumps(rows, indent=1))
     L = ["# Water droplet absorption with the built-in k (20 degC, in air)\n",
-         "`validation/study_water_absorption.py`. Q_abs from Mie (`mitsuspray.mie`), the "
+         "`validation/study_water_absorption.py`. Q_abs from Mie (`mitsuspray.optics.mie`), the "
          "ray-optics estimate (4/3) alpha a n^2 (1 - (1 - 1/n^2)^1.5) beside it (radius a).\n",
          "| lambda (nm) | k | absorption length (mm) | D (um) | Q_ext | Q_abs | Q_abs/Q_ext | estimate |",
          "|---:|---:|---:|---:|---:|---:|---:|---:|"]

@@ -68,14 +68,20 @@ References
 """
 
 
-from .frame import (DEFAULT_FRACTION, DEFAULT_RULE, DEFAULT_SMOOTH_PX, THRESHOLD_RULES, ImageAnalysisError, ImageFrame,
-                    SprayMeasurement)
-from .measure import MAX_SMOOTH_FRACTION, analyse_image, check_smooth_px, spray_mask
-from .metrics import image_errors
-from .reading import read_exr_image, read_image
-from .threshold import check_threshold, ensemble_average, subtract_background, threshold_value
+from mitsuspray.analysis.frame import (DEFAULT_FRACTION, DEFAULT_RULE, DEFAULT_SMOOTH_PX, THRESHOLD_RULES,
+    ImageAnalysisError, ImageFrame, SprayMeasurement)
+from mitsuspray.analysis.measure import MAX_SMOOTH_FRACTION, analyse_image, check_smooth_px, spray_mask
+from mitsuspray.analysis.metrics import image_errors
+from mitsuspray.analysis.reading import read_exr_image, read_image
+from mitsuspray.analysis.threshold import check_threshold, ensemble_average, subtract_background, threshold_value
+
+#: ``threshold_rule`` of liquid-length rows (an ECN projected-liquid-volume threshold, mm^3 of
+#: liquid per mm^2): a length of another kind than an image penetration; reports list such rows
+#: apart from the models compared with the reference.
+LIQUID_LENGTH_RULE = "ecn_plv_mm3_per_mm2"
 
 __all__ = [
+    "LIQUID_LENGTH_RULE",
     "ImageAnalysisError",
     "ImageFrame",
     "SprayMeasurement",

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .frame import DEFAULT_RULE, ImageAnalysisError, ImageFrame, SprayMeasurement
-from .reading import as_image
-from .threshold import subtract_background, threshold_value
+from mitsuspray.analysis.frame import DEFAULT_RULE, ImageAnalysisError, ImageFrame, SprayMeasurement
+from mitsuspray.analysis.reading import as_image
+from mitsuspray.analysis.threshold import subtract_background, threshold_value
 
 __all__ = ["spray_mask", "bilinear", "nan_measurement", "analyse_image", "MAX_SMOOTH_FRACTION",
            "check_smooth_px"]

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .frame import ImageAnalysisError
-from .reading import as_image
+from mitsuspray.analysis.frame import ImageAnalysisError
+from mitsuspray.analysis.reading import as_image
 
 __all__ = ["image_errors"]
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.images import ImageFileError, read_exr
-from .frame import ImageAnalysisError
+from mitsuspray.io.images import ImageFileError, read_exr
+from mitsuspray.analysis.frame import ImageAnalysisError
 
 __all__ = ["as_image", "read_image", "read_exr_image"]
 

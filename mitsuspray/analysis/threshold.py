@@ -6,8 +6,8 @@ from typing import Iterable
 
 import numpy as np
 
-from .frame import DEFAULT_FRACTION, DEFAULT_RULE, THRESHOLD_RULES, ImageAnalysisError
-from .reading import as_image
+from mitsuspray.analysis.frame import DEFAULT_FRACTION, DEFAULT_RULE, THRESHOLD_RULES, ImageAnalysisError
+from mitsuspray.analysis.reading import as_image
 
 __all__ = ["subtract_background", "ensemble_average", "check_threshold", "threshold_value"]
 

@@ -33,7 +33,7 @@ other settings, or whose input files changed) is run.
 A task that raises is caught on its worker: its row gets the error, the traceback goes to
 ``errors.log``, and the other tasks go on. A worker that dies is reported the same way.
 
-Caching: workers use :mod:`mitsuspray.cache` (``use_cache=False`` / ``--no-cache`` bypasses
+Caching: workers use :mod:`mitsuspray.optics.cache` (``use_cache=False`` / ``--no-cache`` bypasses
 it); :func:`mitsuspray.optics.build_optics` caches its own tables there, so optics tables are
 computed once per distinct input across models, sweep points, reruns and workers.
 
@@ -44,12 +44,12 @@ results table) and :mod:`~mitsuspray.batch.driver` (the Dask run, :func:`run_bat
 
 from __future__ import annotations
 
-from ..pipeline import ALL_MODELS, EXTRA_MODELS
-from .driver import BatchReport, dask_client, run_batch
-from .plan import (DEFAULT_MODELS, DEFAULT_TASK_FN, LEADING_COLUMNS, TRAILING_COLUMNS, BatchError, BatchTask,
-                   RunConfig, input_fingerprint, plan_tasks, replace_field)
-from .table import read_table, write_table
-from .worker import execute_task, task_paths
+from mitsuspray.pipeline import ALL_MODELS, EXTRA_MODELS
+from mitsuspray.batch.driver import BatchReport, dask_client, run_batch
+from mitsuspray.batch.plan import (DEFAULT_MODELS, DEFAULT_TASK_FN, LEADING_COLUMNS, TRAILING_COLUMNS, BatchError,
+    BatchTask, RunConfig, input_fingerprint, plan_tasks, replace_field)
+from mitsuspray.batch.table import read_table, write_table
+from mitsuspray.batch.worker import execute_task, task_paths
 
 __all__ = ["ALL_MODELS", "EXTRA_MODELS", "BatchReport", "dask_client", "run_batch", "DEFAULT_MODELS",
            "DEFAULT_TASK_FN", "LEADING_COLUMNS", "TRAILING_COLUMNS", "BatchError", "BatchTask", "RunConfig",

@@ -19,12 +19,12 @@ import uuid
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from .. import _files
-from .. import cache as _cache
-from .. import models as _models
-from .._checks import check_output_dir
-from ..scene import as_scene
-from .plan import (
+from mitsuspray import _files
+from mitsuspray.optics import cache as _cache
+from mitsuspray import models as _models
+from mitsuspray._checks import check_output_dir
+from mitsuspray.scene import as_scene
+from mitsuspray.batch.plan import (
     DEFAULT_TASK_FN,
     BatchError,
     BatchTask,
@@ -34,8 +34,8 @@ from .plan import (
     fn_name,
     plan_tasks,
 )
-from .table import write_table
-from .worker import error_rows, execute_task, limit_render_threads, task_paths, uses_mitsuba
+from mitsuspray.batch.table import write_table
+from mitsuspray.batch.worker import error_rows, execute_task, limit_render_threads, task_paths, uses_mitsuba
 
 __all__ = ["BatchReport", "dask_client", "run_batch"]
 
@@ -195,9 +195,9 @@ def run_batch(
     scheduler : address of an existing Dask scheduler (``tcp://host:8786``); None starts a
         LocalCluster of ``n_workers`` single-threaded worker processes (default: cores).
     client : an existing :class:`distributed.Client` to use instead (not closed).
-    use_cache, cache_root : the on-disk cache of Mie tables (:mod:`mitsuspray.cache`);
+    use_cache, cache_root : the on-disk cache of Mie tables (:mod:`mitsuspray.optics.cache`);
         ``use_cache=None`` follows this process (``MITSUSPRAY_NO_CACHE``,
-        :func:`mitsuspray.cache.configure`); ``cache_root=None`` lets each worker use its
+        :func:`mitsuspray.optics.cache.configure`); ``cache_root=None`` lets each worker use its
         default (``$MITSUSPRAY_CACHE`` or ``~/.cache/mitsuspray``) unless this process
         configured one.
     task_fn : the per-snapshot function, ``fn(cloud, scene, models=..., **params)`` returning
@@ -342,7 +342,7 @@ def _threads_for_this_worker(workers_per_host: dict[str, int], dask_worker=None)
     """On a worker: give Dr.Jit (cores of this host) / (workers on this host) threads."""
     host = dask_worker.address.rsplit(":", 1)[0] if dask_worker is not None else ""
     n = max(1, _default_workers() // max(1, workers_per_host.get(host, 1)))
-    limit_render_threads(n, ("render",))
+    limit_render_threads(n)
     return n
 
 

@@ -17,13 +17,14 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .. import __version__, _files
-from .. import cache as _cache
-from .. import models as _models
-from ..io import read_case
-from ..io.openfoam import is_openfoam_case, locate_case_root
-from ..io.times import nearest_time_index
-from ..scene import with_overrides
+from mitsuspray import _files
+from mitsuspray._version import __version__
+from mitsuspray.optics import cache as _cache
+from mitsuspray import models as _models
+from mitsuspray.io import read_case
+from mitsuspray.io.openfoam import is_openfoam_case, locate_case_root
+from mitsuspray.io.times import nearest_time_index
+from mitsuspray.scene import with_overrides
 
 __all__ = ["DEFAULT_MODELS", "DEFAULT_TASK_FN", "LEADING_COLUMNS", "TRAILING_COLUMNS", "BatchError", "BatchTask",
            "RunConfig", "atomic_write_text", "atomic_write_json", "safe_name", "param_label", "input_fingerprint",
@@ -280,8 +281,8 @@ def check_pipeline_options(kwargs: Mapping[str, Any]) -> None:
     to fail on a worker, a traceback in errors.log per task)."""
     import inspect  # noqa: PLC0415
 
-    from .. import analysis as _analysis  # noqa: PLC0415
-    from .. import pipeline as _pipeline  # noqa: PLC0415
+    from mitsuspray import analysis as _analysis  # noqa: PLC0415
+    from mitsuspray import pipeline as _pipeline  # noqa: PLC0415
 
     allowed = set(inspect.signature(_pipeline.run_snapshot).parameters) - {"cloud", "scene", "models",
                                                                           "out_dir"}

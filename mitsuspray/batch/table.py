@@ -9,8 +9,8 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from .._files import atomic_path
-from .plan import LEADING_COLUMNS, TRAILING_COLUMNS, atomic_write_text
+from mitsuspray._files import atomic_path
+from mitsuspray.batch.plan import LEADING_COLUMNS, TRAILING_COLUMNS, atomic_write_text
 
 __all__ = ["write_table", "read_table"]
 

@@ -17,12 +17,12 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .. import cache as _cache
-from .. import models as _models
-from .._files import atomic_path
-from .._llvm import LLVMNotFoundError, configure
-from ..io.images import write_png_preview
-from .plan import (
+from mitsuspray.optics import cache as _cache
+from mitsuspray import models as _models
+from mitsuspray._files import atomic_path
+from mitsuspray._llvm import LLVMNotFoundError, configure
+from mitsuspray.io.images import write_png_preview
+from mitsuspray.batch.plan import (
     BatchTask,
     RunConfig,
     atomic_write_json,
@@ -138,10 +138,11 @@ def uses_mitsuba(models: Sequence[str]) -> bool:
     return any(_models.is_registered(m) and _models.get(m).uses_mitsuba for m in models)
 
 
-def limit_render_threads(n: int | None, models: Sequence[str]) -> None:
-    """Give Dr.Jit ``n`` threads in this worker (cores / workers), before rendering."""
+def limit_render_threads(n: int | None, models: Sequence[str] | None = None) -> None:
+    """Give Dr.Jit ``n`` threads in this worker (cores / workers), before rendering: when one of
+    ``models`` renders with Mitsuba, or always when ``models`` is None."""
     global _render_threads_set
-    if not n or _render_threads_set == n or not uses_mitsuba(models):
+    if not n or _render_threads_set == n or (models is not None and not uses_mitsuba(models)):
         return
     try:
         configure()

@@ -14,10 +14,10 @@ import argparse
 import sys
 import warnings
 
-from .. import __version__
-from .._llvm import LLVMNotFoundError
-from . import batch, compare, demo, figure, info, mie, penetration, render, validate
-from .options import cli_phrasing
+from mitsuspray._version import __version__
+from mitsuspray._llvm import LLVMNotFoundError
+from mitsuspray.cli import batch, compare, demo, figure, info, mie, penetration, render, validate
+from mitsuspray.cli.options import cli_phrasing
 
 __all__ = ["build_parser", "main", "show_warning"]
 

@@ -2,6 +2,6 @@
 
 import sys
 
-from . import main
+from mitsuspray.cli import main
 
 sys.exit(main())

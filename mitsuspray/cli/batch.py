@@ -6,10 +6,10 @@ import argparse
 import functools
 import sys
 
-from .. import models
-from .._checks import check_output_dir
-from ..io import read_case
-from .options import count, floats, models_help, reader_arguments, reader_options
+from mitsuspray import models
+from mitsuspray._checks import check_output_dir
+from mitsuspray.io import read_case
+from mitsuspray.cli.options import count, floats, models_help, reader_arguments, reader_options
 
 __all__ = ["add_parser", "run", "case_opener"]
 
@@ -76,7 +76,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..batch import run_batch  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
+    from mitsuspray.batch import run_batch  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
 
     check_output_dir(args.out, "--out")
     sweep = {}

@@ -5,11 +5,12 @@ from __future__ import annotations
 import os
 from dataclasses import replace
 
-from .. import models
-from .._checks import check_output_outside_input
-from ..compare import COMPARE_SET, Calibration, CompareError, compare, load_measurement, measurement_from_pattern
-from ..pipeline import PipelineError, check_models
-from .options import floats, load_scene_arg, models_help, nonneg, positive, scene_overrides
+from mitsuspray import models
+from mitsuspray.io.folders import check_output_outside_input
+from mitsuspray.compare import (COMPARE_SET, Calibration, CompareError, compare, load_measurement,
+    measurement_from_pattern)
+from mitsuspray.pipeline import PipelineError, check_models
+from mitsuspray.cli.options import floats, load_scene_arg, models_help, nonneg, positive, scene_overrides
 
 __all__ = ["add_parser", "run", "compare_command", "OPTION_NAMES"]
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..io import sample_case_path
-from .validate import run_validation, validation_command, validation_options
+from mitsuspray.io import sample_case_path
+from mitsuspray.cli.validate import run_validation, validation_command, validation_options
 
 __all__ = ["add_parser", "run"]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from .._checks import check_output_file
+from mitsuspray._checks import check_output_file
 
 __all__ = ["add_parser", "run"]
 
@@ -19,9 +19,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..figures import figure_mie_intensity  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
-
-    from ..scene.parse import GAS_MATERIALS  # noqa: PLC0415
+    from mitsuspray.report.mie_figure import figure_mie_intensity  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
+    from mitsuspray.scene.parse import GAS_MATERIALS  # noqa: PLC0415
 
     # the figure's own checks name its Python arguments (out_png, wavelength_m): say the options
     if not str(args.out).lower().endswith(".png"):

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from ..cfd_metrics import summary
-from ..io import detect_format, read_case
-from .options import nonneg, print_json, reader_arguments, reader_options
+from mitsuspray.analysis.cfd import summary
+from mitsuspray.io import detect_format, read_case
+from mitsuspray.cli.options import nonneg, print_json, reader_arguments, reader_options
 
 __all__ = ["add_parser", "run"]
 

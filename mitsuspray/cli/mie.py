@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..mie import X_MAX, X_MIN, droplet_report, size_parameter
-from .options import floats, positive, print_json
+from mitsuspray.optics.mie import X_MAX, X_MIN, droplet_report, size_parameter
+from mitsuspray.cli.options import floats, positive, print_json
 
 __all__ = ["add_parser", "run"]
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from ..cfd_metrics import ECN_PLV_THRESHOLDS, liquid_penetration, projected_liquid_volume
-from ..io import read_case
-from .options import floats, fraction, print_json, reader_arguments, reader_options
+from mitsuspray.analysis.cfd import ECN_PLV_THRESHOLDS, liquid_penetration, projected_liquid_volume
+from mitsuspray.io import read_case
+from mitsuspray.cli.options import floats, fraction, print_json, reader_arguments, reader_options
 
 __all__ = ["add_parser", "run"]
 

@@ -5,11 +5,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .._checks import check_output_dir, check_output_file, check_output_outside_input
-from ..io import read_snapshot
-from ..scene import as_scene
-from ..sensor import SensorError, check_frames_sensor, frames_nbytes, write_camera_frames
-from .options import count, floats, frame_count, nonneg, reader_arguments, reader_options, seed
+from mitsuspray._checks import check_output_dir, check_output_file
+from mitsuspray.io.folders import check_output_outside_input
+from mitsuspray.io import read_snapshot
+from mitsuspray.scene import as_scene
+from mitsuspray.instrument.sensor import SensorError, check_frames_sensor, frames_nbytes, write_camera_frames
+from mitsuspray.cli.options import count, floats, frame_count, nonneg, reader_arguments, reader_options, seed
 
 __all__ = ["add_parser", "run"]
 
@@ -46,7 +47,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..render import RenderError, render_snapshot, save_render  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
+    from mitsuspray.engine import RenderError, render_snapshot, save_render  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
 
     if args.spp is not None and args.spp < 1:
         raise RenderError(f"--spp must be >= 1, got {args.spp}")

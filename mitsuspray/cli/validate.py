@@ -8,12 +8,13 @@ from __future__ import annotations
 import os
 import sys
 
-from .. import analysis, models
-from .._checks import check_output_dir, check_output_outside_input
-from ..analysis import ImageAnalysisError, check_threshold
-from ..io import read_case
-from ..pipeline import PipelineError, check_models
-from .options import (count, floats, fraction, load_scene_arg, models_help, nonneg, reader_arguments,
+from mitsuspray import analysis, models
+from mitsuspray._checks import check_output_dir
+from mitsuspray.io.folders import check_output_outside_input
+from mitsuspray.analysis import ImageAnalysisError, check_threshold
+from mitsuspray.io import read_case
+from mitsuspray.pipeline import PipelineError, check_models
+from mitsuspray.cli.options import (count, floats, fraction, load_scene_arg, models_help, nonneg, reader_arguments,
                       reader_options, scene_overrides, seed)
 
 __all__ = ["add_parser", "run", "validation_options", "run_validation", "validation_command"]
@@ -41,7 +42,7 @@ def validation_options(p, default_set: str) -> None:
 
 
 def run_validation(args, case, out, command) -> int:
-    from ..report import validate  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
+    from mitsuspray.report import validate  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
 
     models = tuple(m.strip() for m in args.models.split(",") if m.strip())
     try:  # before reading any snapshot

@@ -3,7 +3,7 @@
 :func:`compare` takes a case (anything :func:`mitsuspray.io.read_case` opens) and a
 :class:`Measurement` (shots per time, a background, a calibration) and, per measurement time:
 
-1. reads the shots (:func:`mitsuspray.frames.read_shot_set`), subtracts the background and
+1. reads the shots (:func:`mitsuspray.instrument.frames.read_shot_set`), subtracts the background and
    averages them (:func:`mitsuspray.analysis.ensemble_average`);
 2. analyses the average *and every single shot* with the same rule
    (:func:`mitsuspray.analysis.analyse_image`); the single shots give the experiment's
@@ -59,12 +59,12 @@ average upward).
 """
 
 
-from .calibration import (CALIBRATION_TOLERANCE, Calibration, CompareError, scene_for_calibration,
+from mitsuspray.compare.calibration import (CALIBRATION_TOLERANCE, Calibration, CompareError, scene_for_calibration,
                           to_measurement_grid)
-from .measurement import Measurement, load_measurement, measurement_from_pattern
-from .outputs import CompareResult
-from .registration import register
-from .run import COMPARE_MODELS, COMPARE_SET, compare
+from mitsuspray.compare.measurement import Measurement, load_measurement, measurement_from_pattern
+from mitsuspray.compare.outputs import CompareResult
+from mitsuspray.compare.registration import register
+from mitsuspray.compare.run import COMPARE_MODELS, COMPARE_SET, compare
 
 __all__ = ["CompareError", "Calibration", "Measurement", "CompareResult", "COMPARE_SET", "COMPARE_MODELS",
            "compare", "scene_for_calibration", "to_measurement_grid", "register",

@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import analysis as _analysis
-from .. import scene as _scene
+from mitsuspray import analysis as _analysis
+from mitsuspray import scene as _scene
 
 __all__ = ["CompareError", "CALIBRATION_TOLERANCE", "Calibration", "GridMap", "grid_map",
            "scene_for_calibration", "to_measurement_grid"]

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import frames as _frames
-from ..io.times import same_time
-from ..scene import SceneError, Section
-from .calibration import Calibration, CompareError
+from mitsuspray.instrument import frames as _frames
+from mitsuspray.io.times import same_time
+from mitsuspray.scene import SceneError, Section
+from mitsuspray.compare.calibration import Calibration, CompareError
 
 __all__ = ["Measurement", "TIME_UNITS", "PLACEHOLDERS", "parse_time", "measurement_from_pattern", "load_measurement"]
 

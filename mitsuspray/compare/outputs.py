@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import compare_figures as _fig
-from .._files import atomic_write_text
-from .measurement import Measurement
+from mitsuspray.compare import figures as _fig
+from mitsuspray._files import atomic_write_text
+from mitsuspray.compare.measurement import Measurement
 
 __all__ = ["CompareResult", "ROW_COLUMNS", "csv_text", "jsonable", "write_outputs", "fmt", "report_md"]
 

@@ -10,18 +10,18 @@ from typing import Sequence
 
 import numpy as np
 
-from .. import analysis as _analysis
-from .. import frames as _frames
-from .. import io as _io
-from .. import models as _models
-from .. import pipeline as _pipeline
-from .. import scene as _scene
-from ..io.times import nearest_time_index
-from .calibration import (CALIBRATION_TOLERANCE, Calibration, CompareError, scene_for_calibration,
+from mitsuspray import analysis as _analysis
+from mitsuspray.instrument import frames as _frames
+from mitsuspray import io as _io
+from mitsuspray import models as _models
+from mitsuspray import pipeline as _pipeline
+from mitsuspray import scene as _scene
+from mitsuspray.io.times import nearest_time_index
+from mitsuspray.compare.calibration import (CALIBRATION_TOLERANCE, Calibration, CompareError, scene_for_calibration,
                           to_measurement_grid)
-from .measurement import Measurement
-from .outputs import ROW_COLUMNS, CompareResult, write_outputs
-from .registration import register
+from mitsuspray.compare.measurement import Measurement
+from mitsuspray.compare.outputs import ROW_COLUMNS, CompareResult, write_outputs
+from mitsuspray.compare.registration import register
 
 __all__ = ["COMPARE_SET", "COMPARE_MODELS", "BOOTSTRAP_RESAMPLES", "DARK_SNR", "bootstrap",
            "signal_to_noise", "border_median", "match_time", "nan_row", "compare",
@@ -232,6 +232,16 @@ def match_time(t: float, case_times: Sequence[float]) -> float:
     return float(ct[k])
 
 
+def _reference_among(images: dict, models) -> str | None:
+    """The model the calibration check registers: the registry's reference if it made an image,
+    else the first absolute-radiance model that did (registry order), else the first image."""
+    ref = _models.reference()
+    if ref in images:
+        return ref
+    absolute = [m for m in _models.names(kind=_models.ABSOLUTE) if m in images]
+    return absolute[0] if absolute else next((m for m in models if m in images), None)
+
+
 def nan_row(**kw) -> dict:
     row = {k: float("nan") for k in ROW_COLUMNS}
     row.update(flag="", boundary_found=False, n_shots=0, saturated_shots=0)
@@ -256,8 +266,9 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     models : registered model names (default: the registry's :data:`COMPARE_SET` set).
     threshold, fraction, smooth_px : the analysis rule, identical for measurement and models.
     spp, quick_spp, seed : render settings passed to the pipeline.
-    reference : the model the calibration check registers (default ``render`` if run, else
-        ``incoherent``, else the first image model).
+    reference : the model the calibration check registers (default: the registry's reference
+        if run, else the first absolute-radiance model run in the registry's order, else the
+        first image model).
     names : what to call the keywords in messages (the CLI: ``{"smooth_px": "--smooth-px"}``).
     cfd_penetration_u_m : the stated standard uncertainty of the CFD's penetration (m), if any:
         part of the model side of ``z`` (see :func:`model_u`).
@@ -392,8 +403,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         except _pipeline.PipelineError as exc:
             raise CompareError(f"--models: {exc}") from None
         if reference is None:
-            reference = next((m for m in ("render", "incoherent") if m in res.images),
-                             next((m for m in models if m in res.images), None))
+            reference = _reference_among(res.images, models)
         for model in models:
             prow = res.row(model)
             row = nan_row(time_s=t, cfd_time_s=t_cfd, source=model, flag=prow.get("flag", ""))

@@ -2,7 +2,7 @@
 
 Renders are written and camera images read here, so that analysing an image never imports
 Mitsuba or Dr.Jit. :func:`write_exr` stores one float32 luminance channel ``Y`` (radiance,
-W m^-2 sr^-1, as :mod:`mitsuspray.render` computes it); :func:`read_exr` reads any scanline or
+W m^-2 sr^-1, as :mod:`mitsuspray.engine` computes it); :func:`read_exr` reads any scanline or
 tiled EXR with a ``Y`` channel or ``R``/``G``/``B`` channels (averaged: a monochrome camera).
 :func:`write_png_preview` is the one tone map of every PNG preview (renders, batch images).
 """
@@ -41,7 +41,7 @@ def write_exr(path: str | os.PathLike, image: np.ndarray, *, atomic: bool = True
     image : finite 2-D array (radiance, W m^-2 sr^-1, or any float quantity); stored as float32.
     atomic : write a temporary file beside ``path`` and rename it when complete (default);
         False writes ``path`` itself, under any name (for a caller that renames several files
-        together, e.g. :func:`mitsuspray.render.save_render`).
+        together, e.g. :func:`mitsuspray.engine.save_render`).
 
     Returns
     -------

@@ -2,7 +2,7 @@
 
 :func:`isolated_parcel_mask` (the paper's removal of isolated parcels before eq. (12)),
 :func:`median_spacing` (the radius it defaults to) and :func:`shelter_rank` (the depth rank of
-parcels sharing an image bin, from which :func:`mitsuspray.models.shortcut.sheltering_factor` gives
+parcels sharing an image bin, from which :func:`mitsuspray.models.eq12.sheltering_factor` gives
 gamma). Each runs compiled cell-list kernels (numba, a required dependency: a missing or
 broken numba raises an error, :class:`NumbaUnavailableError` when it does not import) and has a KD-tree / NumPy path
 (scipy.spatial.cKDTree, stable sorts) that makes the same decisions bit for bit; the KD-tree
@@ -21,7 +21,7 @@ from typing import Iterator
 
 import numpy as np
 
-from ..parcels import median_spacing
+from mitsuspray.parcels import median_spacing
 
 __all__ = ["NumbaUnavailableError", "isolated_parcel_mask", "kdtree_path", "median_spacing", "shelter_rank"]
 
@@ -504,7 +504,7 @@ def shelter_rank(row: np.ndarray, col: np.ndarray, depth: np.ndarray, bin_px: fl
     """Number of parcels in front of each parcel (smaller depth) in its square image bin.
 
     The depth order of parcels "sharing approximate x and y values" from which the paper's
-    sheltering factor gamma is computed (:func:`mitsuspray.shortcut.sheltering_factor`).
+    sheltering factor gamma is computed (:func:`mitsuspray.models.eq12.sheltering_factor`).
 
     Parameters
     ----------

@@ -1,26 +1,30 @@
-"""The model registry: every image model (and the no-image raw-CFD metric) declared once.
+"""The model registry: every image model (and every no-image number) declared once.
 
 A model is a :class:`ModelSpec`: its name, the function that runs it on one snapshot, the
 kind of its output (absolute radiance, a relative image, or no image), the image analysis its
 image goes through, the default model sets it belongs to, whether it is the reference the
-others are compared with, and how reports show it (label, colour, marker, line, description).
-:mod:`mitsuspray.pipeline`, :mod:`mitsuspray.report` (``validate``), :mod:`mitsuspray.batch`
-and :mod:`mitsuspray.cli` read this registry and keep no list of model names of their own, so
-adding a model is one :func:`register` call (the built-in ones are in
-:mod:`mitsuspray.models.builtin`).
+others are compared with, how reports show it (label, colour, marker, line, description), and
+the optional hooks through which it adds its own outputs (files per snapshot, result metadata,
+a table and section of the validation report, findings, its share of the large droplets'
+signal). :mod:`mitsuspray.pipeline`, :mod:`mitsuspray.report`, :mod:`mitsuspray.compare`,
+:mod:`mitsuspray.batch` and :mod:`mitsuspray.cli` iterate this registry and name no model, so
+adding a model is one new module that ends with :func:`register` (each built-in model is one
+module of :mod:`mitsuspray.models`, imported by the package; a module elsewhere is loaded by
+:func:`mitsuspray.models.load_model_file` or the ``MITSUSPRAY_PLUGINS`` environment variable).
 
 The registry lives in each Python process. A model registered in a script is seen by
 ``validate`` and by a batch on in-process workers (``distributed.Client(processes=False)``);
-worker processes know it only if they import the module that registers it (e.g. the module
-of a batch ``task_fn``); otherwise its tasks fail with "unknown model".
+worker processes know it when it is in ``MITSUSPRAY_PLUGINS`` (read at import in every
+process) or when they import the module that registers it (e.g. the module of a batch
+``task_fn``); otherwise its tasks fail with "unknown model".
 
 The run function
 ----------------
 ``run(cloud, geometry, ctx)`` gets the :class:`~mitsuspray.parcels.ParcelCloud`, the placed
-scene (:class:`~mitsuspray.scene.SceneGeometry`, its spec in ``geometry.scene``) and a dict
-shared by all models of one snapshot (``ctx``: the pipeline's options ``eq12_params``,
-``quick_spp``, ``full_spp``, ``seed``, ``mass_fraction``, and whatever the models share, e.g.
-the optics table and voxel grid). It returns
+scene (:class:`~mitsuspray.scene.SceneGeometry`, its spec in ``geometry.scene``) and the
+snapshot's :class:`~mitsuspray.models.context.SnapshotContext` (the pipeline's options, the
+optics table and voxel grid built once for all models, and a ``shared`` dict for state that
+the models of one module share). It returns
 
 * for an image model (kind :data:`ABSOLUTE` or :data:`RELATIVE`): ``(image, spp)``, a
   (rows, cols) array on the scene's camera and the samples per pixel used (None when the model
@@ -34,7 +38,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
-__all__ = ["ABSOLUTE", "RELATIVE", "NO_IMAGE", "KINDS", "FAMILIES", "ModelSpec", "ModelError",
+__all__ = ["ABSOLUTE", "RELATIVE", "NO_IMAGE", "KINDS", "FAMILIES", "ModelSpec", "ModelError", "ReportTable",
            "register", "unregister", "get", "names", "specs", "reference", "is_registered"]
 
 #: Image in absolute radiance (W m^-2 sr^-1 per unit sheet irradiance): ``nrmse_abs`` is filled.
@@ -51,6 +55,31 @@ FAMILIES = ("cfd", "shortcut", "render")
 
 class ModelError(ValueError):
     """A model that cannot be registered, or a name that is not registered."""
+
+
+@dataclass(frozen=True)
+class ReportTable:
+    """A table a model adds to the validation report (e.g. DBI's liquid lengths).
+
+    Attributes
+    ----------
+    file : the CSV's name in the report folder (``dbi.csv``).
+    rows : ``rows(study) -> list[dict]`` for one snapshot; ``study`` is a
+        :class:`mitsuspray.report.SnapshotStudy` (the cloud, the placed scene, the snapshot's
+        result, the reference row, the analysis rule, the pipeline options).
+    section : ``section(rows, files, notes) -> list[str]``: the report's Markdown lines from
+        every snapshot's rows (``files``: the report's files by key; ``notes``: what
+        ``validate`` said about the run, e.g. which back-light it used).
+    figure : a per-snapshot file (in the snapshot folder) copied next to the report from the
+        image time, or None.
+    optional : a study ``validate`` runs only when asked (``sensitivity_study``).
+    """
+
+    file: str
+    rows: Callable
+    section: Callable | None = None
+    figure: str | None = None
+    optional: bool = False
 
 
 @dataclass(frozen=True)
@@ -75,6 +104,22 @@ class ModelSpec:
     description : what it computes (the report's model table).
     parcels : which parcels contribute (the report's model table).
     headline : drawn in the README headline figure.
+    order : position in result rows and reports (lower first; ties in registration order).
+    marks_images : a no-image model whose penetration is drawn as a line on the figures.
+    ranked : compared with the reference and ranked (False: a number of another kind, e.g. a
+        liquid length, listed apart).
+    outputs : ``outputs(ctx, folder, save_images) -> dict[str, Path]``: files the model writes
+        in a snapshot's folder (``run_snapshot(out_dir=...)``), or None.
+    metadata : ``metadata(ctx) -> dict`` merged into the snapshot result's metadata, or None.
+    findings : ``findings(summary, reference) -> list[str]``: sentences of the report's
+        findings about this model (``summary``: every model's means), or None.
+    signal_share : ``signal_share(cloud, geometry, large, ctx) -> float``: the share of the
+        model's signal the large droplets (``large``, a bool per parcel) carry, or None.
+    tables : :class:`ReportTable` s the model adds to the validation report.
+    validate_scene : ``validate_scene(scene) -> (scene, note) | None``: the scene ``validate``
+        runs this model on when it needs another one than the side-scatter scene (DBI without
+        ``[backlight]``), with a sentence for the report; None: the scene as given. May raise
+        :class:`mitsuspray.scene.SceneError` (``validate`` then skips the model and says why).
     """
 
     name: str
@@ -91,6 +136,15 @@ class ModelSpec:
     linestyle: str = "-"
     parcels: str = "all"
     headline: bool = True
+    order: float = 1000.0
+    marks_images: bool = False
+    ranked: bool = True
+    outputs: Callable | None = None
+    metadata: Callable | None = None
+    findings: Callable | None = None
+    signal_share: Callable | None = None
+    tables: tuple = ()
+    validate_scene: Callable | None = None
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name or "," in self.name or \
@@ -107,6 +161,12 @@ class ModelSpec:
             raise ModelError(f"model {self.name!r}: a model has an image analysis exactly when it "
                              f"has an image (kind {self.kind!r}, analysis {self.analysis!r})")
         object.__setattr__(self, "sets", frozenset(self.sets))
+        object.__setattr__(self, "tables", tuple(self.tables))
+        for hook in ("outputs", "metadata", "findings", "signal_share", "validate_scene"):
+            if getattr(self, hook) is not None and not callable(getattr(self, hook)):
+                raise ModelError(f"model {self.name!r}: {hook} must be callable or None")
+        if any(not isinstance(t, ReportTable) for t in self.tables):
+            raise ModelError(f"model {self.name!r}: tables must be ReportTable objects")
 
     @property
     def has_image(self) -> bool:
@@ -126,7 +186,7 @@ _REGISTRY: dict[str, ModelSpec] = {}
 
 
 def register(spec: ModelSpec, *, replace: bool = False) -> ModelSpec:
-    """Add ``spec`` to the registry (at the end of the order); returns it.
+    """Add ``spec`` to the registry (at its ``order``; among equal orders, last); returns it.
 
     Raises :class:`ModelError` when the name is taken (unless ``replace``) or when a second
     model claims to be the reference.
@@ -140,6 +200,9 @@ def register(spec: ModelSpec, *, replace: bool = False) -> ModelSpec:
         if other:
             raise ModelError(f"model {spec.name!r}: {other[0]!r} is already the reference")
     _REGISTRY[spec.name] = spec
+    order = sorted(_REGISTRY.values(), key=lambda x: x.order)  # stable: ties keep registration order
+    _REGISTRY.clear()
+    _REGISTRY.update((x.name, x) for x in order)
     return spec
 
 

@@ -1,7 +1,7 @@
 """Droplet optics for rendering: size classes, cross sections and Mie phase tables.
 
-All Mie numbers come from :mod:`mitsuspray.mie` ([1]_); refractive indices from
-:mod:`mitsuspray.materials` (through :class:`mitsuspray.scene.SceneSpec`). Pure NumPy.
+All Mie numbers come from :mod:`mitsuspray.optics.mie` ([1]_); refractive indices from
+:mod:`mitsuspray.optics.materials` (through :class:`mitsuspray.scene.SceneSpec`). Pure NumPy.
 
 Size classes
 ------------
@@ -81,12 +81,12 @@ these errors on the bundled sample: ``validation/results/docstring_measurements.
 On-disk cache
 -------------
 The fine cross-section table (namespace ``mie-xs``) and the bin phase tables
-(``optics-phase``) go through :func:`mitsuspray.cache.cached_arrays`, keyed on everything
+(``optics-phase``) go through :func:`mitsuspray.optics.cache.cached_arrays`, keyed on everything
 they depend on (m, wavelength, n_medium, the sub-diameters and their C_sca-weighted number
-weights, n_mu) and on a hash of this module, :mod:`mitsuspray.mie` and the native core, so a
+weights, n_mu) and on a hash of this module, :mod:`mitsuspray.optics.mie` and the native core, so a
 second snapshot, CLI run or Dask worker with the same inputs reads the tables instead of
 recomputing them. Location and
-bypass: ``$MITSUSPRAY_CACHE`` / ``MITSUSPRAY_NO_CACHE=1`` (see :mod:`mitsuspray.cache`).
+bypass: ``$MITSUSPRAY_CACHE`` / ``MITSUSPRAY_NO_CACHE=1`` (see :mod:`mitsuspray.optics.cache`).
 
 References
 ----------
@@ -97,13 +97,13 @@ References
        34(9), 1408-1422, 1977.
 """
 
-from .build import build_optics
-from .cross_sections import CrossSectionTable, clear_cross_section_cache, cross_section_table
-from .droplet import droplet_scattering, parcel_cross_sections
-from .inputs import OpticsError, optics_inputs
-from .per_droplet import MAX_EXACT_DIAMETERS
-from .phase import truncate
-from .table import OpticsTable, bin_index
+from mitsuspray.optics.build import build_optics
+from mitsuspray.optics.cross_sections import CrossSectionTable, clear_cross_section_cache, cross_section_table
+from mitsuspray.optics.droplet import droplet_scattering, parcel_cross_sections
+from mitsuspray.optics.inputs import OpticsError, optics_inputs
+from mitsuspray.optics.per_droplet import MAX_EXACT_DIAMETERS
+from mitsuspray.optics.phase import truncate
+from mitsuspray.optics.table import OpticsTable, bin_index
 
 __all__ = ["OpticsTable", "CrossSectionTable", "build_optics", "truncate", "bin_index",
            "parcel_cross_sections", "droplet_scattering", "MAX_EXACT_DIAMETERS", "cross_section_table",

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import cache as _cache
-from .. import mie
-from .cross_sections import cross_section_table
-from .inputs import OpticsError, optics_inputs, table_code_version
-from .per_droplet import distinct_optics
-from .phase import cell_average_table, mixture_phase, trapz, truncate
-from .table import OpticsTable
+from mitsuspray.optics import cache as _cache
+from mitsuspray.optics import mie
+from mitsuspray.optics.cross_sections import cross_section_table
+from mitsuspray.optics.inputs import OpticsError, optics_inputs, table_code_version
+from mitsuspray.optics.per_droplet import distinct_optics
+from mitsuspray.optics.phase import cell_average_table, mixture_phase, trapz, truncate
+from mitsuspray.optics.table import OpticsTable
 
 __all__ = ["build_optics", "light_edges", "build_from_snapshot"]
 
@@ -124,7 +124,7 @@ def build_optics(source, diameters, n_bins: int | None = None, *, counts=None,
     Parameters
     ----------
     source : SceneSpec or tuple
-        Scene (relative index from :mod:`mitsuspray.materials`, wavelength, and the defaults of
+        Scene (relative index from :mod:`mitsuspray.optics.materials`, wavelength, and the defaults of
         ``n_bins``, ``n_mu``, ``sub_diameters``, truncation from its ``[grid]``/``[optics]``)
         or ``(m, wavelength_m [m], n_medium)``.
     diameters : array_like or ParcelCloud

@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import cache as _cache
-from .. import mie
-from .inputs import OpticsError, table_code_version
+from mitsuspray.optics import cache as _cache
+from mitsuspray.optics import mie
+from mitsuspray.optics.inputs import OpticsError, table_code_version
 
 __all__ = ["CrossSectionTable", "cross_section_table", "clear_cross_section_cache"]
 
@@ -121,7 +121,7 @@ def cross_section_table(m, wavelength_m: float, n_medium: float, d_min: float, d
     -------
     CrossSectionTable
         Cached per (m, wavelength, n_medium, range) in this process and on disk
-        (:mod:`mitsuspray.cache`, namespace ``mie-xs``).
+        (:mod:`mitsuspray.optics.cache`, namespace ``mie-xs``).
     """
     if not (d_min > 0 and d_max >= d_min and math.isfinite(d_max)):
         raise OpticsError(f"diameter range must satisfy 0 < d_min <= d_max, got {d_min!r}..{d_max!r}")

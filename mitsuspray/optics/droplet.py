@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cross_sections import cross_section_table
-from .inputs import OpticsError, optics_inputs
-from .per_droplet import MAX_EXACT_DIAMETERS, droplet_mie, n_distinct
-from .table import OpticsTable
+from mitsuspray.optics.cross_sections import cross_section_table
+from mitsuspray.optics.inputs import OpticsError, optics_inputs
+from mitsuspray.optics.per_droplet import MAX_EXACT_DIAMETERS, droplet_mie, n_distinct
+from mitsuspray.optics.table import OpticsTable
 
 __all__ = ["droplet_scattering", "parcel_cross_sections"]
 
@@ -19,7 +19,7 @@ def droplet_scattering(source, diameter_m, mu=None, polarization: float | None =
     Parameters
     ----------
     source : OpticsTable, SceneSpec or tuple
-        An optics table, a scene (relative index from :mod:`mitsuspray.materials`, wavelength)
+        An optics table, a scene (relative index from :mod:`mitsuspray.optics.materials`, wavelength)
         or ``(m, wavelength_m [m], n_medium)``.
     diameter_m : array_like
         (N,) droplet diameters. [m]

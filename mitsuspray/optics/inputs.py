@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from .. import cache as _cache
+from mitsuspray.optics import cache as _cache
 
 __all__ = ["OpticsError", "optics_inputs", "table_code_version"]
 
@@ -56,4 +56,4 @@ def table_code_version() -> str:
     """Cache-key version of the code that computes the tables (changes with any of it)."""
     return _cache.code_version("mitsuspray.optics.build", "mitsuspray.optics.phase",
                                "mitsuspray.optics.per_droplet", "mitsuspray.optics.cross_sections",
-                               "mitsuspray.mie", "mitsuspray._mie")
+                               "mitsuspray.optics.mie", "mitsuspray._mie")

@@ -11,10 +11,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from .. import cache as _cache
-from .. import mie
-from .cross_sections import cross_section_table
-from .inputs import OpticsError, table_code_version
+from mitsuspray.optics import cache as _cache
+from mitsuspray.optics import mie
+from mitsuspray.optics.cross_sections import cross_section_table
+from mitsuspray.optics.inputs import OpticsError, table_code_version
 
 __all__ = ["MAX_EXACT_DIAMETERS", "n_distinct", "distinct_optics", "droplet_mie", "dcs_table"]
 

@@ -7,9 +7,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from .. import mie
-from .inputs import OpticsError
-from .table import OpticsTable
+from mitsuspray.optics import mie
+from mitsuspray.optics.inputs import OpticsError
+from mitsuspray.optics.table import OpticsTable
 
 __all__ = ["symmetric_theta_cosines", "mixture_phase", "cell_average_table", "trapz", "truncate"]
 

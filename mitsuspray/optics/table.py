@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import mie
-from .cross_sections import CrossSectionTable
-from .per_droplet import MAX_EXACT_DIAMETERS, droplet_mie, n_distinct
+from mitsuspray.optics import mie
+from mitsuspray.optics.cross_sections import CrossSectionTable
+from mitsuspray.optics.per_droplet import MAX_EXACT_DIAMETERS, droplet_mie, n_distinct
 
 __all__ = ["OpticsTable", "bin_index"]
 

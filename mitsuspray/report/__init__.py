@@ -14,23 +14,27 @@ writes, in ``out_dir``:
 ``pareto.png``             time per snapshot versus penetration error, image NRMSE and SSIM;
 ``headline.png``           the render with every model's boundary, and penetration vs time;
 ``report.md``              the numbers as tables and the findings in words;
-``snapshots/``             per-snapshot images (``.npy``) and rows (``rows.json``).
+``snapshots/``             per-snapshot images (``.npy``) and rows (``rows.json``);
+
+and each model's own tables, sections and figures (its ``tables``:
+:class:`mitsuspray.models.ReportTable`, e.g. ``dbi.csv`` and ``eq12_sensitivity.csv``).
 
 Every file is written to a temporary name and renamed when complete.
 
-Modules: :mod:`~mitsuspray.report.diagnostics` (region ratios, size shares, eq. 12
-sensitivity), :mod:`~mitsuspray.report.figures`, :mod:`~mitsuspray.report.markdown` (CSV,
-summary, findings, ``report.md``) and :mod:`~mitsuspray.report.validation` (:func:`validate`).
+Modules: :mod:`~mitsuspray.report.diagnostics` (region ratios, size shares),
+:mod:`~mitsuspray.report.figures`, :mod:`~mitsuspray.report.markdown` (CSV, summary, findings,
+``report.md``) and :mod:`~mitsuspray.report.validation` (:func:`validate`).
 """
 
 from __future__ import annotations
 
-from .diagnostics import eq12_sensitivity, region_ratios, size_shares
-from .figures import MODEL_STYLE, figure_headline, figure_images, figure_pareto, figure_penetration
-from .markdown import findings, summarise, write_csv, write_markdown
-from .validation import VALIDATE_MODELS, ValidationError, ValidationReport, validate
+from mitsuspray.report.diagnostics import region_ratios, size_shares
+from mitsuspray.report.figures import MODEL_STYLE, figure_headline, figure_images, figure_pareto, figure_penetration
+from mitsuspray.report.markdown import findings, summarise, write_csv, write_markdown
+from mitsuspray.report.validation import (VALIDATE_MODELS, SnapshotStudy, ValidationError, ValidationReport,
+    output_files, validate)
 
 __all__ = ["ValidationError", "ValidationReport", "validate", "region_ratios", "size_shares",
-           "write_csv", "VALIDATE_MODELS", "MODEL_STYLE", "eq12_sensitivity", "figure_headline",
+           "write_csv", "VALIDATE_MODELS", "MODEL_STYLE", "SnapshotStudy", "output_files", "figure_headline",
            "figure_images", "figure_pareto", "figure_penetration", "findings", "summarise",
            "write_markdown"]

@@ -1,17 +1,14 @@
 """Diagnostics of the validation study: where a model's image differs from the render
-(dense core, edge, tip), which droplet sizes carry the light, and eq. 12's sensitivity to its
-free parameters."""
+(dense core, edge, tip) and which droplet sizes carry the light."""
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
-from .. import analysis as _analysis
-from ..models import shortcut
+from mitsuspray import analysis as _analysis
+from mitsuspray import models as _models
 
-__all__ = ["region_ratios", "size_shares", "eq12_sensitivity"]
+__all__ = ["region_ratios", "size_shares"]
 
 
 # ---------------------------------------------------------------------- diagnostics
@@ -34,7 +31,7 @@ def region_ratios(image: np.ndarray, reference: np.ndarray, frame, ref_measureme
     light there, < 1 too little.  ``outside`` = scaled light outside the render's spray / the
     render's light inside it (light where the render sees no spray, e.g. parcels outside the
     sheet).  ``lsq_scale`` is the least-squares factor s minimising ||s image - render||;
-    ``total_ratio`` = sum(render) / sum(image) (for an absolute model such as ``incoherent``:
+    ``total_ratio`` = sum(render) / sum(image) (for an absolute model:
     how much more light the render has in total).
     """
     fr = _analysis.ImageFrame.coerce(frame)
@@ -65,52 +62,35 @@ def region_ratios(image: np.ndarray, reference: np.ndarray, frame, ref_measureme
     return out
 
 
-def size_shares(cloud, geometry, top_fraction: float = 0.1, eq12_params=None) -> dict:
+def size_shares(cloud, geometry, models, ctx=None, top_fraction: float = 0.1) -> dict:
     """Share of each model's signal carried by the largest droplets.
 
-    "Large" = the parcels whose diameter is in the top ``top_fraction`` (10 %) of the
-    snapshot's parcel diameters.  Per-parcel weights: raw = mass; eq12 = sqrt(gamma P (n^2/2+n));
-    eq12_n = gamma P n; incoherent = n C_sca p E exp(-tau) (the weighting the render applies,
-    in single scattering).  Shows how strongly each model favours big drops.
+    Parameters
+    ----------
+    cloud : ParcelCloud
+        The snapshot.
+    geometry : mitsuspray.scene.SceneGeometry
+        The placed scene.
+    models : sequence of str
+        The models asked about; those with a ``signal_share`` hook answer.
+    ctx : mitsuspray.models.SnapshotContext, optional
+        The pipeline's options (e.g. eq. 12's parameters).
+    top_fraction : float, default 0.1
+        "Large" = the parcels whose diameter is in this top fraction of the snapshot's.
+
+    Returns
+    -------
+    dict
+        ``d32_m`` [m], ``large_threshold_m`` [m], ``large_parcel_fraction`` and, per model,
+        the share of its signal the large parcels carry (e.g. mass for the raw image, the
+        render's single-scattering weighting for the incoherent one). Shows how strongly each
+        model favours big drops.
     """
     d_cut = float(np.quantile(cloud.diameter, 1.0 - top_fraction))
     big = cloud.diameter >= d_cut
     out = {"d32_m": cloud.d32, "large_threshold_m": d_cut, "large_parcel_fraction": float(big.mean())}
-    m = cloud.parcel_mass
-    out["raw"] = float(m[big].sum() / m.sum())
-    p = eq12_params or shortcut.Eq12Params()
-    for name, prm in (("eq12", p), ("eq12_n", replace(p, scaling="incoherent"))):
-        parts = shortcut.eq12_parcel_intensity(cloud, geometry, prm)
-        w = parts["intensity"]
-        kb = big[parts["keep"]]
-        out[name] = float(w[kb].sum() / w.sum()) if w.sum() > 0 else float("nan")
-    _, parts = shortcut.incoherent_image(cloud, geometry, return_parts=True)
-    lit, w = parts["lit"], parts["weight"]
-    out["incoherent"] = float(w[big[lit]].sum() / w.sum()) if w.sum() > 0 else float("nan")
-    return out
-
-
-EQ12_SWEEP = {"gamma_step": (1.0, 0.95, 0.9, 0.7, 0.5), "filter_min_neighbours": (0, 2, 5),
-              "filter_radius_factor": (1.0, 2.0, 3.0, 5.0)}
-
-
-def eq12_sensitivity(cloud, geometry, ref_penetration_m: float, analysis_kw: dict, base=None) -> list[dict]:
-    """Penetration of eq. 12 when one free parameter at a time moves off its default.
-
-    The paper fixes neither the sheltering rule nor the filter; this shows how much the
-    result depends on them.  Rows: parameter, value, penetration_m, penetration_dev (vs
-    ``ref_penetration_m``, the converged render's).
-    """
-    base = base or shortcut.Eq12Params()
-    frame = _analysis.ImageFrame.from_geometry(geometry)
-    out = []
-    for name, values in EQ12_SWEEP.items():
-        for v in values:
-            prm = replace(base, **{name: v})
-            img = shortcut.eq12_image(cloud, geometry, prm)
-            m = _analysis.analyse_image(img, frame, **analysis_kw)
-            dev = (m.penetration_m - ref_penetration_m) / ref_penetration_m if ref_penetration_m else float("nan")
-            out.append({"time_s": float(cloud.time), "parameter": name, "value": v,
-                        "default": getattr(base, name) == v, "penetration_m": m.penetration_m,
-                        "penetration_dev": dev})
+    ctx = _models.SnapshotContext() if ctx is None else ctx
+    for spec in _models.specs():
+        if spec.name in models and spec.signal_share is not None:
+            out[spec.name] = spec.signal_share(cloud, geometry, big, ctx)
     return out

@@ -10,9 +10,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .. import models as _models
-from .._files import atomic_path
-from .markdown import LIQUID_LENGTH_RULE
+from mitsuspray import models as _models
+from mitsuspray._files import atomic_path
+from mitsuspray.analysis import LIQUID_LENGTH_RULE
 
 __all__ = ["MODEL_STYLE", "figure_penetration", "figure_images", "figure_pareto", "figure_headline"]
 

@@ -12,35 +12,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-from .. import analysis as _analysis
-from .. import models as _models
-from .. import pipeline as _pipeline
-from .. import scene as _scene
-from .._checks import check_count, check_output_dir, check_seed
-from .._files import atomic_write_bytes, remove_dead_temporaries
-from ..io import read_case
-from ..io.times import nearest_time_index
-from .diagnostics import eq12_sensitivity, region_ratios, size_shares
-from .figures import figure_headline, figure_images, figure_pareto, figure_penetration
-from .markdown import dbi_table_row, summarise, write_csv, write_markdown
+from mitsuspray import analysis as _analysis
+from mitsuspray import models as _models
+from mitsuspray import pipeline as _pipeline
+from mitsuspray import scene as _scene
+from mitsuspray._checks import check_count, check_output_dir, check_seed
+from mitsuspray._files import atomic_write_bytes, remove_dead_temporaries
+from mitsuspray.io import read_case
+from mitsuspray.io.times import nearest_time_index
+from mitsuspray.report.diagnostics import region_ratios, size_shares
+from mitsuspray.report.figures import figure_headline, figure_images, figure_pareto, figure_penetration
+from mitsuspray.report.markdown import summarise, write_csv, write_markdown
 
-__all__ = ["VALIDATE_MODELS", "VALIDATE_BACKLIGHT", "ValidationError", "ValidationReport", "validate"]
+__all__ = ["VALIDATE_MODELS", "ValidationError", "ValidationReport", "SnapshotStudy", "validate", "output_files"]
 
 
-#: validate's default models (a snapshot of the registry's ``"validate"`` set: the pipeline's
-#: models -- ``render`` = multiple scattering, the reference; ``render_ss`` = single scattering --
-#: the diagnostic ``eq12_n`` and the ECN liquid lengths ``dbi`` / ``raw_plv``; validate reads the
+#: validate's default models (a snapshot of the registry's ``"validate"`` set; validate reads the
 #: registry when it runs).
 VALIDATE_MODELS = _models.names("validate")
-
-
-#: The back-light ``validate`` gives the ``dbi`` row when the scene has no ``[backlight]``
-#: (scene keys, file units; chosen, not from a publication): a 300 mm Lambertian diffuser
-#: 500 mm behind the spray on the camera axis (collection half-angle 16.7 deg; it fills the
-#: lens cone of every pixel of the paper scene for either camera projection), 32 paths per
-#: pixel. A scene's own ``[backlight]`` replaces it; the report states which was used.
-VALIDATE_BACKLIGHT = {"backlight.source_diameter_mm": 300.0, "backlight.source_distance_mm": 500.0,
-                      "backlight.spp": 32}
 
 
 class ValidationError(ValueError):
@@ -59,6 +48,24 @@ class ValidationReport:
     failed: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class SnapshotStudy:
+    """What a model's report table (:class:`mitsuspray.models.ReportTable`) gets per snapshot.
+
+    cloud : the snapshot; geometry : the placed scene; result : the
+    :class:`~mitsuspray.pipeline.SnapshotResult` of the run the model was in; reference_row :
+    the reference model's row or None; analysis_kw : the image analysis rule; options : the
+    pipeline's options (``eq12_params``).
+    """
+
+    cloud: object
+    geometry: object
+    result: object
+    reference_row: dict | None
+    analysis_kw: dict
+    options: dict
+
+
 # ----------------------------------------------------------------------------- validate
 def _open_case(case):
     if hasattr(case, "times") and hasattr(case, "snapshot"):
@@ -66,24 +73,37 @@ def _open_case(case):
     return read_case(case)
 
 
-#: Files ``validate`` writes at the top of its output folder, and its snapshot folders.
-OUTPUT_FILES = ("report.md", "results.csv", "regions.csv", "eq12_sensitivity.csv", "dbi.csv",
-                "dbi.png", "penetration.png", "images.png", "headline.png", "pareto.png")
-SNAPSHOT_FOLDERS = ("snapshots", "snapshots_dbi")
+#: Files ``validate`` itself writes at the top of its output folder (the models' tables and
+#: figures add theirs: :func:`output_files`).
+REPORT_FILES = ("report.md", "results.csv", "regions.csv", "penetration.png", "images.png", "headline.png",
+                "pareto.png")
+
+
+def output_files() -> tuple[str, ...]:
+    """Every file name ``validate`` may write at the top of its output folder: its own and
+    the registered models' tables and figures."""
+    extra = [n for s in _models.specs() for t in s.tables for n in (t.file, t.figure) if n]
+    return tuple(dict.fromkeys(REPORT_FILES + tuple(extra)))
+
+
+def snapshot_folders() -> tuple[str, ...]:
+    """``snapshots`` and the folder of every model that ``validate`` may run on a scene of its
+    own (``snapshots_<model>``)."""
+    return ("snapshots",) + tuple(f"snapshots_{s.name}" for s in _models.specs() if s.validate_scene)
 
 
 def clear_previous_outputs(out: Path) -> list[Path]:
-    """Remove what an earlier ``validate`` wrote into ``out`` (:data:`OUTPUT_FILES` and the
-    ``t<time>us`` folders under :data:`SNAPSHOT_FOLDERS`), so that a rerun with other models or
+    """Remove what an earlier ``validate`` wrote into ``out`` (:func:`output_files` and the
+    ``t<time>us`` folders under :func:`snapshot_folders`), so that a rerun with other models or
     times leaves no file of the old one beside the new; anything else in ``out`` is kept.
     Returns the paths removed."""
     gone = []
-    for name in OUTPUT_FILES:
+    for name in output_files():
         p = out / name
         if p.is_file():
             p.unlink()
             gone.append(p)
-    for name in SNAPSHOT_FOLDERS:
+    for name in snapshot_folders():
         d = out / name
         if not d.is_dir():
             continue
@@ -122,7 +142,7 @@ def _install(stage: Path, out: Path) -> None:
     """Replace an earlier run's outputs in ``out`` by the staged ones (renames only)."""
     clear_previous_outputs(out)
     for p in sorted(stage.iterdir()):
-        if p.name in SNAPSHOT_FOLDERS and p.is_dir():
+        if p.name in snapshot_folders() and p.is_dir():
             (out / p.name).mkdir(exist_ok=True)  # may hold the user's own files
             for sub in sorted(p.iterdir()):
                 os.replace(sub, out / p.name / sub.name)
@@ -141,16 +161,16 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
     ----------
     case : a case path (anything :func:`mitsuspray.io.read_case` opens) or a Case object.
     scene : SceneSpec, scene TOML path, or None (the paper's scene).
-    models : registered model names (default: the registry's ``"validate"`` set: the
-        pipeline's, the diagnostic ``eq12_n`` and the DBI/raw-PLV liquid lengths ``dbi`` and
-        ``raw_plv``; ``dbi`` uses the scene's ``[backlight]`` or, without one,
-        :data:`VALIDATE_BACKLIGHT` on the same camera; its numbers at both ECN thresholds go
-        to ``dbi.csv`` and the report's DBI table).
+    models : registered model names (default: the registry's ``"validate"`` set). A model
+        with a ``validate_scene`` hook runs on the scene it returns (e.g. the DBI liquid length
+        on the scene with a default back-light) into ``snapshots_<model>``; each model's
+        report tables (:class:`mitsuspray.models.ReportTable`) go to their CSV and section.
     times : only these snapshot times, s (default: all).
     image_time : the time shown in ``images.png`` / ``headline.png`` (default: the latest).
     spp, quick_spp, seed : render settings (default: the scene's).
-    sensitivity_study : also run eq. 12 with each free parameter moved off its default
-        (:func:`eq12_sensitivity`; needs the render) -> ``eq12_sensitivity.csv``.
+    sensitivity_study : also run the models' optional studies (their tables with ``optional``,
+        e.g. eq. 12 with each free parameter moved off its default, which needs the
+        reference).
     pipeline_kw : passed to :func:`mitsuspray.pipeline.run_snapshot` (threshold, fraction, ...).
 
     The run writes into a hidden folder in ``out_dir`` and replaces an earlier run's files
@@ -181,24 +201,28 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
         all_times = sel
     sc = _scene.as_scene(scene)
     models = _models.names("validate") if models is None else tuple(models)
-    dbi_scene, dbi_note = None, "the scene's own [backlight]"
-    if "dbi" in models and sc.backlight is None:
-        # the side-scatter scene stays as it is (its sheet checks, its lens); the DBI row
-        # renders the same snapshot, camera and optics with the default back-light added
+    own_scenes, notes = {}, {}
+    for m in models:
+        spec = _models.get(m) if _models.is_registered(m) else None
+        if spec is None or spec.validate_scene is None:
+            continue
+        # the side-scatter scene stays as it is (its sheet checks, its lens); such a model
+        # renders the same snapshot and camera on the scene it asks for
         try:
-            dbi_scene = _scene.with_overrides(sc, VALIDATE_BACKLIGHT)
-            dbi_note = ("validate's default back-light (the scene has no [backlight]): "
-                        + ", ".join(f"{k.split('.')[1]} = {v:g}" for k, v in VALIDATE_BACKLIGHT.items()))
+            got = spec.validate_scene(sc)
         except _scene.SceneError as exc:
-            print(f"validate: dbi skipped: the default back-light does not fit this scene ({exc})")
-            models = tuple(m for m in models if m != "dbi")
-    side_models = tuple(m for m in models if not (dbi_scene is not None and m == "dbi"))
+            print(f"validate: {m} skipped: its scene does not fit this one ({exc})")
+            models = tuple(x for x in models if x != m)
+            continue
+        if got is not None:
+            own_scenes[m], notes[f"{m}_scene"] = got
+    side_models = tuple(m for m in models if m not in own_scenes)
     final.mkdir(parents=True, exist_ok=True)
     remove_dead_temporaries(final)  # the staging folders of killed runs
     out = _stage_folder(final)
     out.mkdir()
     try:
-        rep = _validate_into(out, c, case, sc, models, side_models, dbi_scene, dbi_note, all_times,
+        rep = _validate_into(out, c, case, sc, models, side_models, own_scenes, notes, all_times,
                              image_time, spp, quick_spp, seed, progress, command, sensitivity_study,
                              pipeline_kw, t_start)
         failed = failed_models(rep.rows)
@@ -218,12 +242,17 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
     return rep
 
 
-def _validate_into(out, c, case, sc, models, side_models, dbi_scene, dbi_note, all_times,
+def _validate_into(out, c, case, sc, models, side_models, own_scenes, notes, all_times,
                    image_time, spp, quick_spp, seed, progress, command, sensitivity_study,
                    pipeline_kw, t_start) -> ValidationReport:
     reference = _models.reference()
     img_t = all_times[-1] if image_time is None else min(all_times, key=lambda t: abs(t - image_time))
-    rows, regions, sens, dbi_rows = [], [], [], []
+    specs = [_models.get(m) for m in models if _models.is_registered(m)]
+    tables = [(s, t) for s in specs for t in s.tables if sensitivity_study or not t.optional]
+    table_rows: dict = {t.file: [] for _, t in tables}
+    akw = {k: pipeline_kw[k] for k in ("threshold", "fraction", "region", "cone_distance", "smooth_px")
+           if k in pipeline_kw}
+    rows, regions = [], []
     keep_result = None
     keep_cloud = None
     it = all_times
@@ -246,25 +275,22 @@ def _validate_into(out, c, case, sc, models, side_models, dbi_scene, dbi_note, a
                                      quick_spp=quick_spp, seed=seed, on_error="row", **pipeline_kw)
         snap_rows = list(res.rows)
         ref_row = next((r for r in res.rows if r["model"] == reference), None)
-        dbi_meta = res.metadata.get("dbi")
-        if dbi_scene is not None:
-            dres = _pipeline.run_snapshot(cloud, dbi_scene, ("dbi",), out_dir=out / "snapshots_dbi",
+        ran_in = {m: res for m in side_models}
+        for m, own_scene in own_scenes.items():
+            ores = _pipeline.run_snapshot(cloud, own_scene, (m,), out_dir=out / f"snapshots_{m}",
                                           spp=spp, seed=seed, on_error="row", **pipeline_kw)
-            drow = dres.rows[0]
+            orow = ores.rows[0]
             if ref_row is not None and ref_row.get("boundary_found") and ref_row["penetration_m"] > 0:
-                drow["penetration_dev"] = (drow["penetration_m"] - ref_row["penetration_m"]) / ref_row["penetration_m"]
-            snap_rows.append(drow)
-            dbi_meta = dres.metadata.get("dbi")
+                orow["penetration_dev"] = (orow["penetration_m"] - ref_row["penetration_m"]) / ref_row["penetration_m"]
+            snap_rows.append(orow)
+            ran_in[m] = ores
         order = {m: i for i, m in enumerate(models)}
         rows.extend(sorted(snap_rows, key=lambda r: order.get(r["model"], len(order))))
-        if dbi_meta is not None:
-            dbi_rows.append(dbi_table_row(res.time_s, dbi_meta, ref_row))
-        if sensitivity_study and ref_row is not None and ref_row["boundary_found"]:
-            akw = {k: pipeline_kw[k] for k in ("threshold", "fraction", "region", "cone_distance", "smooth_px")
-                   if k in pipeline_kw}
-            akw.setdefault("smooth_px", _analysis.DEFAULT_SMOOTH_PX)  # run_snapshot's default
-            sens.extend(eq12_sensitivity(cloud, res.geometry, ref_row["penetration_m"], akw,
-                                         pipeline_kw.get("eq12_params")))
+        for spec, table in tables:
+            study = SnapshotStudy(cloud=cloud, geometry=res.geometry, result=ran_in[spec.name],
+                                  reference_row=ref_row, analysis_kw=akw,
+                                  options={"eq12_params": pipeline_kw.get("eq12_params")})
+            table_rows[table.file].extend(table.rows(study))
         ref = res.images.get(reference)
         frame = _analysis.ImageFrame.from_geometry(res.geometry)
         for m, img in res.images.items():
@@ -278,7 +304,8 @@ def _validate_into(out, c, case, sc, models, side_models, dbi_scene, dbi_note, a
     shares = None
     if keep_cloud is not None:
         try:
-            shares = size_shares(keep_cloud, keep_result.geometry, eq12_params=pipeline_kw.get("eq12_params"))
+            shares = size_shares(keep_cloud, keep_result.geometry, models,
+                                 _models.SnapshotContext(eq12_params=pipeline_kw.get("eq12_params")))
         except Exception as exc:  # diagnostics only: record, don't fail the study
             shares = None
             print(f"validate: size shares skipped ({type(exc).__name__}: {exc})")
@@ -286,18 +313,20 @@ def _validate_into(out, c, case, sc, models, side_models, dbi_scene, dbi_note, a
     if regions:
         files["regions"] = write_csv(out / "regions.csv", regions, ("time_s", "model", "scale", "lsq_scale",
                                                                      "total_ratio", "core", "edge", "tip", "outside"))
-    if sens:
-        files["eq12_sensitivity"] = write_csv(out / "eq12_sensitivity.csv", sens)
-    if dbi_rows:
-        files["dbi"] = write_csv(out / "dbi.csv", dbi_rows)
-        dbi_png = _pipeline.snapshot_dir(out / ("snapshots_dbi" if dbi_scene is not None else "snapshots"),
-                                         img_t) / "dbi.png"
-        if dbi_png.exists():  # next to the other figures: snapshots/ is not kept in git
-            files["dbi_figure"] = out / "dbi.png"
-            atomic_write_bytes(files["dbi_figure"], dbi_png.read_bytes())
+    for spec, table in tables:
+        if not table_rows[table.file]:
+            continue
+        files[Path(table.file).stem] = write_csv(out / table.file, table_rows[table.file])
+        if table.figure:
+            folder = "snapshots" if spec.name not in own_scenes else f"snapshots_{spec.name}"
+            src = _pipeline.snapshot_dir(out / folder, img_t) / table.figure
+            if src.exists():  # next to the other figures: snapshots/ is not kept in git
+                files[f"{spec.name}_figure"] = out / table.figure
+                atomic_write_bytes(out / table.figure, src.read_bytes())
     mass_pen = None
-    if keep_result is not None and "raw_mass99" in models:
-        mass_pen = keep_result.row("raw_mass99")["penetration_m"]
+    marks = [s.name for s in specs if s.marks_images]
+    if keep_result is not None and marks:
+        mass_pen = keep_result.row(marks[0])["penetration_m"]
     files["penetration"] = figure_penetration(rows, out / "penetration.png")
     if keep_result is not None and keep_result.images:
         files["images"] = figure_images(keep_result, out / "images.png", mass_pen)
@@ -309,7 +338,7 @@ def _validate_into(out, c, case, sc, models, side_models, dbi_scene, dbi_note, a
     smooth = pipeline_kw.get("smooth_px", _analysis.DEFAULT_SMOOTH_PX)
     meta = {"case": str(getattr(c, "path", case)), "scene": getattr(sc, "source", sc.name),
             "n_snapshots": len(all_times), "times_ms": ", ".join(f"{t * 1e3:.3g}" for t in all_times),
-            "models": models, "command": command, "dbi_backlight": dbi_note, "seconds": time.perf_counter() - t_start,
+            "models": models, "command": command, "notes": notes, "seconds": time.perf_counter() - t_start,
             "cpu": f"{os.cpu_count()} cores",
             "analysis": (f"threshold `{thr}`" + (f" (fraction {frac})" if frac is not None else
                          " (5 % of the image maximum, our reading of the paper's 'SAE J2715 95 %')"
@@ -318,7 +347,7 @@ def _validate_into(out, c, case, sc, models, side_models, dbi_scene, dbi_note, a
                          "20-injection average); spray = largest connected region above the threshold; "
                          "penetration = farthest boundary point along the axis; cone angle at half the "
                          "penetration (SAE J2715-style included angle).")}
-    files["report"] = write_markdown(out / "report.md", summary, rows, shares, files, meta, sens,
-                                     dbi=dbi_rows)
+    sections = [(t, table_rows[t.file]) for _, t in tables if t.section is not None and table_rows[t.file]]
+    files["report"] = write_markdown(out / "report.md", summary, rows, shares, files, meta, sections)
     return ValidationReport(out_dir=out, rows=rows, regions=regions, summary=summary, files=files,
                             seconds=time.perf_counter() - t_start)

@@ -38,11 +38,11 @@ re-exported here.
 
 from __future__ import annotations
 
-from .geometry import SceneGeometry, apply_rotation, default_sheet_direction, place
-from .parse import (DEFAULT_SCENE_PATH, Section, as_scene, default_scene, load_scene, scene_from_dict, scenes_dir,
-                    with_overrides)
-from .spec import (CameraSpec, GridSpec, IntegratorSpec, LightSheetSpec, MaterialSpec, OpticsSpec, PlacementSpec,
-                   RenderSpec, SceneError, SceneSpec, camera_acceptance_half_angle_rad)
+from mitsuspray.scene.geometry import SceneGeometry, apply_rotation, default_sheet_direction, place
+from mitsuspray.scene.parse import (DEFAULT_SCENE_PATH, Section, as_scene, default_scene, load_scene, scene_from_dict,
+    scenes_dir, with_overrides)
+from mitsuspray.scene.spec import (CameraSpec, GridSpec, IntegratorSpec, LightSheetSpec, MaterialSpec, OpticsSpec,
+    PlacementSpec, RenderSpec, SceneError, SceneSpec, camera_acceptance_half_angle_rad)
 
 __all__ = [
     "SceneError", "LightSheetSpec", "CameraSpec", "MaterialSpec", "GridSpec", "OpticsSpec",

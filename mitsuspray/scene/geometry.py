@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .parse import default_scene
-from .spec import SceneError, SceneSpec
+from mitsuspray.scene.parse import default_scene
+from mitsuspray.scene.spec import SceneError, SceneSpec
 
 __all__ = ["SceneGeometry", "place", "default_sheet_direction", "apply_rotation"]
 

@@ -19,12 +19,12 @@ from typing import Any
 
 import numpy as np
 
-from .. import materials
-from ..backlight import parse_backlight
-from ..index_law import IndexLawError, parse_index_law
-from ..sensor import parse_sensor_section
-from .spec import (CameraSpec, GridSpec, IntegratorSpec, LightSheetSpec, MaterialSpec, OpticsSpec, PlacementSpec,
-                   RenderSpec, SceneError, SceneSpec, camera_acceptance_half_angle_rad)
+from mitsuspray.optics import materials
+from mitsuspray.scene.backlight import parse_backlight
+from mitsuspray.optics.index_law import IndexLawError, parse_index_law
+from mitsuspray.scene.sensor import parse_sensor_section
+from mitsuspray.scene.spec import (CameraSpec, GridSpec, IntegratorSpec, LightSheetSpec, MaterialSpec, OpticsSpec,
+    PlacementSpec, RenderSpec, SceneError, SceneSpec, camera_acceptance_half_angle_rad)
 
 __all__ = ["Section", "load_scene", "default_scene", "as_scene", "scene_from_dict", "with_overrides",
            "DEFAULT_SCENE_PATH", "scenes_dir"]
@@ -329,7 +329,7 @@ def _parse_material(sec: Section, default: MaterialSpec) -> MaterialSpec:
     return MaterialSpec(name=name, temperature_K=temp, pressure_Pa=pres, index=law)
 
 
-#: Materials of :data:`mitsuspray.materials.MATERIALS` that are gases (ambients only).
+#: Materials of :data:`mitsuspray.optics.materials.MATERIALS` that are gases (ambients only).
 GAS_MATERIALS = ("air", "nitrogen")
 
 
@@ -429,7 +429,7 @@ def _parse_integrator(sec: Section) -> IntegratorSpec:
 
 def _check_materials(source: str, wavelength_m: float, fuel: MaterialSpec,
                      ambient: MaterialSpec) -> None:
-    """Ask mitsuspray.materials for both indices now, so an unknown name or a temperature
+    """Ask mitsuspray.optics.materials for both indices now, so an unknown name or a temperature
     outside a liquid's data range is reported with its scene key, not at render time."""
     for key, spec in (("fuel", fuel), ("ambient", ambient)):
         if spec.index is not None:
@@ -457,7 +457,7 @@ def _check_materials(source: str, wavelength_m: float, fuel: MaterialSpec,
     if abs(m - 1) < MIN_INDEX_CONTRAST:  # C_sca ~ |m - 1|^2: nothing a camera could record
         raise SceneError(f"{source}: {key}: the droplets do not scatter {at}, the ambient's own "
                          "index; check fuel.index / fuel.name against ambient")
-    from ..mie import ABS_M_MAX, RE_M_MIN  # noqa: PLC0415  (the native core: loaded when a scene is checked)
+    from mitsuspray.optics.mie import ABS_M_MAX, RE_M_MIN  # noqa: PLC0415  (the native core: loaded when a scene is checked)
 
     if m.real < RE_M_MIN:  # the Mie core refuses it at render time, naming neither file nor key
         raise SceneError(f"{source}: {key}: Re m = {m.real:.4g} {at}, below the Mie core's limit "
@@ -505,7 +505,7 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> SceneSpec:
     backlight = None
     if "backlight" in data:
         backlight = parse_backlight(sec("backlight"), camera)
-    sensor = parse_sensor_section(sec("sensor"), camera)  # camera counts and noise (mitsuspray.sensor)
+    sensor = parse_sensor_section(sec("sensor"), camera)  # camera counts and noise (mitsuspray.instrument.sensor)
     top.done(subsections=_SECTIONS)
     _check_materials(source, wl, fuel, ambient)
     if sheet.direction is not None and axis is not None:

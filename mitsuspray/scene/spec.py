@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import materials
-from ..lens import camera_acceptance_half_angle_rad
-from ..sensor import SensorSpec
+from mitsuspray.optics import materials
+from mitsuspray.scene.lens import camera_acceptance_half_angle_rad
+from mitsuspray.scene.sensor import SensorSpec
 
 __all__ = [
     "SceneError", "LightSheetSpec", "CameraSpec", "MaterialSpec", "GridSpec", "OpticsSpec",
@@ -171,9 +171,9 @@ class CameraSpec:
 
 @dataclass(frozen=True)
 class MaterialSpec:
-    """A fuel or ambient: name known to :mod:`mitsuspray.materials` (or a label when
+    """A fuel or ambient: name known to :mod:`mitsuspray.optics.materials` (or a label when
     ``index`` is given), temperature, pressure. ``index``: a user refractive-index law
-    (:class:`mitsuspray.index_law.IndexLaw`, from ``[fuel.index]`` / ``[ambient.index]``)
+    (:class:`mitsuspray.optics.index_law.IndexLaw`, from ``[fuel.index]`` / ``[ambient.index]``)
     that replaces the built-in table."""
 
     name: str
@@ -193,7 +193,7 @@ class MaterialSpec:
 
 @dataclass(frozen=True)
 class GridSpec:
-    """Voxel grid options (see :mod:`mitsuspray.voxels`).
+    """Voxel grid options (see :mod:`mitsuspray.medium`).
 
     voxel_size_m : cubic voxel edge, m; None = automatic (from the pixel size and the parcel
         spacing, enlarged to respect the limits).
@@ -211,7 +211,7 @@ class GridSpec:
         kernel), independent of the voxel size: ``"auto"`` (one length from the median parcel
         spacing), ``"local"`` (per parcel, from the parcel density of its nearest
         neighbours), ``"voxel"`` (one voxel wide) or a length in m; see
-        :func:`mitsuspray.voxels.smoothing_lengths`.
+        :func:`mitsuspray.medium.smoothing_lengths`.
     """
 
     voxel_size_m: float | None = None
@@ -254,7 +254,7 @@ class IntegratorSpec:
         phase function); 0 = plain phase sampling.
     estimator : how orders >= 2 are estimated: ``"field"`` (the default: the light scattered
         more than once as a field over the voxels, estimated once by light tracing and imaged by
-        a deterministic camera pass, :mod:`mitsuspray.render.ms_field`), ``"hybrid"`` (the
+        a deterministic camera pass, :mod:`mitsuspray.engine.ms_field`), ``"hybrid"`` (the
         unbiased check, light tracing
         from the sheet for every path with a scattering outside the camera's forward cone
         among its last ``forward_chain``, the camera-side walk for the rest) or ``"camera"``
@@ -266,7 +266,7 @@ class IntegratorSpec:
     forward_cone_deg : half angle, deg, of the forward cone that splits the paths between the
         two estimators of ``"hybrid"`` (each path is counted once: unbiased for any angle); for
         ``"field"``, the cone about the camera direction whose scattering is kept in the camera
-        ray instead of being banded (see :mod:`mitsuspray.render.ms_field`).
+        ray instead of being banded (see :mod:`mitsuspray.engine.ms_field`).
     field_photons_per_spp : photons the ``"field"`` estimator traces from the sheet per sample
         per pixel of its single-scattering pass (``spp`` x this many; its noise falls as
         1/sqrt of the photons, independent of the pixel count).
@@ -276,7 +276,7 @@ class IntegratorSpec:
         whose last ``forward_chain`` scatterings all lie in the forward cone (the light tracer
         connects the rest through up to ``forward_chain - 1`` forward scatterings). ``"auto"``:
         4 where the 99th percentile of the grid's optical depth toward the camera reaches
-        :data:`mitsuspray.render.driver.LONG_CHAIN_CAMERA_DEPTH`, else 2 (the cheaper one where
+        :data:`mitsuspray.engine.driver.LONG_CHAIN_CAMERA_DEPTH`, else 2 (the cheaper one where
         little light reaches the camera through forward chains).
     """
 
@@ -329,14 +329,14 @@ class SceneSpec:
     integrator: IntegratorSpec = field(default_factory=IntegratorSpec)
     render: RenderSpec = field(default_factory=RenderSpec)
     placement: PlacementSpec = field(default_factory=PlacementSpec)
-    backlight: Any = None  # mitsuspray.backlight.BacklightSpec of a DBI scene, else None
+    backlight: Any = None  # mitsuspray.scene.backlight.BacklightSpec of a DBI scene, else None
     sensor: SensorSpec = field(default_factory=SensorSpec)
     name: str = "scene"
     description: str = ""
     source: str = "<memory>"
     raw: dict = field(default_factory=dict, compare=False, repr=False)
 
-    # -- materials (mitsuspray.materials is imported lazily: it may need the native core) --
+    # -- materials (mitsuspray.optics.materials is imported lazily: it may need the native core) --
     def n_medium(self) -> float:
         """Real refractive index of the ambient at the scene's wavelength."""
         return float(np.real(self.ambient.refractive_index(self.wavelength_m)))

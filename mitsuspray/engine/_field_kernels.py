@@ -1,0 +1,482 @@
+"""Compiled kernels of the field estimator (numba): photon tracing and the camera pass.
+
+Grid layout: the render frame, axis 0 along e_sheet, 1 along e_axis, 2 toward the camera;
+flat index ``(i0 * n1 + i1) * n2 + i2``; quantities piecewise constant per voxel. See
+:mod:`mitsuspray.engine.ms_field` for the estimator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+__all__ = ["trace_source", "camera_pass", "n_threads"]
+
+_GOLD = np.uint64(0x9E3779B97F4A7C15)
+
+
+def n_threads() -> int:
+    return int(numba.get_num_threads())
+
+
+@njit(cache=True, inline="always")
+def _splitmix(state):
+    z = state + _GOLD
+    s = z
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    z = z ^ (z >> np.uint64(31))
+    return s, z
+
+
+@njit(cache=True, inline="always")
+def _uniform(state):
+    s, z = _splitmix(state)
+    return s, (z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@njit(cache=True)
+def _box_hit(o, d, lo, hi):
+    """Entry and exit parameters of the ray o + t d through the box [lo, hi] (t0 > t1: miss)."""
+    t0 = -1e300
+    t1 = 1e300
+    for a in range(3):
+        if d[a] != 0.0:
+            inv = 1.0 / d[a]
+            ta = (lo[a] - o[a]) * inv
+            tb = (hi[a] - o[a]) * inv
+            if ta > tb:
+                ta, tb = tb, ta
+            if ta > t0:
+                t0 = ta
+            if tb < t1:
+                t1 = tb
+        elif o[a] < lo[a] or o[a] > hi[a]:
+            return 1.0, 0.0
+    return t0, t1
+
+
+@njit(cache=True)
+def _traverse_start(x, d, corner, h, n0, n1, n2, idx, step, tmax, tdel):
+    """Set up the exact voxel traversal of the ray x + t d (t >= 0): the first voxel ``idx``,
+    the steps and the parameters ``tmax`` of the next face per axis and ``tdel`` between
+    faces. Returns (t at entry, t at exit); entry >= exit: the ray misses the grid."""
+    hi = np.empty(3)
+    hi[0] = corner[0] + n0 * h[0]
+    hi[1] = corner[1] + n1 * h[1]
+    hi[2] = corner[2] + n2 * h[2]
+    t0, t1 = _box_hit(x, d, corner, hi)
+    t = max(t0, 0.0)
+    if t1 <= t:
+        return 1.0, 0.0
+    nn = (n0, n1, n2)
+    for a in range(3):
+        i = int(math.floor((x[a] + t * d[a] - corner[a]) / h[a]))
+        i = min(max(i, 0), nn[a] - 1)
+        idx[a] = i
+        if d[a] > 0:
+            step[a] = 1
+            tmax[a] = (corner[a] + (i + 1) * h[a] - x[a]) / d[a]
+            tdel[a] = h[a] / d[a]
+        elif d[a] < 0:
+            step[a] = -1
+            tmax[a] = (corner[a] + i * h[a] - x[a]) / d[a]
+            tdel[a] = -h[a] / d[a]
+        else:
+            step[a] = 0
+            tmax[a] = 1e300
+            tdel[a] = 1e300
+    return t, t1
+
+
+#: Optical depth beyond which a flight's expected track stops being recorded (its remaining
+#: weight e^-TAU_RECORD_MAX = 6e-6 of the flight's).
+TAU_RECORD_MAX = 12.0
+
+
+@njit(cache=True)
+def _fly(x, d, tau_goal, sig, corner, h, n0, n1, n2, out, record, w, tele, cam_vec, theta_lo,
+         dtheta, n_bands, lut, beta, acc, inv_vol):
+    """Free flight from x along d until optical depth ``tau_goal`` (exact voxel traversal):
+    writes the collision point into ``out``. With ``record``, also the expected track length
+    estimate of the fluence along the whole line to the grid's exit: each voxel segment adds
+    ``w integral exp(-tau) ds / V x beta_b`` to ``acc[lut[voxel]]`` (b: the band of d's angle
+    to the camera direction). Returns (1 if it collides, optical depth travelled (to the exit
+    if it does not collide; tau_goal = inf measures the exit depth), segments recorded)."""
+    nn = (n0, n1, n2)
+    idx = np.empty(3, np.int64)
+    step = np.empty(3, np.int64)
+    tmax = np.empty(3)
+    tdel = np.empty(3)
+    t, t1 = _traverse_start(x, d, corner, h, n0, n1, n2, idx, step, tmax, tdel)
+    if t1 <= t:
+        return 0, 0.0, 0
+    band = -1
+    if tele:
+        mu_c = min(max(d[0] * cam_vec[0] + d[1] * cam_vec[1] + d[2] * cam_vec[2], -1.0), 1.0)
+        th = math.acos(mu_c)
+        if th >= theta_lo:
+            band = min(int((th - theta_lo) / dtheta), n_bands - 1)
+    tau = 0.0
+    hit = 0
+    rec = 0
+    while True:
+        a = 0
+        if tmax[1] < tmax[a]:
+            a = 1
+        if tmax[2] < tmax[a]:
+            a = 2
+        t_next = min(tmax[a], t1)
+        v = (idx[0] * n1 + idx[1]) * n2 + idx[2]
+        s = sig[v]
+        seg = t_next - t
+        if seg > 0 and s > 0:
+            dt = s * seg
+            if hit == 0 and tau + dt >= tau_goal:
+                tc = t + (tau_goal - tau) / s
+                for b in range(3):
+                    out[b] = x[b] + tc * d[b]
+                hit = 1
+                if not record:
+                    return 1, tau_goal, 0
+            li = lut[v] if record else -1
+            if li >= 0:
+                bb = band
+                if not tele:
+                    tm = 0.5 * (t + t_next)
+                    cx = cam_vec[0] - (x[0] + tm * d[0])
+                    cy = cam_vec[1] - (x[1] + tm * d[1])
+                    cz = cam_vec[2] - (x[2] + tm * d[2])
+                    cn = math.sqrt(cx * cx + cy * cy + cz * cz)
+                    mu_c = min(max((d[0] * cx + d[1] * cy + d[2] * cz) / cn, -1.0), 1.0)
+                    th = math.acos(mu_c)
+                    bb = min(int((th - theta_lo) / dtheta), n_bands - 1) if th >= theta_lo else -1
+                if bb >= 0:
+                    acc[li] += w * math.exp(-tau) * (-math.expm1(-dt)) / s * inv_vol * beta[li, bb]
+                    rec += 1
+            tau += dt
+            if hit == 1 and tau > TAU_RECORD_MAX:
+                return hit, tau, rec
+        if t_next >= t1:
+            return hit, tau, rec
+        t = t_next
+        idx[a] += step[a]
+        if idx[a] < 0 or idx[a] >= nn[a]:
+            return hit, tau, rec
+        tmax[a] += tdel[a]
+
+
+@njit(cache=True, inline="always")
+def _voxel(x, corner, h, n0, n1, n2):
+    i0 = min(max(int((x[0] - corner[0]) / h[0]), 0), n0 - 1)
+    i1 = min(max(int((x[1] - corner[1]) / h[1]), 0), n1 - 1)
+    i2 = min(max(int((x[2] - corner[2]) / h[2]), 0), n2 - 1)
+    return (i0 * n1 + i1) * n2 + i2
+
+
+@njit(cache=True)
+def _sample_mu(cdf, pdf, k, mu0, dmu, u):
+    """Invert the piecewise-linear phase function of class k (node values pdf, node CDF cdf)."""
+    M = cdf.shape[1]
+    t = u * cdf[k, M - 1]
+    lo = 0
+    hi = M - 1
+    while hi - lo > 1:
+        mid = (lo + hi) >> 1
+        if cdf[k, mid] <= t:
+            lo = mid
+        else:
+            hi = mid
+    r = t - cdf[k, lo]
+    p0 = pdf[k, lo]
+    p1 = pdf[k, lo + 1]
+    slope = (p1 - p0) / dmu
+    # p0 s + slope s^2 / 2 = r
+    if abs(slope) < 1e-12 * max(p0, 1e-300):
+        s = r / p0 if p0 > 0 else 0.5 * dmu
+    else:
+        disc = p0 * p0 + 2.0 * slope * r
+        s = (math.sqrt(max(disc, 0.0)) - p0) / slope
+    s = min(max(s, 0.0), dmu)
+    return min(max(mu0 + lo * dmu + s, -1.0), 1.0)
+
+
+@njit(cache=True, inline="always")
+def _rotate(d, mu, phi, out):
+    """The direction at angle acos(mu) from d, azimuth phi."""
+    st = math.sqrt(max(0.0, 1.0 - mu * mu))
+    if abs(d[2]) < 0.9:
+        ax, ay, az = 0.0, 0.0, 1.0
+    else:
+        ax, ay, az = 1.0, 0.0, 0.0
+    # u = normalize(a x d), v = d x u
+    ux = ay * d[2] - az * d[1]
+    uy = az * d[0] - ax * d[2]
+    uz = ax * d[1] - ay * d[0]
+    n = math.sqrt(ux * ux + uy * uy + uz * uz)
+    ux /= n
+    uy /= n
+    uz /= n
+    vx = d[1] * uz - d[2] * uy
+    vy = d[2] * ux - d[0] * uz
+    vz = d[0] * uy - d[1] * ux
+    c = math.cos(phi) * st
+    s = math.sin(phi) * st
+    out[0] = mu * d[0] + c * ux + s * vx
+    out[1] = mu * d[1] + c * uy + s * vy
+    out[2] = mu * d[2] + c * uz + s * vz
+    m = math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2)
+    out[0] /= m
+    out[1] /= m
+    out[2] /= m
+
+
+@njit(cache=True, parallel=True)
+def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_k, cdf, pdf, mu0, dmu, corner, h, shape,
+                 tele, cam_vec, theta_lo, dtheta, n_bands, lut, beta, max_order, rr_weight,
+                 n_chunks, out):
+    """Trace photons from ``starts`` (N, 3) with weights ``w0`` (before the forced first
+    collision) along ``d0``; add each later collision's ``w / sigma_t / V x beta_b`` to
+    ``out[chunk, lut[voxel]]`` (chunks of photons in a fixed order: deterministic sums).
+    Returns the collisions recorded per chunk."""
+    n0, n1, n2 = shape[0], shape[1], shape[2]
+    nvox = n0 * n1 * n2
+    K = sig_s_k.shape[0] // nvox
+    inv_vol = 1.0 / (h[0] * h[1] * h[2])
+    N = starts.shape[0]
+    counts = np.zeros(n_chunks, np.int64)
+    per = (N + n_chunks - 1) // n_chunks
+    for c in prange(n_chunks):
+        x = np.empty(3)
+        d = np.empty(3)
+        nd = np.empty(3)
+        xc = np.empty(3)
+        for p in range(c * per, min(N, (c + 1) * per)):
+            st = np.uint64(seed) * np.uint64(0x2545F4914F6CDD1D) + np.uint64(p) * _GOLD
+            st, _ = _splitmix(st)
+            for b in range(3):
+                x[b] = starts[p, b]
+                d[b] = d0[b]
+            # forced first collision
+            hit, tau_row, _ = _fly(x, d, math.inf, sig_t, corner, h, n0, n1, n2, xc, False, 0.0, tele,
+                                   cam_vec, theta_lo, dtheta, n_bands, lut, beta, out[c], inv_vol)
+            if tau_row <= 0:
+                continue
+            goal = -math.log1p(-u_first[p] * (-math.expm1(-tau_row)))
+            hit, _, _ = _fly(x, d, goal, sig_t, corner, h, n0, n1, n2, xc, False, 0.0, tele, cam_vec,
+                             theta_lo, dtheta, n_bands, lut, beta, out[c], inv_vol)
+            if hit == 0:
+                continue
+            for b in range(3):
+                x[b] = xc[b]
+            w = w0[p] * (-math.expm1(-tau_row))
+            w_rr = rr_weight * w
+            order = 1
+            while True:
+                v = _voxel(x, corner, h, n0, n1, n2)
+                s_t = sig_t[v]
+                if s_t <= 0:
+                    break
+                s_s = 0.0
+                for k in range(K):
+                    s_s += sig_s_k[k * nvox + v]
+                w *= s_s / s_t
+                if w < w_rr:  # roulette: survivors carry w_rr
+                    st, u = _uniform(st)
+                    if u * w_rr >= w:
+                        break
+                    w = w_rr
+                if order >= max_order:
+                    break
+                # direction: class by sigma_s_k, then its phase function
+                st, u = _uniform(st)
+                t = u * s_s
+                kk = K - 1
+                acc = 0.0
+                for k in range(K):
+                    acc += sig_s_k[k * nvox + v]
+                    if t < acc:
+                        kk = k
+                        break
+                st, u = _uniform(st)
+                mu = _sample_mu(cdf, pdf, kk, mu0, dmu, u)
+                st, u = _uniform(st)
+                _rotate(d, mu, 2.0 * math.pi * u, nd)
+                for b in range(3):
+                    d[b] = nd[b]
+                st, u = _uniform(st)
+                goal = -math.log(1.0 - u)
+                hit, _, rec = _fly(x, d, goal, sig_t, corner, h, n0, n1, n2, xc, True, w, tele, cam_vec,
+                                   theta_lo, dtheta, n_bands, lut, beta, out[c], inv_vol)
+                counts[c] += rec
+                if hit == 0:
+                    break
+                for b in range(3):
+                    x[b] = xc[b]
+                order += 1
+    return counts
+
+
+@njit(cache=True, inline="always")
+def _trilinear(f, x, corner, h, n0, n1, n2):
+    """Trilinear interpolation of a voxel-centred field (zero outside the grid)."""
+    p0 = (x[0] - corner[0]) / h[0] - 0.5
+    p1 = (x[1] - corner[1]) / h[1] - 0.5
+    p2 = (x[2] - corner[2]) / h[2] - 0.5
+    i0 = int(math.floor(p0))
+    i1 = int(math.floor(p1))
+    i2 = int(math.floor(p2))
+    f0 = p0 - i0
+    f1 = p1 - i1
+    f2 = p2 - i2
+    acc = 0.0
+    for a in range(2):
+        j0 = i0 + a
+        if j0 < 0 or j0 >= n0:
+            continue
+        w0 = f0 if a else 1.0 - f0
+        for b in range(2):
+            j1 = i1 + b
+            if j1 < 0 or j1 >= n1:
+                continue
+            w1 = f1 if b else 1.0 - f1
+            for c in range(2):
+                j2 = i2 + c
+                if j2 < 0 or j2 >= n2:
+                    continue
+                w2 = f2 if c else 1.0 - f2
+                acc += w0 * w1 * w2 * f[(j0 * n1 + j1) * n2 + j2]
+    return acc
+
+
+@njit(cache=True)
+def _march(o, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2, smooth):
+    """Along the line o + t d (d toward the camera): (P[j_ms, T_eff], P[j_ss, T_eff],
+    P[j_ss, T]) with T the transmittance to the camera, by the exact voxel traversal from the
+    camera side (emission per voxel like the medium, or with ``smooth`` trilinear between
+    voxel centres at each segment's midpoint)."""
+    # march from the camera side: along -d, from a start beyond the grid on the camera side
+    md = np.empty(3)
+    os_ = np.empty(3)
+    reach = 0.0
+    for a in range(3):
+        md[a] = -d[a]
+        reach += abs(o[a] - corner[a]) + (n0, n1, n2)[a] * h[a]
+    for a in range(3):
+        os_[a] = o[a] - reach * md[a]
+    nn = (n0, n1, n2)
+    idx = np.empty(3, np.int64)
+    step = np.empty(3, np.int64)
+    tmax = np.empty(3)
+    tdel = np.empty(3)
+    t, t1 = _traverse_start(os_, md, corner, h, n0, n1, n2, idx, step, tmax, tdel)
+    if t1 <= t:
+        return 0.0, 0.0, 0.0
+    tau = 0.0
+    tau_e = 0.0
+    a_ms = 0.0
+    a_se = 0.0
+    a_st = 0.0
+    xm = np.empty(3)
+    while True:
+        a = 0
+        if tmax[1] < tmax[a]:
+            a = 1
+        if tmax[2] < tmax[a]:
+            a = 2
+        t_next = min(tmax[a], t1)
+        seg = t_next - t
+        if seg > 0:
+            v = (idx[0] * n1 + idx[1]) * n2 + idx[2]
+            tm = 0.5 * (t + t_next)
+            for b in range(3):
+                xm[b] = os_[b] + tm * md[b]
+            if smooth:
+                ems = _trilinear(j_ms, xm, corner, h, n0, n1, n2)
+                ess = _trilinear(j_ss, xm, corner, h, n0, n1, n2)
+            else:
+                ems = j_ms[v]
+                ess = j_ss[v]
+            s = sig_t[v]
+            se = sig_eff[v]
+            # integral of exp(-sigma s') over the segment
+            g = seg if s * seg < 1e-6 else -math.expm1(-s * seg) / s
+            ge = seg if se * seg < 1e-6 else -math.expm1(-se * seg) / se
+            te = math.exp(-tau_e)
+            a_ms += ems * te * ge
+            a_se += ess * te * ge
+            a_st += ess * math.exp(-tau) * g
+            tau += s * seg
+            tau_e += se * seg
+        if t_next >= t1:
+            break
+        t = t_next
+        idx[a] += step[a]
+        if idx[a] < 0 or idx[a] >= nn[a]:
+            break
+        tmax[a] += tdel[a]
+    return a_ms, a_se, a_st
+
+
+@njit(cache=True, parallel=True)
+def camera_pass(rows, cols, origin, e_col, e_row, px, tele, cam_vec, lens_tan, lens_uv, foot_uv,
+                sig_t, sig_eff, j_ms, j_ss, corner, h, shape, smooth, out):
+    """Each pixel of a rows x cols image (object-plane corner ``origin``, edge ``px``): the
+    mean of :func:`_march` over footprint points ``foot_uv`` (F, 2, in [0, 1)) and lens points
+    ``lens_uv`` (L, 2, on the unit disk) into ``out`` (3, rows, cols)."""
+    n0, n1, n2 = shape[0], shape[1], shape[2]
+    F = foot_uv.shape[0]
+    L = lens_uv.shape[0]
+    for r in prange(rows):
+        f = np.empty(3)
+        d = np.empty(3)
+        bu = np.empty(3)
+        bv = np.empty(3)
+        for cidx in range(cols):
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for fi in range(F):
+                for b in range(3):
+                    f[b] = origin[b] + (cidx + foot_uv[fi, 0]) * px * e_col[b] + \
+                        (r + foot_uv[fi, 1]) * px * e_row[b]
+                if tele:
+                    cx, cy, cz = cam_vec[0], cam_vec[1], cam_vec[2]
+                else:
+                    cx = cam_vec[0] - f[0]
+                    cy = cam_vec[1] - f[1]
+                    cz = cam_vec[2] - f[2]
+                    cn = math.sqrt(cx * cx + cy * cy + cz * cz)
+                    cx /= cn
+                    cy /= cn
+                    cz /= cn
+                # a basis perpendicular to the chief ray
+                for b in range(3):
+                    bu[b] = e_col[b]
+                dot = bu[0] * cx + bu[1] * cy + bu[2] * cz
+                for b in range(3):
+                    bu[b] -= dot * (cx, cy, cz)[b]
+                nb = math.sqrt(bu[0] ** 2 + bu[1] ** 2 + bu[2] ** 2)
+                for b in range(3):
+                    bu[b] /= nb
+                bv[0] = cy * bu[2] - cz * bu[1]
+                bv[1] = cz * bu[0] - cx * bu[2]
+                bv[2] = cx * bu[1] - cy * bu[0]
+                for li in range(L):
+                    d[0] = cx + lens_tan * (lens_uv[li, 0] * bu[0] + lens_uv[li, 1] * bv[0])
+                    d[1] = cy + lens_tan * (lens_uv[li, 0] * bu[1] + lens_uv[li, 1] * bv[1])
+                    d[2] = cz + lens_tan * (lens_uv[li, 0] * bu[2] + lens_uv[li, 1] * bv[2])
+                    dn = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+                    for b in range(3):
+                        d[b] /= dn
+                    a0, a1, a2 = _march(f, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2, smooth)
+                    s0 += a0
+                    s1 += a1
+                    s2 += a2
+            inv = 1.0 / (F * L)
+            out[0, r, cidx] = s0 * inv
+            out[1, r, cidx] = s1 * inv
+            out[2, r, cidx] = s2 * inv

@@ -1,0 +1,447 @@
+"""The multiply scattered light as a field: estimated once per snapshot, imaged deterministically.
+
+Orders >= 2 of the sheet's light as the camera sees them, in three steps (the ``"field"``
+estimator of :func:`mitsuspray.engine.render_snapshot`):
+
+1. **Last-scattering coefficients, exact per droplet.** For every voxel holding droplets,
+   ``beta_b = sum_i n_i W_i dC_sca,i/dOmega / V`` averaged over angular bands ``b`` of the
+   angle theta between the light's direction and the direction toward the camera (bands of
+   ``band_deg`` from ``forward_cone_deg`` to 180 deg), each parcel with its own diameter
+   (:func:`mitsuspray.optics.droplet_scattering`, unpolarised) and the render's deposition
+   kernel; each band also averaged over the lens's cone of ray directions. The rest of the
+   scattering, inside the forward cone, is ``sigma_fwd = sigma_s - sum_b beta_b dOmega_b``.
+2. **The source toward the camera, by light tracing** (compiled, :func:`_trace`): photons
+   leave the sheet as in :func:`mitsuspray.engine.plugins.light_tracer.light_trace` (forced first
+   collision, exact free flight through the voxels, the size classes' tabulated phase
+   functions for transport, albedo weighting, Russian roulette on weight). Every collision
+   of a photon that has scattered before (weight w, direction d, in voxel v) adds the
+   collision estimate of the fluence ``w / sigma_t(v) / V`` times ``beta_b(v)`` of the band
+   of d to the voxel's emission ``j(v)`` toward the camera, W m^-2 per unit length and sr.
+   Consistent: as photons grow, ``j`` tends to the voxel average of
+   ``integral beta(theta) L_d dOmega`` over the bands (L_d: light scattered at least once).
+3. **A deterministic camera pass** (:func:`mitsuspray.engine._field_kernels.camera_pass`):
+   each pixel integrates ``j`` (constant per voxel, as the medium's coefficients;
+   ``trilinear`` interpolates between voxel centres, which moves emission by up to half a
+   voxel toward less shelter in a dense core) times the transmittance to the lens along
+   stratified rays over its footprint and the lens disk, through the exact voxel traversal. Light inside the forward
+   cone of the camera direction is not banded (its diffraction peak would make the band
+   estimate heavy-tailed); it is kept in the camera ray instead: the ray's extinction is
+   ``sigma_t - sigma_fwd`` (what a droplet scatters by less than the cone angle stays in the
+   ray, valid where the radiance toward the camera varies little over the cone), applied to
+   ``j`` and to the sheet's single scattering ``j_ss``; the single-scattering image itself
+   stays the exact per-droplet one of the sheet integrator, so the orders >= 2 image is
+   ``P[j, T_eff] + P[j_ss, T_eff] - P[j_ss, T]``.
+
+The pass runs on an internal grid no finer than half a voxel (the field's own resolution)
+and is resampled to the pixels, so its time and noise do not grow with the pixel count.
+
+Units: the medium's length unit (mm) for positions and 1/sigma; photon weights carry
+irradiance x area, so images are W m^-2 sr^-1 for the sheet's irradiance in W/m^2.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from mitsuspray.optics import droplet_scattering
+from mitsuspray.medium import weights as _weights
+from mitsuspray.medium.grid import GridTooLargeError
+from mitsuspray.medium.weights import deposit_weights, slice_for
+from mitsuspray.engine.plugins._data import face_cells
+from mitsuspray.engine.camera import camera_data
+from mitsuspray.engine.inputs import SCENE_UNIT_M
+
+__all__ = ["FieldSettings", "band_edges_rad", "last_scattering_bands", "field_image"]
+
+
+@dataclass(frozen=True)
+class FieldSettings:
+    """Settings of the field estimator (see the module docstring).
+
+    photons : photons traced from the sheet.
+    forward_cone_deg : half angle of the forward cone kept in the camera ray, deg.
+    band_deg : width of the angular bands of the last scattering, deg.
+    seed : seed of the photons' random numbers.
+    max_order : scatterings per photon path followed.
+    rr_weight : Russian roulette below this fraction of a photon's first weight.
+    lens_points, footprint : lens-disk points and footprint points per axis of each ray bundle.
+    trilinear : emission trilinear between voxel centres in the camera pass (False, the
+        default: constant per voxel, as the medium and the unbiased estimator define it;
+        trilinear read the sample's first 5-mm bin at 0.25 ms 15 % brighter than the hybrid,
+        validation/results/field_bias.md).
+    """
+
+    photons: int = 1 << 21
+    forward_cone_deg: float = 10.0
+    band_deg: float = 1.0
+    seed: int = 0
+    max_order: int = 256
+    rr_weight: float = 0.05
+    lens_points: int = 8
+    footprint: int = 2
+    trilinear: bool = False
+
+
+def band_edges_rad(forward_cone_deg: float, band_deg: float) -> np.ndarray:
+    """Edges (B + 1,) of the angular bands from the forward cone to pi, rad."""
+    lo = math.radians(float(forward_cone_deg))
+    n = max(1, int(math.ceil((math.pi - lo) / math.radians(float(band_deg)))))
+    return np.linspace(lo, math.pi, n + 1)
+
+
+#: Sub-angles per band in the bands' quadrature of each droplet's dC_sca/dOmega (midpoint rule
+#: in theta, solid-angle weights), enough for the ripple of the largest droplets (period ~
+#: pi / x rad, ~1 deg at x = 175).
+SUB_PER_BAND = 6
+
+
+#: Most distinct diameters whose band coefficients come from exact Mie one by one; beyond,
+#: tables on this many sizes uniform in size parameter (:func:`mitsuspray.optics.droplet_scattering`):
+#: each diameter costs the amplitudes at ~1000 sub-angles.
+MAX_EXACT_BAND_DIAMETERS = 8192
+
+
+def _band_weights(edges: np.ndarray, lens_half_angle: float):
+    """Quadrature of band averages: sub-angles (S,) and weights (S, B) such that
+    ``dcs(theta_sub) @ W`` is each band's solid-angle average of dC/dOmega, the band smeared
+    by the lens's spread of ray directions (a uniform disk of angular radius ``a`` projects
+    onto the scattering angle as a semicircle law of half width a); and the bands' plain
+    solid-angle weights (S, B) for sum_b dOmega_b (unsmeared, for sigma_fwd)."""
+    a = float(lens_half_angle)
+    B = edges.size - 1
+    step = (edges[1] - edges[0]) / SUB_PER_BAND  # sub-angles aligned with the band edges
+    n_lo = int(math.ceil(a / step)) if a > 0 else 0
+    lo = edges[0] - n_lo * step
+    n = n_lo + B * SUB_PER_BAND
+    th = lo + (np.arange(n) + 0.5) * step
+    th = th[th > 0]
+    n = th.size
+    dth = step
+    dom = 2 * math.pi * np.sin(th) * dth  # solid angle of each sub-angle
+    ib = np.clip(np.searchsorted(edges, th, side="right") - 1, 0, B - 1)
+    inside = (th >= edges[0]) & (th <= edges[-1])
+    plain = np.zeros((n, B))
+    plain[np.arange(n)[inside], ib[inside]] = dom[inside]
+    if a > 0:  # smear: a sub-angle th contributes to band b with the lens's chance that the
+        # ray's angle shifts th into b (semicircle law of the shift)
+        shifts = np.linspace(-a, a, 33)
+        g = np.sqrt(np.clip(1 - (shifts / a) ** 2, 0, None))
+        g /= g.sum()
+        sm = np.zeros((n, B))
+        for s, gs in zip(shifts, g):
+            t2 = th + s
+            ok = (t2 >= edges[0]) & (t2 <= edges[-1])
+            b2 = np.clip(np.searchsorted(edges, t2, side="right") - 1, 0, B - 1)
+            sm[np.arange(n)[ok], b2[ok]] += gs * dom[ok]
+    else:
+        sm = plain.copy()
+    om_b = plain.sum(axis=0)  # each band's solid angle by the same quadrature
+    return th, sm / om_b[None], plain
+
+
+def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_angle: float = 0.0,
+                          occupied=None, *, memory_limit_bytes: int | None = None):
+    """Exact per-droplet band coefficients on the voxels that hold droplets.
+
+    Parameters
+    ----------
+    cloud, grid, geometry : the snapshot, its :class:`mitsuspray.medium.VoxelGrid` and the placed
+        scene.
+    edges : (B + 1,) band edges in theta, rad (:func:`band_edges_rad`).
+    lens_half_angle : half angle of the lens's cone of ray directions, rad.
+    occupied : (V,) flat indices (grid order (nz, ny, nx)) of the voxels to keep (default:
+        those with sigma_t > 0).
+
+    Returns
+    -------
+    (occupied (V,), beta (V, B) float32 per m per sr, sigma_fwd (V,) float64 per m)
+    """
+    nz, ny, nx = grid.shape
+    h = float(grid.voxel_size_m)
+    if occupied is None:
+        occupied = np.flatnonzero(np.asarray(grid.sigma_t).ravel() > 0)
+    occupied = np.asarray(occupied, np.int64)
+    B = edges.size - 1
+    V = occupied.size
+    mem = int(memory_limit_bytes if memory_limit_bytes is not None else
+              geometry.scene.grid.memory_limit_bytes)
+    need = V * B * (4 + 8) + grid.nbytes
+    if need > mem:
+        raise GridTooLargeError(
+            f"{getattr(cloud, 'source', '<cloud>')}: the last-scattering bands ({B} bands x {V} "
+            f"voxels, {need / 2**20:.1f} MiB with the grid) exceed grid.memory_limit_MB = "
+            f"{mem / 2**20:.1f}; use a larger grid.voxel_size_mm or integrator.field_band_deg")
+    lut = np.full(nz * ny * nx, -1, np.int64)
+    lut[occupied] = np.arange(V)
+    th, W_sm, W_plain = _band_weights(edges, lens_half_angle)
+    mu_sub = np.cos(th)
+    order = np.argsort(mu_sub)
+    mu_sorted = mu_sub[order]
+    acc = np.zeros((V, B))
+    acc_fwd = np.zeros(V)
+    dims = np.array([nx, ny, nz], dtype=np.int64)
+    kw = getattr(grid, "kernel_width_m", None)
+    half_all = None if kw is None else np.asarray(kw, float) / (2.0 * h)
+    optics = grid.optics
+    # a chunk's (parcels x sub-angles) table stays ~32 MB
+    S = max(1, min(slice_for(half_all, int(_weights.DEPOSIT_SLICE), grid.kernel), (1 << 22) // max(mu_sub.size, 1)))
+    exact = int(np.unique(cloud.diameter).size) <= MAX_EXACT_BAND_DIAMETERS
+    for a in range(0, len(cloud), S):
+        sl = slice(a, a + S)
+        q = geometry.to_scene(cloud.position[sl])
+        ci, cw = deposit_weights((q - grid.lower) / h, dims, grid.kernel,
+                                 None if half_all is None else half_all[sl])
+        li = np.where(cw > 0, lut[ci], -1)
+        ok = li >= 0
+        touch = ok.any(1)
+        if not touch.any():
+            continue
+        _, c_sca, dcs = droplet_scattering(optics, cloud.diameter[sl][touch], mu_sorted,
+                                           None, exact=exact, max_exact=MAX_EXACT_BAND_DIAMETERS)
+        dcs_th = np.empty_like(dcs)
+        dcs_th[:, order] = dcs
+        band = dcs_th @ W_sm  # (n, B) band-averaged dC/dOmega, m^2/sr
+        fwd = c_sca - dcs_th @ W_plain.sum(axis=1)  # scattered inside the forward cone, m^2
+        w = cw[touch] * cloud.count[sl][touch][:, None]
+        okt = ok[touch]
+        rows = np.nonzero(okt)
+        vi = li[touch][okt]
+        ww = w[okt]
+        np.add.at(acc, vi, ww[:, None] * band[rows[0]])
+        acc_fwd += np.bincount(vi, weights=ww * fwd[rows[0]], minlength=V)
+    inv_v = 1.0 / h**3
+    return occupied, (acc * inv_v).astype(np.float32), np.clip(acc_fwd * inv_v, 0.0, None)
+
+
+def class_bands(medium, edges: np.ndarray, lens_half_angle: float = 0.0):
+    """Band coefficients from the medium's size classes (for media given as arrays, without
+    parcels): ``beta_b = sum_k sigma_s_k <p_k>_b`` with each class's tabulated phase function
+    averaged over the band (and the lens, as :func:`last_scattering_bands`).
+
+    Returns (occupied render-layout flat indices (V,), beta (V, B) float32 and sigma_fwd (V,),
+    per length unit of the medium)."""
+    th, W_sm, W_plain = _band_weights(edges, lens_half_angle)
+    mu = np.cos(th)
+    p = np.stack([np.interp(mu, medium.mu, medium.phase[k]) for k in range(medium.n_classes)])
+    band_k = p @ W_sm  # (K, B)
+    fwd_k = 1.0 - p @ W_plain.sum(axis=1)  # share of each class's scattering inside the cone
+    sk = medium.sigma_s_k.reshape(medium.n_classes, -1).astype(np.float64)
+    occ = np.flatnonzero(medium.sigma_t.ravel() > 0)
+    beta = (sk[:, occ].T @ band_k).astype(np.float32)
+    fwd = np.clip(sk[:, occ].T @ fwd_k, 0.0, None)
+    return occ, beta, fwd
+
+
+def _disk_points(n: int) -> np.ndarray:
+    """n deterministic points on the unit disk, equal areas (a sunflower spiral)."""
+    if n <= 1:
+        return np.zeros((1, 2))
+    k = np.arange(n) + 0.5
+    r = np.sqrt(k / n)
+    phi = k * math.pi * (3.0 - math.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
+
+
+def _footprint_points(n: int) -> np.ndarray:
+    u = (np.arange(n) + 0.5) / n
+    a, b = np.meshgrid(u, u, indexing="ij")
+    return np.stack([a.ravel(), b.ravel()], axis=1)
+
+
+#: Additive recurrence constants of the R3 low-discrepancy sequence (Roberts 2018: powers of
+#: the inverse of the plastic-like constant phi_3 = 1.2207440846), used to stratify photons
+#: within each face cell over (across the sheet, along the axis, first-collision depth).
+_R3 = (1.0 / 1.2207440846057596, 1.0 / 1.2207440846057596 ** 2, 1.0 / 1.2207440846057596 ** 3)
+
+
+def _emission_stratified(sheet, medium, n: int, rng):
+    """Photon starts on the grid face where the sheet enters, as
+    :func:`mitsuspray.engine.plugins.light_tracer._emission` (cells by power x (1 - T) of their row,
+    the sheet's profile across the cell, uniform along the axis; equal weights after the forced
+    first flight), but stratified: cells get their expected share of photons (systematic
+    sampling), and within a cell the photons follow a randomly shifted R3 sequence over the
+    two face coordinates and the depth of the first collision. Unbiased (each coordinate is
+    uniform); a pixel's noise from where photons start and first scatter mostly cancels.
+    Returns (points (n, 3), weights before the forced flight's 1 - T (n,), first-collision
+    uniforms (n,))."""
+    fc = face_cells(sheet, medium)
+    Wc = (fc.power * -np.expm1(-fc.tau_row)).ravel()
+    total = float(Wc.sum())
+    if not total > 0 or n < 1:
+        return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+    cdf = np.cumsum(Wc) / total
+    cell = np.minimum(np.searchsorted(cdf, (np.arange(n) + rng.random()) / n, side="right"), Wc.size - 1)
+    start = np.searchsorted(cell, cell, side="left")  # cell is ascending
+    rank = np.arange(n) - start
+    shift = rng.random((Wc.size, 3))
+    u = np.mod(shift[cell] + rank[:, None] * np.asarray(_R3)[None, :], 1.0)
+    j, k = np.divmod(cell, medium.shape[2])
+    pts = fc.points(j, k, u[:, 0], u[:, 1])
+    w = total / n / -np.expm1(-fc.tau_row[j, k])
+    return pts, w, u[:, 2]
+
+
+def _phase_cdf(medium):
+    """Node values and node CDF (2 pi integral over mu, trapezoid) of each class's phase table."""
+    pdf = np.clip(np.asarray(medium.phase, float), 0.0, None)
+    dmu = float(medium.mu[1] - medium.mu[0])
+    cdf = np.zeros_like(pdf)
+    cdf[:, 1:] = np.cumsum(0.5 * (pdf[:, 1:] + pdf[:, :-1]) * dmu, axis=1)
+    return np.ascontiguousarray(pdf), np.ascontiguousarray(cdf), float(medium.mu[0]), dmu
+
+
+def _sheet_source(inputs, mu_cam) -> np.ndarray:
+    """The sheet's single scattering toward the camera per voxel (render layout, W m^-2 per
+    length per sr): beta at the chief ray's angle x the voxel average of E T_sheet."""
+    med, sheet = inputs.medium, inputs.sheet
+    n0, n1, n2 = med.shape
+    h = med.voxel
+    out = np.zeros(med.shape)
+    if med.beta is None:
+        return out
+    fc = face_cells(sheet, med)  # the profile's share of each voxel across and along
+    frac_n, frac_a = fc.width_n / h[2], fc.len_a / h[1]
+    s = med.sigma_t.astype(np.float64)
+    tau0 = med.tau_sheet_entry()
+    x = s * h[0]
+    t_avg = np.exp(-tau0) * np.where(x > 1e-8, -np.expm1(-x) / np.where(x > 1e-8, x, 1.0), 1.0)
+    E = float(sheet.irradiance_w_m2) * t_avg * frac_a[None, :, None] * frac_n[None, None, :]
+    k0 = med.beta_k0
+    nk = med.beta.shape[3]
+    bmu = med.beta_mu
+    mu_slab = np.broadcast_to(mu_cam if mu_cam.shape[2] == 1 else mu_cam[:, :, k0:k0 + nk], (n0, n1, nk))
+    if bmu.size == 1:
+        b = med.beta[0].astype(np.float64)
+    else:
+        pos = np.clip(np.interp(mu_slab, bmu, np.arange(bmu.size)), 0, bmu.size - 1)
+        i = np.minimum(pos.astype(np.int64), bmu.size - 2)
+        f = pos - i
+        flat = np.arange(n0 * n1 * nk)
+        bt = med.beta.reshape(bmu.size, -1).astype(np.float64)
+        b = ((1 - f.ravel()) * bt[i.ravel(), flat] + f.ravel() * bt[i.ravel() + 1, flat]).reshape(n0, n1, nk)
+    out[:, :, k0:k0 + nk] = b * E[:, :, k0:k0 + nk]
+    return out
+
+
+def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: FieldSettings):
+    """Orders >= 2 of ``inputs`` on a rows x cols image by the field estimator.
+
+    Parameters
+    ----------
+    inputs : RenderInputs
+        From :func:`mitsuspray.engine.prepare` (or :func:`inputs_from_arrays`: the size classes
+        then give the band coefficients).
+    grid : VoxelGrid or None
+        The grid the medium was made from (per-droplet bands); None: the size classes.
+    rows, cols : int
+        Pixels of the image, over the scene camera's field of view.
+    lens_tan : float
+        tan of the lens's object-side acceptance half angle (0: pinhole or telecentric).
+    settings : FieldSettings
+        Photons, forward cone, bands, seed, order cap, ray bundle.
+
+    Returns
+    -------
+    image : numpy.ndarray
+        (rows, cols) float64 radiance of orders >= 2. [W m^-2 sr^-1 per W/m^2 of sheet
+        irradiance, as the render]
+    info : dict
+        Photons, recorded segments, bands, internal grid, seconds per step.
+    """
+    from scipy.ndimage import map_coordinates  # noqa: PLC0415  (heavy optional dependency)
+
+    from mitsuspray.engine import _field_kernels as fk  # noqa: PLC0415  (heavy optional dependency: numba)
+
+    t0 = time.perf_counter()
+    med, sheet = inputs.medium, inputs.sheet
+    n0, n1, n2 = med.shape
+    u = SCENE_UNIT_M
+    lens_half = math.atan(float(lens_tan))
+    edges = band_edges_rad(settings.forward_cone_deg, settings.band_deg)
+    if grid is not None and len(inputs.cloud):  # exact per droplet
+        occ, beta, sig_fwd = last_scattering_bands(inputs.cloud, grid, inputs.geometry, edges, lens_half)
+        # grid order (k along n, j along a, i along s) -> render order (i, j, k), per scene unit
+        kk, jj, ii = np.unravel_index(occ, grid.shape)
+        occ_r = (ii * n1 + jj) * n2 + kk
+        beta_r = np.ascontiguousarray(beta * u, np.float32)
+        sig_fwd = sig_fwd * u
+    else:  # a medium given as arrays: its size classes
+        occ_r, beta_r, sig_fwd = class_bands(med, edges, lens_half)
+    lut = np.full(n0 * n1 * n2, -1, np.int64)
+    lut[occ_r] = np.arange(occ_r.size)
+    sig_t = np.ascontiguousarray(med.sigma_t.ravel(), np.float64)
+    fwd = np.zeros(n0 * n1 * n2)
+    fwd[occ_r] = sig_fwd
+    sig_eff = np.clip(sig_t - fwd, 0.0, None)
+    t1 = time.perf_counter()
+
+    cam = camera_data(inputs, rows, cols, lens_tan)
+    tele = cam.projection == "telecentric"
+    cam_vec = np.asarray(cam.camera_dir if tele else cam.camera_position, float)
+    rng = np.random.default_rng([int(settings.seed), 0xF1E1D])
+    n_ph = int(settings.photons)
+    pts, w0, u_first = _emission_stratified(sheet, med, n_ph, rng)
+    pdf, cdf, mu0, dmu = _phase_cdf(med)
+    nt = max(1, fk.n_threads())
+    acc = np.zeros((nt, occ_r.size))
+    n_coll = 0
+    if pts.shape[0]:
+        counts = fk.trace_source(np.ascontiguousarray(pts, float), np.ascontiguousarray(w0, float), u_first,
+                                 np.asarray(sheet.e_sheet, float), int(settings.seed) % (1 << 63),
+                                 sig_t, np.ascontiguousarray(med.sigma_s_k.ravel(), np.float64),
+                                 cdf, pdf, mu0, dmu, np.asarray(med.corner, float), np.asarray(med.voxel, float),
+                                 np.array(med.shape, np.int64), tele, cam_vec, float(edges[0]),
+                                 float(edges[1] - edges[0]), int(edges.size - 1), lut, beta_r,
+                                 int(settings.max_order), float(settings.rr_weight), nt, acc)
+        n_coll = int(counts.sum())
+    j_ms = np.zeros(n0 * n1 * n2)
+    j_ms[occ_r] = acc.sum(axis=0)
+    t2 = time.perf_counter()
+
+    # the chief ray's scattering angle at each voxel (for the sheet's single scattering)
+    if tele:
+        mu_cam = np.full((1, 1, 1), float(np.asarray(sheet.e_sheet) @ cam_vec))
+    else:
+        cx = med.corner[0] + (np.arange(n0) + 0.5) * med.voxel[0]
+        cy = med.corner[1] + (np.arange(n1) + 0.5) * med.voxel[1]
+        cz = med.corner[2] + (np.arange(n2) + 0.5) * med.voxel[2]
+        X, Y, Z = np.meshgrid(cx, cy, cz, indexing="ij")
+        v = np.stack([cam_vec[0] - X, cam_vec[1] - Y, cam_vec[2] - Z])
+        mu_cam = (np.tensordot(np.asarray(sheet.e_sheet, float), v, axes=1)
+                  / np.linalg.norm(v, axis=0))
+    j_ss = _sheet_source(inputs, mu_cam).ravel()
+
+    # the pass on an internal grid no finer than half a voxel, resampled to the pixels
+    px = float(cam.pixel_size)
+    step = max(px, 0.5 * float(med.voxel.min()))
+    ri, ci = max(1, int(round(rows * px / step))), max(1, int(round(cols * px / step)))
+    cam_i = camera_data(inputs, ri, ci, lens_tan) if (ri, ci) != (rows, cols) else cam
+    out = np.zeros((3, ri, ci))
+    fk.camera_pass(ri, ci, np.asarray(cam_i.image_origin, float), np.asarray(cam_i.e_col, float),
+                   np.asarray(cam_i.e_row, float), float(cam_i.pixel_size), tele, cam_vec,
+                   float(lens_tan), _disk_points(settings.lens_points if lens_tan > 0 else 1),
+                   _footprint_points(settings.footprint), sig_t, sig_eff, j_ms, j_ss,
+                   np.asarray(med.corner, float), np.asarray(med.voxel, float),
+                   np.array(med.shape, np.int64), bool(settings.trilinear), out)
+    img_i = out[0] + out[1] - out[2]
+    if (ri, ci) != (rows, cols):
+        r = (np.arange(rows) + 0.5) * ri / rows - 0.5
+        c = (np.arange(cols) + 0.5) * ci / cols - 0.5
+        R, C = np.meshgrid(r, c, indexing="ij")
+        img = map_coordinates(img_i, [R, C], order=1, mode="nearest")
+    else:
+        img = img_i
+    t3 = time.perf_counter()
+    info = {"estimator": "field", "photons": n_ph, "collisions_recorded": n_coll,
+            "bands": int(edges.size - 1), "band_deg": float(settings.band_deg),
+            "forward_cone_deg": float(settings.forward_cone_deg),
+            "occupied_voxels": int(occ_r.size),
+            "per_droplet": bool(grid is not None and len(inputs.cloud)), "internal_shape": [ri, ci],
+            "single_scattering_pass_mean": float(out[2].mean()),
+            "forward_chain_share": float(out[1].sum() - out[2].sum()) / max(float(img_i.sum()), 1e-300),
+            "seconds": {"bands": t1 - t0, "photons": t2 - t1, "camera_pass": t3 - t2}}
+    return img, info
