@@ -20,8 +20,7 @@ import numpy as np
 from .. import __version__, _files
 from .. import cache as _cache
 from .. import models as _models
-from ..io import read_case
-from ..io.openfoam import is_openfoam_case, locate_case_root
+from ..io import input_files, read_case
 from ..io.times import nearest_time_index
 from ..scene import with_overrides
 
@@ -132,48 +131,16 @@ def _canonical_hash(obj: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _time_of_dir(name: str) -> float | None:
-    try:
-        v = float(name)
-    except ValueError:
-        return None
-    return v if np.isfinite(v) else None
-
-
 def input_fingerprint(path: str | os.PathLike, time_s: float | None) -> str:
     """Hash of the (relative path, content) of every file a snapshot may be read from.
 
-    ``path`` a file: that file, plus the folder it sits in for index files (``.series``,
-    ``.case``) that name others. An OpenFOAM case: the files of the time directory of
-    ``time_s`` (``<time>/``, ``processor*/<time>/``) and of ``constant/`` (mesh, injector) --
-    so that a case gaining a new time or a growing solver log keeps its finished tasks,
-    while a rewritten field of this time, a new mesh or new injector properties rerun them.
-    Any other folder (VTK, EnSight): every file below it.
+    The files are those the path's reader declares (:func:`mitsuspray.io.input_files`): a
+    file, plus the folder it sits in for index files (``.series``, ``.case``) that name
+    others; an OpenFOAM case: the files of the time directory of ``time_s`` and of
+    ``constant/`` (so a new time or a growing solver log keeps finished tasks); any other
+    folder: every file below it.
     """
-    p = Path(path)
-    if p.is_file():
-        index = p.name.lower().endswith((".series", ".case"))
-        files = sorted(q for q in p.parent.rglob("*") if q.is_file()) if index else [p]
-        base = p.parent
-    else:
-        root = locate_case_root(p)[0]
-        foam = is_openfoam_case(root)
-        files, base = [], root if foam else p
-        for q in sorted(base.rglob("*")):
-            rel = q.relative_to(base).parts
-            if not q.is_file():
-                continue
-            if not foam:
-                files.append(q)
-                continue
-            # OpenFOAM: what the reader reads (time directories and constant/), not logs
-            head = rel[1] if len(rel) > 2 and rel[0].startswith("processor") else rel[0]
-            if head == "constant" and len(rel) > 1:
-                files.append(q)
-                continue
-            t = _time_of_dir(head) if len(rel) > 1 else None
-            if t is not None and (time_s is None or abs(t - time_s) <= 1e-9 * max(abs(time_s), 1e-6)):
-                files.append(q)
+    base, files = input_files(path, time_s)
     h = hashlib.sha256()
     for q in files:
         h.update(f"{q.relative_to(base)}\0{_content_digest(q)}\n".encode())

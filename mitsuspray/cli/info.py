@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..cfd_metrics import summary
-from ..io import detect_format, read_case
+from ..io import describe_formats, detect_format, read_case
 from .options import nonneg, print_json, reader_arguments, reader_options
 
 __all__ = ["add_parser", "run"]
@@ -11,7 +11,8 @@ __all__ = ["add_parser", "run"]
 
 def add_parser(sub) -> None:
     p = sub.add_parser("info", help="describe a spray snapshot or case (any supported format)")
-    p.add_argument("path", help="OpenFOAM case (or <case>/<time>), .vtp/.vtk/.vtp.series, EnSight .case, .csv/.parquet")
+    p.add_argument("path", help="snapshot file or case of a registered format: "
+                   + describe_formats().replace("%", "%%"))
     p.add_argument("--time", type=nonneg, default=None, help="snapshot time, s (default: the latest)")
     p.add_argument("--cloud", default=None, help="cloud name when the case holds several")
     p.add_argument("--json", action="store_true", help="print JSON")

@@ -1,6 +1,7 @@
 """Read Lagrangian spray snapshots into :class:`mitsuspray.parcels.ParcelCloud`.
 
-One entry point picks the format from the path:
+One entry point picks the format from the path, asking the readers of the registry
+(:mod:`mitsuspray.io.registry`) in their detection order. The built-in readers:
 
 ===========================================  =================================================
 path                                         reader
@@ -11,6 +12,10 @@ OpenFOAM case dir, ``<case>/<time>``,        :mod:`mitsuspray.io.openfoam` (ASCI
 ``*.case`` (or a dir holding one)            :mod:`mitsuspray.io.ensight` (foamToEnsight output)
 ``*.csv``, ``*.csv.gz``, ``*.parquet``       :mod:`mitsuspray.io.table`
 ===========================================  =================================================
+
+A new format is one file that registers a :class:`ReaderSpec` (``docs/adding_a_reader.md``):
+a module here, or a plugin file named in ``MITSUSPRAY_PLUGINS`` or loaded with
+:func:`load_reader_file`.
 
 >>> from mitsuspray.io import read_snapshot, read_case
 >>> cloud = read_snapshot("myCase", time=0.0005)          # doctest: +SKIP
@@ -26,89 +31,27 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 
 from ..parcels import ParcelCloud
-from . import openfoam
-from .common import FIELD_MAP, REQUIRED_FIELDS, SnapshotReadError
-from .ensight import ensight_case
-from .openfoam import OpenFOAMCase
-from .table import read_table, table_times
-from .vtk import read_vtk, vtk_case
+from . import ensight, openfoam, table, vtk  # noqa: F401  (each registers its reader)
+from .common import FIELD_MAP, REQUIRED_FIELDS, Case, SnapshotReadError
+from .registry import (ReaderSpec, check_options, describe_formats, formats, get_reader, input_files,
+                       load_reader_file, reader_for, readers, register_reader, unregister_reader)
 
-FORMATS = ("openfoam", "vtk", "ensight", "table")
-_TABLE_SUFFIXES = (".csv", ".csv.gz", ".parquet", ".pq", ".tsv", ".txt")
+
+def __getattr__(name: str):
+    # FORMATS follows the registry: readers of plugin files loaded later are in it too
+    if name == "FORMATS":
+        return formats()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def detect_format(path) -> str:
-    """Name of the reader for ``path``: 'openfoam', 'vtk', 'ensight' or 'table'."""
-    p = Path(path)
-    name = p.name.lower()
-    if not p.exists():
-        raise FileNotFoundError(f"{p}: no such file or directory")
-    if p.is_file():
-        if name.endswith((".vtp", ".vtu", ".vtk", ".vtp.series", ".vtu.series", ".vtk.series")):
-            return "vtk"
-        if name.endswith(".case"):
-            return "ensight"
-        if name.endswith(_TABLE_SUFFIXES):
-            return "table"
-        raise SnapshotReadError(
-            f"{p}: unknown snapshot format (suffix {''.join(p.suffixes) or 'none'!r}); expected an "
-            "OpenFOAM case directory, .vtp/.vtk/.vtp.series (foamToVTK), .case (EnSight Gold), "
-            ".csv or .parquet")
-    if not p.is_dir():
-        raise SnapshotReadError(f"{p}: is neither a regular file nor a directory (a device, socket "
-                                "or pipe); expected a snapshot file or a case directory")
-    root, _, _ = openfoam.locate_case_root(p)
-    if openfoam.is_openfoam_case(root):
-        return "openfoam"
-    if any(p.glob("*.case")):
-        return "ensight"
-    if any(p.glob("*.vtp.series")) or any(p.glob("*.vtp")) or any(p.glob("*.vtu")) or any(p.glob("*.vtk")):
-        return "vtk"
-    # foamToVTK's VTK/ folder: VTK/lagrangian/<cloud>/<cloud>.vtp.series
-    if any(p.glob("*/*.vtp.series")) or any(p.glob("*/*/*.vtp.series")):
-        return "vtk"
-    raise SnapshotReadError(
-        f"{p}: directory is neither an OpenFOAM case (no system/, constant/ or processor*/), "
-        "nor holds a .case (EnSight) or .vtp/.vtp.series (VTK) file")
-
-
-class Case:
-    """A time series of snapshots read lazily, in time order.
-
-    Attributes
-    ----------
-    path : Path read.
-    format : reader name.
-    times : ascending list of snapshot times, s.
-    """
-
-    def __init__(self, path, fmt: str, times: list[float], loader: Callable[[float | None], ParcelCloud],
-                 info: dict | None = None):
-        self.path = Path(path)
-        self.format = fmt
-        self.times = sorted(float(t) for t in times)
-        self._loader = loader
-        self.info = dict(info or {})
-
-    def snapshot(self, time: float | None = None) -> ParcelCloud:
-        """The snapshot at ``time`` (s); the latest when None."""
-        return self._loader(time)
-
-    def __iter__(self) -> Iterator[ParcelCloud]:
-        for t in self.times:
-            yield self._loader(t)
-
-    def __len__(self) -> int:
-        return len(self.times)
-
-    def __repr__(self) -> str:
-        span = f"{self.times[0]:g}..{self.times[-1]:g} s" if self.times else "no times"
-        return f"Case({self.format}, {len(self.times)} times, {span}, path={str(self.path)!r})"
+    """Name of the reader for ``path``: the first of :func:`formats` (detection order) whose
+    reader recognises it ('openfoam', 'ensight', 'vtk', 'table' or a plugin's)."""
+    return reader_for(path).name
 
 
 #: Largest droplet diameter taken as plausible, m (spray droplets are far below a millimetre;
@@ -123,18 +66,19 @@ def check_plausible(cloud: ParcelCloud, fmt: str = "table") -> ParcelCloud:
     """Refuse a snapshot whose diameters or positions look like a unit mistake.
 
     Raises :class:`SnapshotReadError` naming the source, the field, the largest value and a
-    hint (``--units`` / ``units=`` for tables) when a diameter exceeds
+    hint (``--units`` / ``units=`` for a format whose reader takes ``units``) when a diameter exceeds
     :data:`PLAUSIBLE_DIAMETER_M` or a parcel lies farther than :data:`PLAUSIBLE_DISTANCE_M`
     from the injector. Readers call it unless ``allow_implausible=True``.
     """
     if not len(cloud):
         return cloud
-    table = fmt == "table"
+    spec = next((s for s in readers() if s.name == fmt), None)
+    takes_units = spec is not None and "units" in spec.own_options  # its reader takes units= (--units)
     override = "pass --allow-implausible (API: allow_implausible=True) if the values are right"
     dmax = float(cloud.diameter.max())
     if dmax > PLAUSIBLE_DIAMETER_M:
         hint = ("looks like um or mm, not m: pass --units d=um (or d=mm; API: units={'d': 'um'})"
-                if table else "check the diameter field's units")
+                if takes_units else "check the diameter field's units")
         raise SnapshotReadError(
             f"{cloud.source}: field 'd' (diameter): largest value {dmax:g} m is above the plausible "
             f"{PLAUSIBLE_DIAMETER_M * 1e3:g} mm for a spray droplet; {hint}; or {override}")
@@ -147,7 +91,7 @@ def check_plausible(cloud: ParcelCloud, fmt: str = "table") -> ParcelCloud:
         n_far = int((dist > PLAUSIBLE_DISTANCE_M).sum())
         if n_far < 0.01 * len(cloud):
             hint = f"{n_far} of {len(cloud)} parcels lie that far (stray parcels?)"
-        elif table:
+        elif takes_units:
             hint = "looks like mm, not m: pass --units length=mm (API: units={'length': 'mm'})"
         else:
             hint = "check the positions' units"
@@ -161,41 +105,17 @@ def read_case(path, cloud: str | None = None, allow_implausible: bool = False, *
     """List the snapshot times of ``path`` and read them lazily in time order.
 
     ``path``: OpenFOAM case (decomposed or not), ``.vtp.series`` or a directory of
-    ``.vtp``, EnSight ``.case``, or a single file (a one-time case). ``options`` go to
-    the reader (see :func:`read_snapshot`). Every snapshot read is checked by
-    :func:`check_plausible` unless ``allow_implausible``.
+    ``.vtp``, EnSight ``.case``, or a single file (a one-time case) -- anything a registered
+    reader recognises. ``options`` go to the reader (see :func:`read_snapshot`). Every
+    snapshot read is checked by :func:`check_plausible` unless ``allow_implausible``.
     """
-    case = _read_case(path, cloud, **options)
+    spec = reader_for(path)
+    check_options(spec, path, options)
+    case = spec.open_case(path, cloud=cloud, **options)
     if not allow_implausible:
         loader, fmt = case._loader, case.format
         case._loader = lambda t: check_plausible(loader(t), fmt)
     return case
-
-
-def _read_case(path, cloud: str | None = None, **options) -> Case:
-    fmt = detect_format(path)
-    if fmt in ("openfoam", "vtk", "ensight"):
-        bad = sorted(set(options) & {"columns", "units", "delimiter"})
-        if bad:
-            raise SnapshotReadError(f"{path}: {', '.join(bad)} apply to CSV/Parquet tables only, "
-                                    f"not to {fmt} data (which is in SI units)")
-    if fmt == "openfoam":
-        positions = options.pop("positions", "auto")
-        case = OpenFOAMCase(path, cloud=cloud, positions=positions)
-        return Case(case.path, fmt, case.times, lambda t: case.snapshot(t, **options),
-                    info={"cloud": case.cloud, "injector": case.injector})
-    if fmt == "vtk":
-        times, loader = vtk_case(path, **options)
-        return Case(path, fmt, times, loader)
-    if fmt == "ensight":
-        times, loader = ensight_case(path, cloud=cloud, **options)
-        return Case(path, fmt, times, loader)
-    times = table_times(path, **options)
-    if times:  # each time of the time column is a snapshot (no time asked: the latest)
-        return Case(path, fmt, times, lambda t: read_table(path, **{**options, "time": times[-1] if t is None else t}))
-    cl = read_table(path, **options)
-    # a table without a 'time' column takes the time it is asked for (it is only recorded)
-    return Case(path, fmt, [cl.time], lambda t: cl if t is None else read_table(path, time=t, **options))
 
 
 def read_snapshot(path, time: float | None = None, cloud: str | None = None,
@@ -205,7 +125,8 @@ def read_snapshot(path, time: float | None = None, cloud: str | None = None,
     Parameters
     ----------
     path : OpenFOAM case directory (or ``<case>/<time>[/lagrangian/<cloud>]``),
-        ``.vtp``/``.vtk``/``.vtp.series``, EnSight ``.case``, ``.csv``/``.parquet``.
+        ``.vtp``/``.vtk``/``.vtp.series``, EnSight ``.case``, ``.csv``/``.parquet``, or a
+        path a plugin's reader recognises.
     time : snapshot time, s (OpenFOAM time directory value). None: the time in the
         path if it names one, else the latest. A time that does not exist is an error.
     cloud : OpenFOAM/EnSight cloud name (needed only when a case holds several).
@@ -217,17 +138,13 @@ def read_snapshot(path, time: float | None = None, cloud: str | None = None,
     allow_implausible : skip :func:`check_plausible` (diameters above 5 mm, parcels more than
         10 m from the injector are refused as likely unit mistakes).
     """
-    fmt = detect_format(path)
-    if fmt == "table":
-        if time is not None:
-            table_options["time"] = time
-        cl = read_table(path, **table_options)
-    elif fmt == "vtk" and Path(path).is_file() and not str(path).endswith(".series"):
-        cl = read_vtk(path, time=time, **table_options)
-    else:
+    spec = reader_for(path)
+    if spec.read_snapshot is None:
         return read_case(path, cloud=cloud, allow_implausible=allow_implausible,
                          **table_options).snapshot(time)
-    return cl if allow_implausible else check_plausible(cl, fmt)
+    check_options(spec, path, table_options)
+    cl = spec.read_snapshot(path, time, cloud=cloud, **table_options)
+    return cl if allow_implausible else check_plausible(cl, spec.name)
 
 
 # --------------------------------------------------------------------------- bundled data
@@ -274,4 +191,6 @@ def sample_snapshot(time: float | None = None, **options) -> ParcelCloud:
 __all__ = [
     "SnapshotReadError", "Case", "read_snapshot", "read_case", "detect_format", "check_plausible",
     "sample_case_path", "sample_snapshot", "sample_dir", "FORMATS", "FIELD_MAP", "REQUIRED_FIELDS",
+    "ReaderSpec", "register_reader", "unregister_reader", "readers", "formats", "get_reader",
+    "reader_for", "describe_formats", "input_files", "load_reader_file",
 ]

@@ -1,11 +1,15 @@
-"""What every reader shares: the CFD field names, the required fields and the read error."""
+"""What every reader shares: the CFD field names, the required fields, the read error and
+:class:`Case`, the time series a reader opens."""
 
 from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Iterator
 
 from ..parcels import ParcelCloud, ParcelDataError
 from .times import same_time
 
-__all__ = ["FIELD_MAP", "REQUIRED_FIELDS", "SnapshotReadError", "check_single_time"]
+__all__ = ["FIELD_MAP", "REQUIRED_FIELDS", "SnapshotReadError", "Case", "check_single_time"]
 
 #: OpenFOAM's Lagrangian field names (used by its VTK and EnSight exports too) ->
 #: :class:`~mitsuspray.parcels.ParcelCloud` attributes; ``d`` and ``nParticle`` are required.
@@ -25,3 +29,37 @@ def check_single_time(cloud: ParcelCloud, t) -> ParcelCloud:
     if t is not None and not same_time(cloud.time, float(t)):
         raise SnapshotReadError(f"{cloud.source}: holds only time {cloud.time:g} s, not {t:g} s")
     return cloud
+
+
+class Case:
+    """A time series of snapshots read lazily, in time order.
+
+    Attributes
+    ----------
+    path : Path read.
+    format : reader name.
+    times : ascending list of snapshot times, s.
+    """
+
+    def __init__(self, path, fmt: str, times: list[float], loader: Callable[[float | None], ParcelCloud],
+                 info: dict | None = None):
+        self.path = Path(path)
+        self.format = fmt
+        self.times = sorted(float(t) for t in times)
+        self._loader = loader
+        self.info = dict(info or {})
+
+    def snapshot(self, time: float | None = None) -> ParcelCloud:
+        """The snapshot at ``time`` (s); the latest when None."""
+        return self._loader(time)
+
+    def __iter__(self) -> Iterator[ParcelCloud]:
+        for t in self.times:
+            yield self._loader(t)
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    def __repr__(self) -> str:
+        span = f"{self.times[0]:g}..{self.times[-1]:g} s" if self.times else "no times"
+        return f"Case({self.format}, {len(self.times)} times, {span}, path={str(self.path)!r})"

@@ -26,10 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from ..parcels import ParcelCloud
-from .common import FIELD_MAP, REQUIRED_FIELDS, SnapshotReadError
+from .common import FIELD_MAP, REQUIRED_FIELDS, Case, SnapshotReadError
 from .openfoam import read_injector
 from .openfoam.injector import several_injectors_error
 from .checks import check_values
+from .registry import ReaderSpec, register_reader
 from .times import nearest_time_index
 
 __all__ = ["EnsightCase", "ensight_case", "read_measured_geometry", "read_measured_variable", "injector_near"]
@@ -261,3 +262,18 @@ def ensight_case(path, cloud: str | None = None, origin=None, axis=None, **kw):
                            metadata={"format": "ensight", "case": str(ec.path)}, **out, **kw)
 
     return list(ec.times), load
+
+
+# --------------------------------------------------------------------------- registry
+
+
+def _open_case(path, cloud: str | None = None, **options) -> Case:
+    times, loader = ensight_case(path, cloud=cloud, **options)
+    return Case(path, "ensight", times, loader)
+
+
+register_reader(ReaderSpec(
+    name="ensight", order=20,
+    description=".case file or a folder holding one (EnSight Gold, foamToEnsight)",
+    suffixes=(".case",), folder=lambda path: any(path.glob("*.case")), open_case=_open_case,
+    index_suffixes=(".case",)))

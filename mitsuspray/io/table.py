@@ -25,10 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from ..parcels import ParcelCloud
-from .common import SnapshotReadError
+from .common import Case, SnapshotReadError
+from .registry import ReaderSpec, register_reader
 from .times import same_time
 
-__all__ = ["read_table", "CANONICAL", "REQUIRED", "ALIASES"]
+__all__ = ["read_table", "table_times", "CANONICAL", "REQUIRED", "ALIASES", "SUFFIXES"]
 
 #: Column names read as the snapshot time, s (ParaView's "Add Time" writes ``Time``).
 TIME_ALIASES = ("time", "Time", "TIME", "time_s", "Time_s", "t_s")
@@ -262,3 +263,32 @@ def table_times(path, columns: dict | None = None, delimiter: str | None = None,
         if not out or not same_time(v, out[-1]):
             out.append(float(v))
     return out
+
+
+# --------------------------------------------------------------------------- registry
+
+#: File-name endings read as tables.
+SUFFIXES = (".csv", ".csv.gz", ".parquet", ".pq", ".tsv", ".txt")
+
+
+def _open_case(path, cloud: str | None = None, **options) -> Case:
+    times = table_times(path, **options)
+    if times:  # each time of the time column is a snapshot (no time asked: the latest)
+        return Case(path, "table", times,
+                    lambda t: read_table(path, **{**options, "time": times[-1] if t is None else t}))
+    cl = read_table(path, **options)
+    # a table without a 'time' column takes the time it is asked for (it is only recorded)
+    return Case(path, "table", [cl.time], lambda t: cl if t is None else read_table(path, time=t, **options))
+
+
+def _read_snapshot(path, time: float | None = None, cloud: str | None = None, **options) -> ParcelCloud:
+    if time is not None:
+        options["time"] = time
+    return read_table(path, **options)
+
+
+register_reader(ReaderSpec(
+    name="table", order=40,
+    description=".csv/.csv.gz/.tsv/.txt/.parquet/.pq parcel table",
+    suffixes=SUFFIXES, open_case=_open_case, read_snapshot=_read_snapshot,
+    own_options=("columns", "units", "delimiter"), own_options_label="CSV/Parquet tables"))

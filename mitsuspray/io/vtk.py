@@ -27,9 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from ..parcels import ParcelCloud
-from .common import FIELD_MAP, REQUIRED_FIELDS, SnapshotReadError, check_single_time
+from .common import FIELD_MAP, REQUIRED_FIELDS, Case, SnapshotReadError, check_single_time
 from .ensight import injector_near
 from .checks import check_values
+from .registry import ReaderSpec, register_reader
 from .times import nearest_time_index
 
 __all__ = ["read_vtk", "read_vtp", "read_legacy_vtk", "read_series", "vtk_case"]
@@ -489,3 +490,33 @@ def _series_loader(path, entries, options):
         return read_vtk(f, time=tt, **options)
 
     return times, load
+
+
+# --------------------------------------------------------------------------- registry
+
+_SUFFIXES = (".vtp", ".vtu", ".vtk", ".vtp.series", ".vtu.series", ".vtk.series")
+
+
+def _is_vtk_folder(path: Path) -> bool:
+    if any(path.glob("*.vtp.series")) or any(path.glob("*.vtp")) or any(path.glob("*.vtu")) or any(path.glob("*.vtk")):
+        return True
+    # foamToVTK's VTK/ folder: VTK/lagrangian/<cloud>/<cloud>.vtp.series
+    return any(path.glob("*/*.vtp.series")) or any(path.glob("*/*/*.vtp.series"))
+
+
+def _open_case(path, cloud: str | None = None, **options) -> Case:
+    times, loader = vtk_case(path, **options)
+    return Case(path, "vtk", times, loader)
+
+
+def _read_snapshot(path, time: float | None = None, cloud: str | None = None, **options) -> ParcelCloud:
+    if Path(path).is_file() and not str(path).endswith(".series"):
+        return read_vtk(path, time=time, **options)
+    return vtk_case(path, **options)[1](time)
+
+
+register_reader(ReaderSpec(
+    name="vtk", order=30,
+    description=".vtp/.vtu/.vtk/.vtp.series file or a folder of them (foamToVTK)",
+    suffixes=_SUFFIXES, folder=_is_vtk_folder, open_case=_open_case, read_snapshot=_read_snapshot,
+    index_suffixes=(".series",)))

@@ -31,7 +31,8 @@ Nothing here writes into the case directory. The modules, in reading order:
 :mod:`~mitsuspray.io.openfoam.numparse` (number lists), :mod:`~mitsuspray.io.openfoam.foamfile`
 (headers, lists, fields, positions), :mod:`~mitsuspray.io.openfoam.mesh` (polyMesh,
 barycentric coordinates), :mod:`~mitsuspray.io.openfoam.injector` and
-:mod:`~mitsuspray.io.openfoam.case` (case layout, :class:`OpenFOAMCase`).
+:mod:`~mitsuspray.io.openfoam.case` (case layout, :class:`OpenFOAMCase`);
+:mod:`~mitsuspray.io.openfoam.reader` registers the reader.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from .foamfile import FoamFile, RawPositions, find_foam_file, read_field, read_f
 from .injector import read_cloud_output_properties, read_injector
 from .mesh import PolyMesh
 from .numparse import get_fast_kernel, parse_numbers
+from . import reader  # noqa: F401  (registers the "openfoam" reader)
 
 __all__ = ["OpenFOAMCase", "is_openfoam_case", "locate_case_root", "FoamFile", "RawPositions",
            "find_foam_file", "read_field", "read_foam_file", "read_positions", "read_injector",
