@@ -68,18 +68,17 @@ def load_plugin_file(path: str | os.PathLike, origin: str = "plugin file") -> Mo
         done = _loaded.get(key)
         if isinstance(done, PluginError):
             raise done
-        if done is not None:
+        if done is not None:  # imported, or being imported (a file that asks the registry)
             return done
         try:
-            module = _import(raw, Path(key), origin)
+            return _import(raw, key, origin)
         except PluginError as exc:
             _loaded[key] = exc
             raise
-        _loaded[key] = module
-        return module
 
 
-def _import(raw: Path, path: Path, origin: str) -> ModuleType:
+def _import(raw: Path, key: str, origin: str) -> ModuleType:
+    path = Path(key)
     if not path.is_file():
         raise PluginError(f"{origin} {raw}: no such file")
     if path.suffix != ".py":
@@ -90,6 +89,7 @@ def _import(raw: Path, path: Path, origin: str) -> ModuleType:
         raise PluginError(f"{origin} {raw}: cannot be imported")
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module  # dataclasses and pickle look a module up by name
+    _loaded[key] = module
     try:
         spec.loader.exec_module(module)
     except Exception as exc:  # any error of a user's file: one line naming the file
