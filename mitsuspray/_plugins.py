@@ -1,10 +1,16 @@
-"""Plugin files: Python files outside the package that register models or readers.
+"""Plugin files: Python files that register readers (or models) when they are imported.
 
-``MITSUSPRAY_PLUGINS`` names them (paths separated by ``os.pathsep``, ``:`` on Linux); each is
-imported once per process, by :func:`load_plugins`, which the registries call when they are
-imported (so worker processes of a batch load them too). A file registers what it adds, e.g.
-``mitsuspray.models.register(ModelSpec(...))``. A missing file or one that fails to import is
-a :class:`PluginError` naming it.
+The environment variable ``MITSUSPRAY_PLUGINS`` lists plugin files, separated by
+``os.pathsep`` (``:`` on Linux and macOS, ``;`` on Windows)::
+
+    MITSUSPRAY_PLUGINS=/path/spr_reader.py:/path/my_model.py mitsuspray info run.spr
+
+:func:`load_plugins` imports each listed file once per process; the registries call it
+before they are first consulted (so a batch worker, which inherits the environment, loads
+the same files). :func:`load_plugin_file` imports one file directly. A file that is
+missing, is not a ``.py`` file or raises while it is imported is a :class:`PluginError`: one
+line naming the file. A file is executed at most once: a failed one raises the same error
+each time it is asked for again.
 """
 
 from __future__ import annotations
@@ -12,62 +18,87 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import os
+import re
 import sys
+import threading
 from pathlib import Path
+from types import ModuleType
 
-__all__ = ["ENV_VAR", "PluginError", "load_plugin_file", "load_plugins"]
+__all__ = ["ENV_VAR", "PluginError", "plugin_paths", "load_plugin_file", "load_plugins"]
 
-#: The environment variable listing plugin files.
+#: The environment variable listing plugin files (``os.pathsep``-separated).
 ENV_VAR = "MITSUSPRAY_PLUGINS"
-_LOADED: dict[str, object] = {}
-_LOADING: set[str] = set()
+
+_lock = threading.RLock()
+#: Resolved path -> the module it gave, or the error it raised.
+_loaded: dict[str, ModuleType | PluginError] = {}
 
 
-class PluginError(ImportError):
-    """A plugin file that cannot be loaded (names the file)."""
+class PluginError(ValueError):
+    """A plugin file that cannot be loaded (one line naming the file and what went wrong)."""
 
 
-def load_plugin_file(path):
-    """Import the Python file ``path`` once per process; returns its module.
+def plugin_paths(value: str | None = None) -> list[Path]:
+    """The files named by ``value`` (default: the environment variable :data:`ENV_VAR`),
+    in order; empty entries are skipped."""
+    if value is None:
+        value = os.environ.get(ENV_VAR, "")
+    return [Path(part).expanduser() for part in value.split(os.pathsep) if part.strip()]
 
-    Parameters
-    ----------
-    path : str or os.PathLike
-        A ``.py`` file.
 
-    Returns
-    -------
-    types.ModuleType
-        The module (the same object on a second call with the same file).
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
 
-    Raises
-    ------
-    PluginError
-        The file does not exist, is not a ``.py`` file, or raised while it was imported.
+
+def _module_name(path: Path) -> str:
+    stem = re.sub(r"\W", "_", path.stem) or "plugin"
+    return f"mitsuspray_plugin_{stem}_{hashlib.sha1(str(path).encode()).hexdigest()[:8]}"
+
+
+def load_plugin_file(path: str | os.PathLike, origin: str = "plugin file") -> ModuleType:
+    """Import the Python file ``path`` (once per process) and return its module.
+
+    Whatever it registers when imported (``register_reader(...)``, a model spec) is
+    available afterwards. Raises :class:`PluginError` naming the file when it is missing,
+    is not a ``.py`` file or raises while it is imported.
     """
-    p = Path(path).expanduser()
-    if not p.is_file() or p.suffix != ".py":
-        raise PluginError(f"plugin {p}: not a Python (.py) file")
-    key = str(p.resolve())
-    if key in _LOADED or key in _LOADING:
-        return _LOADED.get(key)
-    name = f"mitsuspray_plugin_{p.stem}_{hashlib.sha1(key.encode()).hexdigest()[:8]}"
-    spec = importlib.util.spec_from_file_location(name, p)
+    raw = Path(path).expanduser()
+    key = str(raw.resolve())
+    with _lock:
+        done = _loaded.get(key)
+        if isinstance(done, PluginError):
+            raise done
+        if done is not None:  # imported, or being imported (a file that asks the registry)
+            return done
+        try:
+            return _import(raw, key, origin)
+        except PluginError as exc:
+            _loaded[key] = exc
+            raise
+
+
+def _import(raw: Path, key: str, origin: str) -> ModuleType:
+    path = Path(key)
+    if not path.is_file():
+        raise PluginError(f"{origin} {raw}: no such file")
+    if path.suffix != ".py":
+        raise PluginError(f"{origin} {raw}: not a Python (.py) file")
+    name = _module_name(path)
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise PluginError(f"{origin} {raw}: cannot be imported")
     module = importlib.util.module_from_spec(spec)
-    _LOADING.add(key)
-    sys.modules[name] = module
+    sys.modules[name] = module  # dataclasses and pickle look a module up by name
+    _loaded[key] = module
     try:
         spec.loader.exec_module(module)
-    except Exception as exc:
-        sys.modules.pop(name, None)
-        raise PluginError(f"plugin {p}: {type(exc).__name__}: {exc}") from exc
-    finally:
-        _LOADING.discard(key)
-    _LOADED[key] = module
+    except Exception as exc:  # any error of a user's file: one line naming the file
+        del sys.modules[name]
+        raise PluginError(f"{origin} {raw}: {type(exc).__name__}: {_one_line(exc)}") from exc
     return module
 
 
-def load_plugins(value: str | None = None) -> list:
-    """Load every file named in ``MITSUSPRAY_PLUGINS`` (or ``value``); returns their modules."""
-    value = os.environ.get(ENV_VAR, "") if value is None else value
-    return [load_plugin_file(part) for part in value.split(os.pathsep) if part.strip()]
+def load_plugins() -> list[ModuleType]:
+    """Import every file listed in ``MITSUSPRAY_PLUGINS`` that is not imported yet (cheap
+    when all are); return their modules, in the listed order."""
+    return [load_plugin_file(p, origin=f"{ENV_VAR} file") for p in plugin_paths()]

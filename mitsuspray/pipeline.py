@@ -43,22 +43,10 @@ from mitsuspray._files import atomic_write_bytes, strict_json_text
 from mitsuspray._llvm import DEFAULT_VARIANT, import_mitsuba
 from mitsuspray.parcels import ParcelCloud
 
-__all__ = ["ALL_MODELS", "EXTRA_MODELS", "SHORTCUT_ONLY", "PipelineError", "SnapshotResult",
-           "run_snapshot", "REFERENCE_MODEL", "ROW_COLUMNS", "ANALYSES", "IMAGE_MODELS", "ABSOLUTE_MODELS", "blank_row",
+__all__ = ["PipelineError", "SnapshotResult",
+           "run_snapshot", "ROW_COLUMNS", "ANALYSES", "blank_row",
            "snapshot_dir", "check_models"]
 
-# Snapshots of the registry's built-in sets, kept for existing callers; the functions read the
-# registry at call time (mitsuspray.models), so a model registered later is seen by them.
-#: ``run_snapshot``'s default models (the registry's ``"pipeline"`` set).
-ALL_MODELS = _models.names("pipeline")
-#: Registered models outside that default (opt-in).
-EXTRA_MODELS = tuple(m for m in _models.names() if m not in ALL_MODELS)
-#: The fast subset (the registry's ``"shortcut"`` set).
-SHORTCUT_ONLY = _models.names("shortcut")
-REFERENCE_MODEL = _models.reference()
-#: Models that make an image, and those whose image is absolute radiance (``nrmse_abs``).
-IMAGE_MODELS = _models.names(kind=(_models.ABSOLUTE, _models.RELATIVE))
-ABSOLUTE_MODELS = _models.names(kind=_models.ABSOLUTE)
 #: Columns of every row, in this order (results.csv).
 ROW_COLUMNS = ("time_s", "model", "penetration_m", "cone_angle_deg", "seconds", "area_m2",
                "nrmse", "ssim", "nrmse_abs", "penetration_dev", "boundary_found", "flag",
@@ -153,8 +141,8 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
     cloud : the snapshot.
     scene : SceneSpec, path of a scene TOML, or None for the paper's scene.
     models : registered model names (:mod:`mitsuspray.models`), run in the order given;
-        duplicates rejected. Default: the registry's ``"pipeline"`` set (:data:`ALL_MODELS`,
-        renders included); the ``"shortcut"`` set (:data:`SHORTCUT_ONLY`) is the fast subset.
+        duplicates rejected. Default: the registry's ``"pipeline"`` set (``models.names("pipeline")``,
+        renders included); the ``"shortcut"`` set is the fast subset.
     out_dir : if given, writes ``<out_dir>/t<time_us>us/<model>.npy`` images (``save_images``)
         and ``rows.json``, atomically.
     threshold, fraction, region, cone_distance, smooth_px : the image analysis rule, identical

@@ -74,8 +74,11 @@ def test_a_bad_model_file_is_one_line_naming_it(tmp_path):
     bad.write_text("import mitsuspray.models\nraise RuntimeError('oops')\n")
     with pytest.raises(PluginError, match=r"broken_model\.py: RuntimeError: oops"):
         models.load_model_file(bad)
-    with pytest.raises(PluginError, match="not a Python"):
-        models.load_model_file(tmp_path / "missing.txt")
+    with pytest.raises(PluginError, match=r"missing\.py: no such file"):
+        models.load_model_file(tmp_path / "missing.py")
+    (tmp_path / "notes.txt").write_text("x = 1\n")
+    with pytest.raises(PluginError, match=r"notes\.txt: not a Python"):
+        models.load_model_file(tmp_path / "notes.txt")
 
 
 def test_validate_reports_a_plugin_model_named_in_the_environment(plugin_file, tmp_path):
@@ -100,3 +103,14 @@ def test_validate_reports_a_plugin_model_named_in_the_environment(plugin_file, t
     helped = subprocess.run([sys.executable, "-m", "mitsuspray.cli", "validate", "--help"], env=env,
                             capture_output=True, text=True, timeout=120)
     assert name in "".join(helped.stdout.split())  # argparse wraps the help inside the name
+
+
+def test_a_bad_plugin_named_in_the_environment_is_one_line_from_the_cli(tmp_path):
+    bad = tmp_path / "typo_model.py"
+    bad.write_text("from mitsuspray import models\nmodels.register(models.ModelSpec('x'))\n")
+    env = dict(os.environ, MITSUSPRAY_PLUGINS=str(bad))
+    proc = subprocess.run([sys.executable, "-m", "mitsuspray.cli", "validate", "--help"], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "typo_model.py: TypeError" in lines[0] and "Traceback" not in proc.stderr

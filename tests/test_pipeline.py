@@ -170,11 +170,11 @@ def test_render_is_multiple_scattering_and_render_ss_single(small_scene, cloud):
     """``render`` (the reference) is the multiple-scattering image, ``render_ss`` the same
     scene with single scattering only, on the same optics and grid; both are default models
     of validate; the removed ``render_ms`` name is refused with a message saying why."""
-    from mitsuspray import report
+    from mitsuspray import models
     from mitsuspray import engine as render
 
-    assert {"render", "render_ss", "render_quick"} <= set(pipeline.ALL_MODELS)
-    assert "render_ss" in report.VALIDATE_MODELS
+    assert {"render", "render_ss", "render_quick"} <= set(models.names("pipeline"))
+    assert "render_ss" in models.names("validate")
     res = pipeline.run_snapshot(cloud, small_scene, ("incoherent", "render_ss", "render"), spp=8, seed=0)
     ss, ms = res.row("render_ss"), res.row("render")
     assert set(pipeline.ROW_COLUMNS) <= set(ss) and ss["spp"] == 8 and ss["seconds"] > 0

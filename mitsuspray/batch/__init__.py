@@ -44,14 +44,13 @@ results table) and :mod:`~mitsuspray.batch.driver` (the Dask run, :func:`run_bat
 
 from __future__ import annotations
 
-from mitsuspray.pipeline import ALL_MODELS, EXTRA_MODELS
 from mitsuspray.batch.driver import BatchReport, dask_client, run_batch
-from mitsuspray.batch.plan import (DEFAULT_MODELS, DEFAULT_TASK_FN, LEADING_COLUMNS, TRAILING_COLUMNS, BatchError,
+from mitsuspray.batch.plan import (DEFAULT_TASK_FN, LEADING_COLUMNS, TRAILING_COLUMNS, BatchError,
     BatchTask, RunConfig, input_fingerprint, plan_tasks, replace_field)
 from mitsuspray.batch.table import read_table, write_table
 from mitsuspray.batch.worker import execute_task, task_paths
 
-__all__ = ["ALL_MODELS", "EXTRA_MODELS", "BatchReport", "dask_client", "run_batch", "DEFAULT_MODELS",
+__all__ = ["BatchReport", "dask_client", "run_batch", 
            "DEFAULT_TASK_FN", "LEADING_COLUMNS", "TRAILING_COLUMNS", "BatchError", "BatchTask", "RunConfig",
            "input_fingerprint", "plan_tasks", "replace_field", "read_table", "write_table", "execute_task",
            "task_paths"]

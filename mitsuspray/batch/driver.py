@@ -182,7 +182,7 @@ def run_batch(
     out_dir : output folder (created); see the module docstring for its layout.
     scene : SceneSpec, path of a scene TOML, or None for the paper's scene.
     models : registered model names (:mod:`mitsuspray.models`; default: the registry's
-        ``"batch"`` set, :data:`DEFAULT_MODELS`).
+        ``"batch"`` set).
     sweep : parameter sweep, name -> list of values (Cartesian product). ``scene.<path>``
         names set a scene field (``scene.sheet.thickness_m``); other names are passed as
         keyword arguments to the task function. Each value is one more column.

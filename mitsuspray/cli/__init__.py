@@ -14,8 +14,9 @@ import argparse
 import sys
 import warnings
 
-from mitsuspray._version import __version__
 from mitsuspray._llvm import LLVMNotFoundError
+from mitsuspray._plugins import PluginError
+from mitsuspray._version import __version__
 from mitsuspray.cli import batch, compare, demo, figure, info, mie, penetration, render, validate
 from mitsuspray.cli.options import cli_phrasing
 
@@ -50,7 +51,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = build_parser()
+    try:
+        parser = build_parser()  # consults the registries: a bad MITSUSPRAY_PLUGINS file fails here
+    except PluginError as exc:
+        print(f"mitsuspray: error: {exc}", file=sys.stderr)
+        return 2
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # a bad argument (exit 2, message printed) or --help (exit 0)

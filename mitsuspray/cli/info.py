@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 from mitsuspray.analysis.cfd import summary
-from mitsuspray.io import detect_format, read_case
 from mitsuspray.cli.options import nonneg, print_json, reader_arguments, reader_options
+from mitsuspray.io import describe_formats, detect_format, read_case
 
 __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("info", help="describe a spray snapshot or case (any supported format)")
-    p.add_argument("path", help="OpenFOAM case (or <case>/<time>), .vtp/.vtk/.vtp.series, EnSight .case, .csv/.parquet")
+    p.add_argument("path", help="snapshot file or case of a registered format: "
+                   + describe_formats().replace("%", "%%"))
     p.add_argument("--time", type=nonneg, default=None, help="snapshot time, s (default: the latest)")
     p.add_argument("--cloud", default=None, help="cloud name when the case holds several")
     p.add_argument("--json", action="store_true", help="print JSON")

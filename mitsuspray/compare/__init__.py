@@ -64,8 +64,8 @@ from mitsuspray.compare.calibration import (CALIBRATION_TOLERANCE, Calibration, 
 from mitsuspray.compare.measurement import Measurement, load_measurement, measurement_from_pattern
 from mitsuspray.compare.outputs import CompareResult
 from mitsuspray.compare.registration import register
-from mitsuspray.compare.run import COMPARE_MODELS, COMPARE_SET, compare
+from mitsuspray.compare.run import COMPARE_SET, compare
 
-__all__ = ["CompareError", "Calibration", "Measurement", "CompareResult", "COMPARE_SET", "COMPARE_MODELS",
+__all__ = ["CompareError", "Calibration", "Measurement", "CompareResult", "COMPARE_SET", 
            "compare", "scene_for_calibration", "to_measurement_grid", "register",
            "measurement_from_pattern", "load_measurement", "CALIBRATION_TOLERANCE"]

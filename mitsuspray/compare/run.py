@@ -23,7 +23,7 @@ from mitsuspray.compare.measurement import Measurement
 from mitsuspray.compare.outputs import ROW_COLUMNS, CompareResult, write_outputs
 from mitsuspray.compare.registration import register
 
-__all__ = ["COMPARE_SET", "COMPARE_MODELS", "BOOTSTRAP_RESAMPLES", "DARK_SNR", "bootstrap",
+__all__ = ["COMPARE_SET", "BOOTSTRAP_RESAMPLES", "DARK_SNR", "bootstrap",
            "signal_to_noise", "border_median", "match_time", "nan_row", "compare",
            "calibration_check", "residual_background", "check_spray", "check_near_injector",
            "noise_peak", "MEAN_SNR", "BACKGROUND_LEFT",
@@ -36,8 +36,6 @@ __all__ = ["COMPARE_SET", "COMPARE_MODELS", "BOOTSTRAP_RESAMPLES", "DARK_SNR", "
 #: module takes model names from).
 #: The registry's default set that ``compare`` runs (every model with an image of the camera).
 COMPARE_SET = "pipeline"
-#: Snapshot of that set at import (``compare`` reads the registry when called).
-COMPARE_MODELS = _models.names(COMPARE_SET)
 
 
 #: Bootstrap resamples of the shots for the uncertainty of the ensemble-average analysis.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .common import SnapshotReadError
+from mitsuspray.io.common import SnapshotReadError
 
 __all__ = ["check_values"]
 

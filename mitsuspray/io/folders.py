@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .._checks import OutputPathError
-from .openfoam.case import locate_case_root
+from mitsuspray._checks import OutputPathError
+from mitsuspray.io.openfoam.case import locate_case_root
 
 __all__ = ["input_folder", "check_output_outside_input"]
 

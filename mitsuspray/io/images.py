@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._files import atomic_path
+from mitsuspray._files import atomic_path
 
 __all__ = ["ImageFileError", "read_exr", "write_exr", "TONE_MAP", "tone_map", "write_png_preview"]
 

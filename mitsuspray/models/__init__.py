@@ -29,7 +29,7 @@ from __future__ import annotations
 import importlib
 import pkgutil
 
-from mitsuspray._plugins import load_plugin_file, load_plugins
+from mitsuspray._plugins import load_plugin_file
 from mitsuspray.models.context import SnapshotContext
 from mitsuspray.models.registry import (ABSOLUTE, FAMILIES, KINDS, NO_IMAGE, RELATIVE, ModelError, ModelSpec,
                                         ReportTable, get, is_registered, names, reference, register, specs,
@@ -62,8 +62,6 @@ def load_model_file(path):
     """
     return load_plugin_file(path)
 
-
-load_plugins()  # the files named in MITSUSPRAY_PLUGINS, once per process
 
 __all__ = ["ABSOLUTE", "RELATIVE", "NO_IMAGE", "KINDS", "FAMILIES", "ModelSpec", "ModelError", "ReportTable",
            "SnapshotContext", "register", "unregister", "get", "names", "specs", "reference", "is_registered",

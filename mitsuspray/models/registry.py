@@ -38,6 +38,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
+from mitsuspray import _plugins
+
 __all__ = ["ABSOLUTE", "RELATIVE", "NO_IMAGE", "KINDS", "FAMILIES", "ModelSpec", "ModelError", "ReportTable",
            "register", "unregister", "get", "names", "specs", "reference", "is_registered"]
 
@@ -214,12 +216,20 @@ def unregister(name: str) -> ModelSpec:
         raise ModelError(f"model {name!r} is not registered") from None
 
 
+def _registry() -> dict[str, ModelSpec]:
+    """The registry, after the ``MITSUSPRAY_PLUGINS`` files (once per process; a bad file is a
+    :class:`mitsuspray._plugins.PluginError` naming it)."""
+    _plugins.load_plugins()
+    return _REGISTRY
+
+
 def is_registered(name: str) -> bool:
-    return name in _REGISTRY
+    return name in _registry()
 
 
 def get(name: str) -> ModelSpec:
     """The spec of ``name``; :class:`ModelError` naming the known models otherwise."""
+    _registry()
     try:
         return _REGISTRY[name]
     except (KeyError, TypeError):
@@ -228,7 +238,7 @@ def get(name: str) -> ModelSpec:
 
 def specs(default_set: str | None = None) -> tuple[ModelSpec, ...]:
     """All registered models in registration order, or those in ``default_set``."""
-    return tuple(s for s in _REGISTRY.values() if default_set is None or default_set in s.sets)
+    return tuple(s for s in _registry().values() if default_set is None or default_set in s.sets)
 
 
 def names(default_set: str | None = None, *, kind: str | Iterable[str] | None = None,
@@ -241,7 +251,7 @@ def names(default_set: str | None = None, *, kind: str | Iterable[str] | None = 
 
 def reference() -> str:
     """The name of the reference model (the converged render)."""
-    for s in _REGISTRY.values():
+    for s in _registry().values():
         if s.reference:
             return s.name
     raise ModelError("no registered model is the reference")

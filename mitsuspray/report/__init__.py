@@ -29,12 +29,12 @@ Modules: :mod:`~mitsuspray.report.diagnostics` (region ratios, size shares),
 from __future__ import annotations
 
 from mitsuspray.report.diagnostics import region_ratios, size_shares
-from mitsuspray.report.figures import MODEL_STYLE, figure_headline, figure_images, figure_pareto, figure_penetration
+from mitsuspray.report.figures import figure_headline, figure_images, figure_pareto, figure_penetration
 from mitsuspray.report.markdown import findings, summarise, write_csv, write_markdown
-from mitsuspray.report.validation import (VALIDATE_MODELS, SnapshotStudy, ValidationError, ValidationReport,
+from mitsuspray.report.validation import (SnapshotStudy, ValidationError, ValidationReport,
     output_files, validate)
 
 __all__ = ["ValidationError", "ValidationReport", "validate", "region_ratios", "size_shares",
-           "write_csv", "VALIDATE_MODELS", "MODEL_STYLE", "SnapshotStudy", "output_files", "figure_headline",
+           "write_csv", "SnapshotStudy", "output_files", "figure_headline",
            "figure_images", "figure_pareto", "figure_penetration", "findings", "summarise",
            "write_markdown"]

@@ -14,11 +14,9 @@ from mitsuspray import models as _models
 from mitsuspray._files import atomic_path
 from mitsuspray.analysis import LIQUID_LENGTH_RULE
 
-__all__ = ["MODEL_STYLE", "figure_penetration", "figure_images", "figure_pareto", "figure_headline"]
+__all__ = ["figure_penetration", "figure_images", "figure_pareto", "figure_headline"]
 
 
-#: Plot style of each registered model (a snapshot of the registry; figures read the registry).
-MODEL_STYLE = {spec.name: spec.style for spec in _models.specs()}
 
 
 def _style(model: str) -> dict:

@@ -24,12 +24,9 @@ from mitsuspray.report.diagnostics import region_ratios, size_shares
 from mitsuspray.report.figures import figure_headline, figure_images, figure_pareto, figure_penetration
 from mitsuspray.report.markdown import summarise, write_csv, write_markdown
 
-__all__ = ["VALIDATE_MODELS", "ValidationError", "ValidationReport", "SnapshotStudy", "validate", "output_files"]
+__all__ = ["ValidationError", "ValidationReport", "SnapshotStudy", "validate", "output_files"]
 
 
-#: validate's default models (a snapshot of the registry's ``"validate"`` set; validate reads the
-#: registry when it runs).
-VALIDATE_MODELS = _models.names("validate")
 
 
 class ValidationError(ValueError):

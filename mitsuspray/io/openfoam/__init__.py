@@ -31,16 +31,19 @@ Nothing here writes into the case directory. The modules, in reading order:
 :mod:`~mitsuspray.io.openfoam.numparse` (number lists), :mod:`~mitsuspray.io.openfoam.foamfile`
 (headers, lists, fields, positions), :mod:`~mitsuspray.io.openfoam.mesh` (polyMesh,
 barycentric coordinates), :mod:`~mitsuspray.io.openfoam.injector` and
-:mod:`~mitsuspray.io.openfoam.case` (case layout, :class:`OpenFOAMCase`).
+:mod:`~mitsuspray.io.openfoam.case` (case layout, :class:`OpenFOAMCase`);
+:mod:`~mitsuspray.io.openfoam.reader` registers the reader.
 """
 
 from __future__ import annotations
 
-from .case import OpenFOAMCase, is_openfoam_case, locate_case_root
-from .foamfile import FoamFile, RawPositions, find_foam_file, read_field, read_foam_file, read_positions
-from .injector import read_cloud_output_properties, read_injector
-from .mesh import PolyMesh
-from .numparse import get_fast_kernel, parse_numbers
+from mitsuspray.io.openfoam.case import OpenFOAMCase, is_openfoam_case, locate_case_root
+from mitsuspray.io.openfoam.foamfile import (FoamFile, RawPositions, find_foam_file, read_field, read_foam_file,
+                                             read_positions)
+from mitsuspray.io.openfoam.injector import read_cloud_output_properties, read_injector
+from mitsuspray.io.openfoam.mesh import PolyMesh
+from mitsuspray.io.openfoam.numparse import get_fast_kernel, parse_numbers
+from mitsuspray.io.openfoam import reader  # noqa: F401  (registers the "openfoam" reader)
 
 __all__ = ["OpenFOAMCase", "is_openfoam_case", "locate_case_root", "FoamFile", "RawPositions",
            "find_foam_file", "read_field", "read_foam_file", "read_positions", "read_injector",

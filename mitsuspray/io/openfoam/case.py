@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ...parcels import ParcelCloud
-from ..common import FIELD_MAP, SnapshotReadError
-from ..checks import check_values
-from ..times import nearest_time_index
-from .foamfile import find_foam_file, read_field, read_positions
-from .injector import read_cloud_output_properties, read_injector, several_injectors_error
-from .mesh import PolyMesh
+from mitsuspray.parcels import ParcelCloud
+from mitsuspray.io.common import FIELD_MAP, SnapshotReadError
+from mitsuspray.io.checks import check_values
+from mitsuspray.io.times import nearest_time_index
+from mitsuspray.io.openfoam.foamfile import find_foam_file, read_field, read_positions
+from mitsuspray.io.openfoam.injector import read_cloud_output_properties, read_injector, several_injectors_error
+from mitsuspray.io.openfoam.mesh import PolyMesh
 
 __all__ = ["OpenFOAMCase", "is_openfoam_case", "locate_case_root"]
 

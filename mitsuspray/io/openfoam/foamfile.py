@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..common import SnapshotReadError
-from .numparse import parse_ascii_table
+from mitsuspray.io.common import SnapshotReadError
+from mitsuspray.io.openfoam.numparse import parse_ascii_table
 
 __all__ = ["FoamFile", "RawPositions", "find_foam_file", "read_foam_file", "read_field",
            "read_positions", "read_bytes", "read_list", "list_start", "ascii_list_body", "strip_comments",

@@ -6,7 +6,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from .foamfile import find_foam_file, read_bytes, strip_comments
+from mitsuspray.io.openfoam.foamfile import find_foam_file, read_bytes, strip_comments
 
 __all__ = ["read_injector", "read_cloud_output_properties"]
 

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..common import SnapshotReadError
-from .foamfile import (
+from mitsuspray.io.common import SnapshotReadError
+from mitsuspray.io.openfoam.foamfile import (
     SKIP_BLANKS,
     FoamFile,
     ascii_list_body,
