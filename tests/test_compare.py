@@ -30,12 +30,14 @@ def small_scene():
 @pytest.fixture(scope="module")
 def renders(case, small_scene):
     """The render of each snapshot on the small scene's camera (64 spp: at 8 spp the multiply
-    scattered halo's noise biases the registration scale by ~8 %) and its geometry."""
+    scattered halo's noise biases the registration scale by ~8 %) and its geometry: as compare
+    renders it, the average of two independent 32-spp halves (seeds 0 and 0 + 2^31)."""
     out = {}
     for t in TIMES:
-        res = pipeline.run_snapshot(case.snapshot(t), small_scene, ("render",), spp=64)
-        out[t] = res.images["render"]
-        geom = res.geometry
+        halves = [pipeline.run_snapshot(case.snapshot(t), small_scene, ("render",), spp=32, seed=s)
+                  for s in (0, compare.run.NOISE_SEED_OFFSET)]
+        out[t] = 0.5 * (halves[0].images["render"] + halves[1].images["render"])
+        geom = halves[0].geometry
     return out, geom
 
 
@@ -118,9 +120,12 @@ def test_pixel_size_off_by_8_percent_is_reported(case, small_scene, renders, low
     # the suggestion moves toward the true pixel size
     err_stated = abs(cal.pixel_size_m - geom.pixel_size_m)
     assert abs(chk["suggested_pixel_size_m"] - geom.pixel_size_m) < 0.75 * err_stated
-    # and the mismatch is visible in the numbers, not absorbed: the render is now "too short"
+    # and the mismatch is visible in the numbers, not absorbed: the render is now "too short";
+    # z is not given (the deviation holds the calibration's error), the rows say so
     for t in TIMES:
-        assert res.row(t, "render")["penetration_z"] < -2
+        row, meas = res.row(t, "render"), res.row(t, "measurement")
+        assert row["penetration_dev_m"] < -2 * np.hypot(meas["penetration_u_m"], row["model_penetration_u_m"])
+        assert row["calibration_failed"] and np.isnan(row["penetration_z"])
 
 
 def test_injector_off_by_10_px_is_reported(case, small_scene, renders, low_light):
@@ -578,20 +583,99 @@ def test_frames_too_large_for_the_memory_limit_are_refused_before_decoding(case,
         compare.compare(case, m, None, scene=sc, models=("eq12",))
 
 
-def test_z_counts_the_model_side_and_rows_say_when_the_calibration_fails(case, small_scene, tmp_path):
+def test_z_counts_the_model_side_and_gives_none_when_the_calibration_fails(case, small_scene, tmp_path, capsys):
     # z counted only the measurement's uncertainty; with a calibration error flagged the model
     # rows still read as model error
+    import json
+
+    from mitsuspray.cli import main
+
     px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
     shape, inj = (64, 64), (32.0, 2.5)
     pattern, bg = _model_frames(tmp_path, case, small_scene, compare.Calibration(px, inj, (0.0, 1.0)), shape, "cols")
     res = _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (0.0, 1.0)),
-                         cfd_penetration_u_m=0.2e-3)
+                         cfd_penetration_u_m=0.2e-3, cfd_cone_u_deg=1.5)
     row, meas = res.row(PLUME_T, "eq12"), res.row(PLUME_T, "measurement")
-    u_model = np.hypot(px / np.sqrt(12), 0.2e-3)
+    u_model = np.hypot(px / np.sqrt(12), 0.2e-3)  # a deterministic model: no noise of its own
+    assert row["model_penetration_u_res_m"] == pytest.approx(px / np.sqrt(12))
+    assert row["model_penetration_u_noise_m"] == 0.0 and row["model_cone_angle_u_noise_deg"] == 0.0
+    assert row["model_penetration_u_cfd_m"] == 0.2e-3 and row["model_cone_angle_u_cfd_deg"] == 1.5
     assert row["model_penetration_u_m"] == pytest.approx(u_model)
+    assert row["model_cone_angle_u_deg"] == pytest.approx(np.hypot(row["model_cone_angle_u_res_deg"], 1.5))
     assert row["penetration_z"] == pytest.approx(row["penetration_dev_m"] / np.hypot(meas["penetration_u_m"], u_model))
-    assert "calibration check" not in row["flag"]
+    assert row["cone_angle_z"] == pytest.approx(row["cone_angle_dev_deg"] / np.hypot(
+        meas["cone_angle_u_deg"], row["model_cone_angle_u_deg"]))
+    assert "calibration check" not in row["flag"] and not row["calibration_failed"]
     wrong = _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (1.0, 0.0)))
     assert wrong.calibration_check["status"] == "axis"
-    assert wrong.row(PLUME_T, "eq12")["flag"].startswith("calibration check axis: the deviation and z include")
+    w = wrong.row(PLUME_T, "eq12")
+    assert w["flag"].startswith("calibration check axis: z not given (calibration failed)")
+    assert w["calibration_failed"] and np.isnan(w["penetration_z"]) and np.isnan(w["cone_angle_z"])
+    assert np.isfinite(w["penetration_dev_m"])  # the deviation stays, flagged
     assert "calibration check" not in wrong.row(PLUME_T, "measurement")["flag"]
+    # the command line: z printed as n/a, null in compare.json, a flag per row
+    out = tmp_path / "cli"
+    rc = main(["compare", str(io.sample_case_path()), "--images", pattern, "--background", str(bg),
+               "--time", str(PLUME_T), "--pixel-size-mm", str(px * 1e3), "--injector-px", "32,2.5",
+               "--axis-px", "1,0", "--models", "eq12", "--cfd-u-mm", "0.2", "--cfd-u-deg", "1.5",
+               "--scene", str(scene.scenes_dir() / "small_test.toml"), "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    line = next(x for x in text.splitlines() if " eq12 " in x)
+    assert line.endswith("n/a (calibration failed)") and "0.200" in line, text
+    data = json.loads((out / "compare.json").read_text(), parse_constant=lambda c: pytest.fail(f"JSON holds {c}"))
+    jrow = next(r for r in data["rows"] if r["source"] == "eq12")
+    assert jrow["calibration_failed"] is True and jrow["penetration_z"] is None and jrow["cone_angle_z"] is None
+    assert jrow["model_penetration_u_cfd_m"] == pytest.approx(0.2e-3) and jrow["model_cone_angle_u_cfd_deg"] == 1.5
+    assert "n/a (calibration failed)" in (out / "report.md").read_text()
+    with pytest.raises(compare.CompareError, match=r"cfd_cone_u_deg: must be an uncertainty >= 0, got -1"):
+        _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (0.0, 1.0)), cfd_cone_u_deg=-1)
+
+
+def test_split_noise_estimates_the_variance_of_the_full_average():
+    # independent check by Monte Carlo: values with variance c / n per render of n samples; the
+    # squared estimate averages to the variance c / (n1 + n2) of the (n1 + n2)-sample average
+    from mitsuspray.compare.run import half_counts, split_noise
+
+    rng = np.random.default_rng(1)
+    for n1, n2 in ((4, 4), (3, 1), (9, 8)):
+        x1 = rng.normal(0.0, np.sqrt(2.0 / n1), 200_000)
+        x2 = rng.normal(0.0, np.sqrt(2.0 / n2), 200_000)
+        u2 = np.mean([split_noise(a, b, n1, n2) ** 2 for a, b in zip(x1, x2)])
+        assert u2 == pytest.approx(2.0 / (n1 + n2), rel=0.02)
+    assert split_noise(1.0, float("nan"), 4, 4) != split_noise(1.0, float("nan"), 4, 4)  # NaN
+    assert half_counts(9) == (5, 4) and half_counts(2) == (1, 1)
+
+
+def test_a_render_counts_its_own_noise_from_two_independent_halves(case, small_scene, tmp_path):
+    # a sampled model's noise was not in z: the render is run as two halves with independent
+    # seeds, their average compared and their difference its noise
+    from mitsuspray.compare.run import NOISE_SEED_OFFSET
+
+    px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
+    shape, inj = (64, 64), (32.0, 2.5)
+    cal = compare.Calibration(px, inj, (0.0, 1.0))
+    pattern, bg = _model_frames(tmp_path, case, small_scene, cal, shape, "render", model="eq12")
+    res = _plume_compare(case, small_scene, pattern, bg, cal, models=("eq12", "render"), spp=8, seed=5)
+    # the same halves made here: 4 spp each, seeds 5 and 5 + 2^31
+    sc, gm = compare.scene_for_calibration(small_scene, cal, shape)
+    frame = cal.frame(shape)
+    halves = [compare.to_measurement_grid(pipeline.run_snapshot(case.snapshot(PLUME_T), sc, ("render",), spp=4,
+                                                                seed=s).images["render"], cal, gm, shape)
+              for s in (5, (5 + NOISE_SEED_OFFSET) % 2**32)]
+    a1, a2 = (analysis.analyse_image(h, frame, smooth_px=2.0) for h in halves)
+    avg = analysis.analyse_image(0.5 * (halves[0] + halves[1]), frame, smooth_px=2.0)
+    row, meas = res.row(PLUME_T, "render"), res.row(PLUME_T, "measurement")
+    assert a1.penetration_m != a2.penetration_m  # the halves are independent renders
+    assert row["penetration_m"] == pytest.approx(avg.penetration_m, rel=1e-9)
+    assert row["model_penetration_u_noise_m"] == pytest.approx(abs(a1.penetration_m - a2.penetration_m) / 2)
+    assert row["model_cone_angle_u_noise_deg"] == pytest.approx(abs(a1.cone_angle_deg - a2.cone_angle_deg) / 2)
+    u_model = np.sqrt((px / np.sqrt(12)) ** 2 + row["model_penetration_u_noise_m"] ** 2)
+    assert row["model_penetration_u_m"] == pytest.approx(u_model)
+    assert row["penetration_z"] == pytest.approx(row["penetration_dev_m"] / np.hypot(meas["penetration_u_m"], u_model))
+    assert res.row(PLUME_T, "eq12")["model_penetration_u_noise_m"] == 0.0
+    # one sample per pixel cannot be split: the noise is not estimated, and the row says so
+    one = _plume_compare(case, small_scene, pattern, bg, cal, models=("render",), spp=1)
+    r1 = one.row(PLUME_T, "render")
+    assert np.isnan(r1["model_penetration_u_noise_m"]) and "sampling noise is not estimated" in r1["flag"]
+    assert r1["model_penetration_u_m"] == pytest.approx(px / np.sqrt(12))

@@ -15,7 +15,7 @@ __all__ = ["add_parser", "run", "compare_command", "OPTION_NAMES"]
 
 #: The options that stand for compare()'s keywords in its messages.
 OPTION_NAMES = {"smooth_px": "--smooth-px", "fraction": "--fraction", "threshold": "--threshold",
-                "cfd_penetration_u_m": "--cfd-u-mm"}
+                "cfd_penetration_u_m": "--cfd-u-mm", "cfd_cone_u_deg": "--cfd-u-deg"}
 
 
 def add_parser(sub) -> None:
@@ -53,6 +53,8 @@ def add_parser(sub) -> None:
                    help="Gaussian blur (sigma, px) before thresholding, same for measurement and models")
     p.add_argument("--cfd-u-mm", type=nonneg, default=None,
                    help="stated standard uncertainty of the CFD's penetration, mm (part of the model side of z)")
+    p.add_argument("--cfd-u-deg", type=nonneg, default=None,
+                   help="stated standard uncertainty of the CFD's cone angle, deg (part of the model side of z)")
     p.add_argument("--out", required=True, help="output folder: report.md, compare.csv, figures")
     p.set_defaults(func=run)
 
@@ -62,7 +64,7 @@ def compare_command(args) -> str:
     parts = [f"mitsuspray compare {args.case}",
              f"--measurement {args.measurement}" if args.measurement else f"--images '{args.images}'"]
     for opt in ("background", "pixel_size_mm", "time", "bit_depth", "scene", "spp", "quick_spp",
-                "seed", "fraction", "cfd_u_mm"):
+                "seed", "fraction", "cfd_u_mm", "cfd_u_deg"):
         if getattr(args, opt) is not None:
             parts.append(f"--{opt.replace('_', '-')} {getattr(args, opt)}")
     for opt in ("injector_px", "axis_px"):
@@ -133,13 +135,24 @@ def run(args) -> int:
     res = compare(args.case, meas, args.out, scene=sc, models=models, threshold=threshold,
                   fraction=args.fraction, smooth_px=args.smooth_px, spp=args.spp,
                   quick_spp=args.quick_spp, seed=args.seed, command=cmd, names=OPTION_NAMES,
-                  cfd_penetration_u_m=None if args.cfd_u_mm is None else args.cfd_u_mm * 1e-3)
-    print(f"{'t (ms)':>7s} {'source':<13s}{'pen (mm)':>9s}{'± u':>6s}{'z':>7s}{'cone':>7s}")
+                  cfd_penetration_u_m=None if args.cfd_u_mm is None else args.cfd_u_mm * 1e-3,
+                  cfd_cone_u_deg=args.cfd_u_deg)
+    print(f"{'t (ms)':>7s} {'source':<15s}{'pen (mm)':>9s}{'± u':>7s}{'cone':>7s}{'± u':>6s} "
+          f"{'u_model pen (mm): res noise cfd':>33s}{'z':>7s}{'z cone':>7s}")
     for r in res.rows:
-        z = r["penetration_z"]
-        print(f"{r['time_s'] * 1e3:7.3g} {r['source']:<13s}{r['penetration_m'] * 1e3:9.2f}"
-              + (f"{r['penetration_u_m'] * 1e3:6.2f}" if r["source"] == "measurement" else " " * 6)
-              + (f"{z:7.1f}" if z == z else " " * 7) + f"{r['cone_angle_deg']:7.1f}")
+        model = r["source"] != "measurement"
+        if model:
+            u = (f"{r['model_penetration_u_m'] * 1e3:7.3f}:" + "".join(
+                f"{v * 1e3:8.3f}" if v == v else f"{'n/a':>8s}" for v in (
+                    r["model_penetration_u_res_m"], r["model_penetration_u_noise_m"], r["model_penetration_u_cfd_m"])))
+        else:
+            u = f"{r['penetration_u_m'] * 1e3:7.3f}{'':26s}"
+        z = ("  n/a (calibration failed)" if r.get("calibration_failed") else
+             "".join(f"{v:7.1f}" if v == v else f"{'n/a':>7s}" for v in (r["penetration_z"], r["cone_angle_z"])))
+        print(f"{r['time_s'] * 1e3:7.3g} {r['source']:<15s}{r['penetration_m'] * 1e3:9.2f}"
+              + (f"{r['penetration_u_m'] * 1e3:7.3f}" if not model else " " * 7)
+              + f"{r['cone_angle_deg']:7.1f}"
+              + (f"{r['cone_angle_u_deg']:6.2f}" if not model else " " * 6) + " " + (u if model else " " * 33) + z)
     for f in res.flags:
         print(f"flag: {f}")
     if res.calibration_check.get("message", "") not in res.flags:

@@ -43,12 +43,21 @@ one pixel as a rectangular distribution (GUM, JCGM 100:2008, 4.3.7).  The cone a
 with one pixel on each side at the cone distance.  Not included: the noise of the background
 frame, which is common to every shot -- average many background frames (a multi-page TIFF is
 accepted) to make it small.  The band in the figure is +-s (s the single-shot standard
-deviation, the experiment's shot-to-shot scatter), the error bar +-2u; ``z`` of a model =
-(model - measured) / sqrt(u^2 + u_model^2), u_model (``model_penetration_u_m``) the model side:
-one pixel's resolution of its image on the same grid and the stated CFD uncertainty
-(``cfd_penetration_u_m``, ``--cfd-u-mm``) if given.  Render noise is not estimated.  When the
-calibration check does not pass, every model row's flag says that its deviation includes the
-calibration's error.
+deviation, the experiment's shot-to-shot scatter), the error bar +-2u.
+
+``z`` of a model = (model - measured) / sqrt(u^2 + u_model^2), u_model (``model_penetration_u_m``,
+``model_cone_angle_u_deg``) the model side, the quadrature sum of three components, each in its
+own column: ``res``, one pixel's resolution of its image on the same grid (0 for a model without
+image); ``noise``, the model's own sampling noise -- 0 for a deterministic model; a render (a
+model that reports samples per pixel) is run as two halves of its samples with independent seeds
+(the second the seed + :data:`run.NOISE_SEED_OFFSET`), their average is the image compared and
+|x1 - x2| / 2 of the two halves' values its noise (:func:`run.split_noise`, one degree of
+freedom; not estimated, and flagged, at 1 sample per pixel); ``cfd``, the stated CFD uncertainty
+(``cfd_penetration_u_m``, ``--cfd-u-mm``; ``cfd_cone_u_deg``, ``--cfd-u-deg``) if given.  When the
+calibration check fails (status "suspect" or "axis", :data:`run.CALIBRATION_FAILED`) the model
+rows give no ``z`` (NaN, ``null`` in compare.json, "n/a (calibration failed)" in the tables),
+``calibration_failed`` is true and the flag says that the deviation includes the calibration's
+error; a check that is "not usable" leaves ``z`` with a flag.
 
 Background
 ----------

@@ -41,7 +41,9 @@ class CompareResult:
 ROW_COLUMNS = ("time_s", "cfd_time_s", "source", "penetration_m", "penetration_u_m",
                "penetration_u_stat_m", "penetration_shot_std_m", "cone_angle_deg", "cone_angle_u_deg",
                "cone_angle_shot_std_deg",
-               "n_shots", "model_penetration_u_m", "model_cone_angle_u_deg", "penetration_dev_m",
+               "n_shots", "model_penetration_u_m", "model_penetration_u_res_m", "model_penetration_u_noise_m",
+               "model_penetration_u_cfd_m", "model_cone_angle_u_deg", "model_cone_angle_u_res_deg",
+               "model_cone_angle_u_noise_deg", "model_cone_angle_u_cfd_deg", "calibration_failed", "penetration_dev_m",
                "penetration_dev_rel", "penetration_z", "cone_angle_dev_deg",
                "cone_angle_z", "nrmse", "reg_scale", "reg_shift_row_px", "reg_shift_col_px",
                "saturated_shots", "boundary_found", "flag")
@@ -121,18 +123,31 @@ def report_md(result: CompareResult, measurement: Measurement, models, analysis,
               "Measured: the ensemble average of the shots. u = sqrt(u_stat^2 + (pixel/sqrt 12)^2), u_stat "
               "the standard deviation over bootstrap resamples of the shots, the second term one pixel's "
               "resolution; the background frame's own noise is not in u. Shot std: the scatter of "
-              "single-shot values. z = (model - measured) / sqrt(u^2 + u_model^2), u_model one pixel's "
-              "resolution of the model's image and the stated CFD uncertainty if given: |z| > 2 means the "
-              "model's difference exceeds both uncertainties.", "",
-              "| t (ms) | source | penetration (mm) | ± u (mm) | shot std (mm) | dev (%) | z | cone (deg) "
-              "| ± u (deg) | z cone | flag |",
-              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+              "single-shot values. z = (model - measured) / sqrt(u^2 + u_model^2); u_model = sqrt(res^2 + "
+              "noise^2 + CFD^2): res one pixel's resolution of the model's image, noise the model's own "
+              "sampling noise (a render: from two independent halves of its samples; 0 for a deterministic "
+              "model), CFD the stated uncertainty of the CFD if given. |z| > 2 means the model's difference "
+              "exceeds both uncertainties. When the calibration check fails, z is not given: the deviation "
+              "then holds the calibration's error.", "",
+              "| t (ms) | source | penetration (mm) | ± u (mm) | shot std (mm) | u_model (mm): res, noise, CFD "
+              "| dev (%) | z | cone (deg) | ± u (deg) | u_model (deg): res, noise, CFD | z cone | flag |",
+              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in result.rows:
+        model = r["source"] != "measurement"
+        z, zc = fmt(r["penetration_z"], 1, 1), fmt(r["cone_angle_z"], 1, 1)
+        if r.get("calibration_failed"):
+            z = zc = "n/a (calibration failed)"
+        up = (f"{fmt(r['model_penetration_u_m'], 1e3, 3)}: {fmt(r['model_penetration_u_res_m'], 1e3, 3)}, "
+              f"{fmt(r['model_penetration_u_noise_m'], 1e3, 3)}, {fmt(r['model_penetration_u_cfd_m'], 1e3, 3)}"
+              if model else "")
+        uc = (f"{fmt(r['model_cone_angle_u_deg'], 1, 2)}: {fmt(r['model_cone_angle_u_res_deg'], 1, 2)}, "
+              f"{fmt(r['model_cone_angle_u_noise_deg'], 1, 2)}, {fmt(r['model_cone_angle_u_cfd_deg'], 1, 2)}"
+              if model else "")
         lines.append(f"| {r['time_s'] * 1e3:.3g} | {r['source']} | {fmt(r['penetration_m'], 1e3)} | "
-                     f"{fmt(r['penetration_u_m'], 1e3)} | {fmt(r['penetration_shot_std_m'], 1e3)} | "
-                     f"{fmt(r['penetration_dev_rel'], 100, 1)} | {fmt(r['penetration_z'], 1, 1)} | "
-                     f"{fmt(r['cone_angle_deg'], 1, 1)} | {fmt(r['cone_angle_u_deg'], 1, 1)} | "
-                     f"{fmt(r['cone_angle_z'], 1, 1)} | {r['flag']} |")
+                     f"{fmt(r['penetration_u_m'], 1e3)} | {fmt(r['penetration_shot_std_m'], 1e3)} | {up} | "
+                     f"{fmt(r['penetration_dev_rel'], 100, 1)} | {z} | "
+                     f"{fmt(r['cone_angle_deg'], 1, 1)} | {fmt(r['cone_angle_u_deg'], 1, 1)} | {uc} | "
+                     f"{zc} | {r['flag']} |")
     lines += ["", "## Files", ""] + [f"- `{Path(v).name}`" for k, v in files.items() if k != "report"]
     if "images_png" in files:
         lines += ["", "![images](compare_images.png)", "", "![penetration](compare_penetration.png)"]

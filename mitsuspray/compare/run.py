@@ -16,6 +16,7 @@ from .. import io as _io
 from .. import models as _models
 from .. import pipeline as _pipeline
 from .. import scene as _scene
+from .._checks import check_count
 from ..io.times import nearest_time_index
 from .calibration import (CALIBRATION_TOLERANCE, Calibration, CompareError, scene_for_calibration,
                           to_measurement_grid)
@@ -27,7 +28,8 @@ __all__ = ["COMPARE_SET", "COMPARE_MODELS", "BOOTSTRAP_RESAMPLES", "DARK_SNR", "
            "signal_to_noise", "border_median", "match_time", "nan_row", "compare",
            "calibration_check", "residual_background", "check_spray", "check_near_injector",
            "noise_peak", "MEAN_SNR", "BACKGROUND_LEFT",
-           "REG_MAX_NRMSE", "model_u", "WORK_BYTES_PER_PX", "check_frame_memory",
+           "REG_MAX_NRMSE", "model_u", "split_noise", "half_counts", "NOISE_SEED_OFFSET",
+           "CALIBRATION_FAILED", "WORK_BYTES_PER_PX", "check_frame_memory",
            "REG_SCALE_RANGE", "REG_MIN_GAIN", "registration_problem", "principal_axis",
            "axis_hypotheses", "NEAR_FRACTION", "NEAR_MIN_PX", "FREE_PERCENTILE"]
 
@@ -118,13 +120,74 @@ def _memory_bound(rows, cols, n, bg_n, name, limit_bytes, limit_name) -> None:
                            "crop or bin the frames, or raise the limit")
 
 
-def model_u(pixel_size_m: float, res_cone_deg: float, cfd_u_m: float | None) -> tuple[float, float]:
-    """The model side of ``z``: standard uncertainty of a model's penetration (m) and cone angle
-    (deg) -- its image is analysed on the same pixel grid, so one pixel's resolution (GUM 4.3.7,
-    as the measurement's), and the stated CFD uncertainty ``cfd_u_m`` of the penetration."""
-    res_p = pixel_size_m / math.sqrt(12.0)
-    u_p = math.hypot(res_p, cfd_u_m) if cfd_u_m else res_p
-    return u_p, res_cone_deg
+def model_u(res_p_m: float, res_c_deg: float, noise_p_m: float, noise_c_deg: float,
+            cfd_p_m: float | None, cfd_c_deg: float | None) -> dict:
+    """The model side of ``z``, by component, and their quadrature sums.
+
+    Parameters
+    ----------
+    res_p_m, res_c_deg : resolution of the model's image on the measurement grid: one pixel as
+        a rectangular distribution (GUM 4.3.7, as the measurement's), m and deg; 0 for a model
+        without image.
+    noise_p_m, noise_c_deg : the model's own noise on its penetration (m) and cone angle (deg):
+        0 for a deterministic model, :func:`split_noise` for a sampled one, NaN when it could not
+        be estimated (then left out of the sum, and the row says so).
+    cfd_p_m, cfd_c_deg : the stated standard uncertainty of the CFD's penetration (m) and cone
+        angle (deg), or None.
+
+    Returns
+    -------
+    dict
+        ``model_penetration_u_{res,noise,cfd}_m`` and ``model_cone_angle_u_{res,noise,cfd}_deg``
+        (the components; NaN where not given or not estimated), ``model_penetration_u_m`` and
+        ``model_cone_angle_u_deg`` (their quadrature sum over the finite ones).
+    """
+    nan = float("nan")
+    parts_p = (res_p_m, noise_p_m, nan if cfd_p_m is None else cfd_p_m)
+    parts_c = (res_c_deg, noise_c_deg, nan if cfd_c_deg is None else cfd_c_deg)
+    q = lambda v: math.sqrt(sum(x * x for x in v if math.isfinite(x)))  # noqa: E731
+    out = {f"model_penetration_u_{k}_m": float(v) for k, v in zip(("res", "noise", "cfd"), parts_p)}
+    out.update({f"model_cone_angle_u_{k}_deg": float(v) for k, v in zip(("res", "noise", "cfd"), parts_c)})
+    out.update(model_penetration_u_m=q(parts_p), model_cone_angle_u_deg=q(parts_c))
+    return out
+
+
+#: Calibration-check statuses that say the calibration is wrong (a pixel size, injector or axis
+#: that the reference image does not fit): the model rows then give no ``z``. A check that is
+#: "not usable" says nothing either way, and ``z`` stays (flagged).
+CALIBRATION_FAILED = ("suspect", "axis")
+
+
+#: Seed of the second half of a sampled model's render: the stated seed plus this (mod 2^32),
+#: far from the seed + 1 of the quick render, so the halves are independent of every other image.
+NOISE_SEED_OFFSET = 1 << 31
+
+
+def half_counts(n: int) -> tuple[int, int]:
+    """Samples per pixel of the two halves a sampled model's render is split into."""
+    return (int(n) + 1) // 2, int(n) // 2
+
+
+def split_noise(x1: float, x2: float, n1: int, n2: int) -> float:
+    """Standard uncertainty of a quantity read from the average of two independent renders of
+    ``n1`` and ``n2`` samples per pixel, from its values ``x1``, ``x2`` on each.
+
+    Parameters
+    ----------
+    x1, x2 : the quantity (penetration, cone angle) analysed on each half.
+    n1, n2 : samples per pixel of each half.
+
+    Returns
+    -------
+    float
+        ``|x1 - x2| sqrt(n1 n2) / (n1 + n2)``: with a variance c / n per render of n samples,
+        var(x1 - x2) = c (1/n1 + 1/n2) and the n1 + n2 sample average has c / (n1 + n2); for
+        equal halves ``|x1 - x2| / 2``.  One degree of freedom (an estimate as uncertain as a
+        single pair of renders allows); NaN when either value is not finite.
+    """
+    if not (math.isfinite(x1) and math.isfinite(x2)) or n1 < 1 or n2 < 1:
+        return float("nan")
+    return abs(x1 - x2) * math.sqrt(n1 * n2) / (n1 + n2)
 
 
 def border_ring(img: np.ndarray) -> np.ndarray:
@@ -234,7 +297,7 @@ def match_time(t: float, case_times: Sequence[float]) -> float:
 
 def nan_row(**kw) -> dict:
     row = {k: float("nan") for k in ROW_COLUMNS}
-    row.update(flag="", boundary_found=False, n_shots=0, saturated_shots=0)
+    row.update(flag="", boundary_found=False, n_shots=0, saturated_shots=0, calibration_failed=False)
     row.update(kw)
     return row
 
@@ -244,7 +307,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             fraction: float | None = None, smooth_px: float = 2.0, spp: int | None = None,
             quick_spp: int | None = None, seed: int | None = None, reference: str | None = None,
             figures: bool = True, command: str = "", names: dict | None = None,
-            cfd_penetration_u_m: float | None = None) -> CompareResult:
+            cfd_penetration_u_m: float | None = None, cfd_cone_u_deg: float | None = None) -> CompareResult:
     """Compare ``case`` with ``measurement`` (see the module docstring).
 
     Parameters
@@ -259,13 +322,15 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     reference : the model the calibration check registers (default ``render`` if run, else
         ``incoherent``, else the first image model).
     names : what to call the keywords in messages (the CLI: ``{"smooth_px": "--smooth-px"}``).
-    cfd_penetration_u_m : the stated standard uncertainty of the CFD's penetration (m), if any:
-        part of the model side of ``z`` (see :func:`model_u`).
+    cfd_penetration_u_m, cfd_cone_u_deg : the stated standard uncertainty of the CFD's
+        penetration (m) and cone angle (deg), if any: part of the model side of ``z`` (see
+        :func:`model_u`).
     """
-    if cfd_penetration_u_m is not None and not (math.isfinite(cfd_penetration_u_m) and cfd_penetration_u_m >= 0):
-        raise CompareError(f"{(names or {}).get('cfd_penetration_u_m', 'cfd_penetration_u_m')}: must be an "
-                           f"uncertainty >= 0, got {cfd_penetration_u_m!r}")
+    for key, v in (("cfd_penetration_u_m", cfd_penetration_u_m), ("cfd_cone_u_deg", cfd_cone_u_deg)):
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise CompareError(f"{(names or {}).get(key, key)}: must be an uncertainty >= 0, got {v!r}")
     names = {"smooth_px": "smooth_px", **(names or {})}
+    spp, quick_spp = check_count(spp, "spp"), check_count(quick_spp, "quick_spp")
     t_start = time.perf_counter()
     sc0 = _scene.as_scene(scene)
     cs = _io.read_case(case) if isinstance(case, (str, os.PathLike)) else case
@@ -385,10 +450,29 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         # -- models on the calibration's camera
         sc, gm = scene_for_calibration(sc0, cal, shape)
         cloud = cs.snapshot(t_cfd)
+        # a sampled model (a render) is run as two independent halves of its samples: their
+        # average is the image compared, their difference its own noise (split_noise)
+        full = sc.integrator.spp if spp is None else spp
+        quick = sc.render.quick_spp if quick_spp is None else quick_spp
+        split = min(int(full), int(quick)) >= 2
+        (f1, f2), (q1, q2) = half_counts(full), half_counts(quick)
+        seed0 = int(sc.integrator.seed if seed is None else seed)
         try:  # the pipeline knows the model names (unknown ones are its error)
             res = _pipeline.run_snapshot(cloud, sc, models, threshold=threshold, fraction=fraction,
-                                         smooth_px=smooth_px, spp=spp, quick_spp=quick_spp, seed=seed,
-                                         on_error="row")
+                                         smooth_px=smooth_px, spp=f1 if split else full,
+                                         quick_spp=q1 if split else quick, seed=seed0, on_error="row")
+            sampled = [m for m in models if m in res.images and res.row(m)["spp"] > 0]
+            halves = {}
+            if split and sampled:
+                res2 = _pipeline.run_snapshot(cloud, sc, sampled, threshold=threshold, fraction=fraction,
+                                              smooth_px=smooth_px, spp=f2, quick_spp=q2,
+                                              seed=(seed0 + NOISE_SEED_OFFSET) % (1 << 32), on_error="row")
+                for m in sampled:
+                    if m in res2.images:
+                        n1, n2 = int(res.row(m)["spp"]), int(res2.row(m)["spp"])
+                        h1, h2 = res.images[m], res2.images[m]
+                        halves[m] = (h1, h2, n1, n2)
+                        res.images[m] = (n1 * h1 + n2 * h2) / (n1 + n2)
         except _pipeline.PipelineError as exc:
             raise CompareError(f"--models: {exc}") from None
         if reference is None:
@@ -419,24 +503,45 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                 row.update(penetration_m=prow["penetration_m"], cone_angle_deg=prow["cone_angle_deg"],
                            boundary_found=prow["boundary_found"])
             dp = row["penetration_m"] - m_avg.penetration_m
-            um_p, um_c = model_u(cal.pixel_size_m, res_c, cfd_penetration_u_m if model != "measurement" else None)
-            row.update(penetration_dev_m=dp, model_penetration_u_m=um_p, model_cone_angle_u_deg=um_c,
+            sampled_model = model in sampled or _models.get(model).family == "render"
+            noise_p = noise_c = float("nan") if sampled_model else 0.0
+            if model in halves:
+                h1, h2, n1, n2 = halves[model]
+                a1, a2 = (_analysis.analyse_image(to_measurement_grid(h, cal, gm, shape), frame, threshold, **ana)
+                          for h in (h1, h2))
+                noise_p = split_noise(a1.penetration_m, a2.penetration_m, n1, n2)
+                noise_c = split_noise(a1.cone_angle_deg, a2.cone_angle_deg, n1, n2)
+            elif sampled_model:
+                row["flag"] = "; ".join(x for x in (row["flag"], "its own sampling noise is not estimated "
+                                                    "(not in u_model)") if x)
+            has_img = model in res.images
+            um = model_u(res_px if has_img else 0.0, res_c if has_img else 0.0, noise_p, noise_c,
+                         cfd_penetration_u_m, cfd_cone_u_deg)
+            row.update(um)
+            row.update(penetration_dev_m=dp,
                        penetration_dev_rel=dp / m_avg.penetration_m if m_avg.found else float("nan"),
-                       penetration_z=dp / math.hypot(u_p, um_p),
+                       penetration_z=dp / math.hypot(u_p, um["model_penetration_u_m"]),
                        cone_angle_dev_deg=row["cone_angle_deg"] - m_avg.cone_angle_deg,
-                       cone_angle_z=(row["cone_angle_deg"] - m_avg.cone_angle_deg) / math.hypot(u_c, um_c))
+                       cone_angle_z=(row["cone_angle_deg"] - m_avg.cone_angle_deg)
+                       / math.hypot(u_c, um["model_cone_angle_u_deg"]))
             rows.append(row)
 
     check = calibration_check(reg_rows, cal, reference, shape0)
     if check.get("status") in ("suspect", "not usable") and axis_store:
         check = axis_hypotheses(axis_store, cal, shape0, smooth_px, reference, check)
-    if check.get("status", "passed") != "passed":
+    status = check.get("status", "passed")
+    if status != "passed":
         flags.insert(0, check["message"])
-        mark = (f"calibration check {check['status']}: the deviation and z include the calibration's error, "
-                "not the model's alone")
+        failed = status in CALIBRATION_FAILED
+        mark = (f"calibration check {status}: z not given (calibration failed); the deviation includes "
+                "the calibration's error, not the model's alone" if failed else
+                f"calibration check {status}: the calibration is unchecked, the deviation and z may "
+                "include its error")
         for r in rows:
             if r["source"] != "measurement":
                 r["flag"] = "; ".join(x for x in (mark, r["flag"]) if x)
+                if failed:
+                    r.update(calibration_failed=True, penetration_z=float("nan"), cone_angle_z=float("nan"))
     result = CompareResult(rows=rows, shot_rows=shot_rows, calibration_check=check, images=images,
                            measurements=meas_all, flags=flags)
     if out_dir is not None:
