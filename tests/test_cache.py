@@ -386,3 +386,41 @@ def test_entry_checks_of_the_namespaces(root):
     assert cache.check_entry("mie-dcs", {"n": 1, "mu": [0.0]}, {"dcs": -np.ones((1, 1))}) \
         == "negative differential cross sections"
     assert cache.check_entry("mie-dcs", {"n": 1, "mu": [0.0]}, {"dcs": np.ones((1, 1))}) is None
+
+
+def test_eq12_tables_live_in_the_one_optics_cache(root):
+    """eq12's Mie tables at the camera angle go through the on-disk cache (namespace eq12-mie):
+    a second lookup after the memory is cleared reads the file; a damaged file is recomputed.
+    The values: C_sca p(theta) of a small water droplet against miepython (an independent Mie
+    code), at the table's own nodes."""
+    import miepython
+
+    from mitsuspray.models import eq12
+
+    optics = {"m": 1.33 + 0j, "wavelength_m": 532e-9, "n_medium": 1.0, "scattering_angle_rad": np.pi / 2,
+              "polarization": None}
+    d = np.array([2e-6, 5e-6, 10e-6])
+    first = eq12.mie_at_camera_angle(d, optics, n_table=64)
+    files = sorted((root / "eq12-mie").rglob("*.npz"))
+    assert len(files) == 1
+    hits = cache.stats()["hits"]
+    cache.clear_memory()
+    np.testing.assert_array_equal(eq12.mie_at_camera_angle(d, optics, n_table=64), first)
+    assert cache.stats()["hits"] == hits + 1
+    # independent: miepython's unpolarised phase function (per sr) times its C_sca, at a node
+    table_d = np.geomspace(1e-6, 10 ** (-4.75), 64)  # the quarter-decade span of 2-10 um
+    node = table_d[20]
+    x = np.pi * node / 532e-9
+    p = miepython.i_unpolarized(1.33, x, np.array([0.0]), norm="one")[0]
+    q_sca = miepython.efficiencies_mx(1.33, x)[1]
+    want = p * q_sca * np.pi * node**2 / 4
+    got = eq12.mie_at_camera_angle(np.array([node]), optics, n_table=64)[0]
+    assert got == pytest.approx(want, rel=1e-6)
+    files[0].write_bytes(b"not an npz")
+    cache.clear_memory()
+    misses = cache.stats()["misses"]
+    np.testing.assert_array_equal(eq12.mie_at_camera_angle(d, optics, n_table=64), first)
+    assert cache.stats()["misses"] == misses + 1  # recomputed, not read
+    assert "negative" in cache.check_entry("eq12-mie", {"n": 3}, {"p": -np.ones(3)})
+    assert "shape" in cache.check_entry("eq12-mie", {"n": 3}, {"p": np.ones(4)})
+    assert cache.check_entry("eq12-mie", {"n": 3}, {"p": np.ones(3)}) is None

@@ -24,7 +24,6 @@ References
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from functools import lru_cache
 
 import numpy as np
 
@@ -36,7 +35,9 @@ from mitsuspray.models.neighbours import isolated_parcel_mask, shelter_rank
 from mitsuspray.models.projection import ShortcutError, camera_scattering_angle_rad, check_cloud, project_cloud, splat
 from mitsuspray.models.registry import RELATIVE, ModelSpec, ReportTable, register
 from mitsuspray.models.sets import DEFAULTS, FAST
+from mitsuspray.optics import cache as _cache
 from mitsuspray.optics import mie
+from mitsuspray.optics.inputs import optics_inputs, table_code_version
 from mitsuspray.parcels import ParcelCloud
 
 __all__ = ["Eq12Params", "sheltering_factor", "mie_at_camera_angle", "optical_constants", "eq12_parcel_intensity",
@@ -154,16 +155,35 @@ def sheltering_factor(rank: np.ndarray, rule: str = "geometric", step: float = 0
     raise ShortcutError(f"gamma rule must be 'geometric' or 'inverse', got {rule!r}")
 
 
-@lru_cache(maxsize=16)
 def _mie_table(m: complex, wavelength_m: float, n_medium: float, mu: float, polarization,
                d_min: float, d_max: float, n_table: int, phase: str):
+    """The table in the optics cache (namespace ``eq12-mie``: in memory, then on disk)."""
     d = np.geomspace(d_min, d_max, n_table)
-    x = mie.size_parameter(d, wavelength_m, n_medium)
-    p = np.asarray(mie.phase_function(m, x, np.array([mu]), polarization=polarization))[:, 0]
-    if phase == "intensity":
-        _, c_sca = mie.cross_sections(m, d, wavelength_m, n_medium)
-        p = p * np.asarray(c_sca)
-    return d, p
+
+    def compute():
+        x = mie.size_parameter(d, wavelength_m, n_medium)
+        p = np.asarray(mie.phase_function(m, x, np.array([mu]), polarization=polarization))[:, 0]
+        if phase == "intensity":
+            _, c_sca = mie.cross_sections(m, d, wavelength_m, n_medium)
+            p = p * np.asarray(c_sca)
+        return {"p": p}
+
+    a = _cache.cached_arrays("eq12-mie", {"m": m, "wavelength_m": wavelength_m, "n_medium": n_medium, "mu": mu,
+                                          "polarization": polarization, "d_min": d_min, "d_max": d_max,
+                                          "n": n_table, "phase": phase, "code": table_code_version()}, compute)
+    return d, a["p"]
+
+
+def _check_table(key, a) -> str | None:
+    p = np.asarray(a["p"])
+    if p.shape != (int(key["n"]),):
+        return f"table of shape {p.shape}, expected ({int(key['n'])},)"
+    if not np.isfinite(p).all() or (p < 0).any():
+        return "negative or non-finite phase values"
+    return None
+
+
+_cache.register_check("eq12-mie", _check_table)
 
 
 def mie_at_camera_angle(diameter_m: np.ndarray, optics: dict, phase: str = "intensity",
@@ -227,11 +247,8 @@ def optical_constants(geometry, **override) -> dict:
     """
     out = {}
     spec = getattr(geometry, "scene", None)
-    if spec is not None:
-        out["wavelength_m"] = float(spec.wavelength_m)
-        if "m" not in override or "n_medium" not in override:
-            out["n_medium"] = float(spec.n_medium())
-            out["m"] = complex(spec.relative_index())
+    if spec is not None:  # the one optics adapter, as every optics table reads a scene
+        out["m"], out["wavelength_m"], out["n_medium"] = optics_inputs(spec)
         out["polarization"] = spec.sheet.polarization_angle_rad
     out["scattering_angle_rad"] = camera_scattering_angle_rad(geometry)
     out.update({k: v for k, v in override.items() if v is not None})
