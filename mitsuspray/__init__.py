@@ -1,9 +1,10 @@
 """mitsuspray: turn Lagrangian spray CFD snapshots into the Mie-scattering image a camera records.
 
-Stages (each a small module with plain data in and out):
-``io`` (read) -> ``parcels.ParcelCloud`` -> ``optics`` / ``voxels`` -> ``render`` or
-``shortcut`` -> ``analysis``; ``mie`` holds the native Mie core. Importing this
-package imports neither Mitsuba nor Dr.Jit.
+Stages (each a small package with plain data in and out; docs/architecture.md):
+``io`` (read) -> ``parcels.ParcelCloud`` -> ``scene`` (placed) -> ``optics`` / ``medium``
+-> ``models`` (``engine`` renders) -> ``analysis``, run per snapshot by ``pipeline`` and over
+cases by ``report``, ``compare`` and ``batch``; ``optics.mie`` holds the native Mie core.
+Importing this package imports neither Mitsuba nor Dr.Jit.
 
 Units are SI unless a name or docstring says otherwise (``_m``, ``_mm``, ``_um``, ``_deg``,
 ``_s`` suffixes); radiance is W m^-2 sr^-1.
