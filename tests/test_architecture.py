@@ -207,3 +207,14 @@ def test_no_model_name_outside_its_module(where):
                     and id(n) not in docstrings and (rel, n.value) not in NOT_A_MODEL_NAME):
                 hits.append(f"{rel}:{n.lineno} {n.value!r}")
     assert hits == []
+
+
+def test_a_long_file_says_why_it_is_one_file():
+    """A module past ~500 lines states, in its docstring, why it is not split."""
+    long = {}
+    for p in sorted(PKG.rglob("*.py")):
+        text = p.read_text()
+        if text.count("\n") > 500:
+            long[str(p.relative_to(PKG))] = "One file:" in (ast.get_docstring(ast.parse(text)) or "")
+    assert long  # the check sees the long files
+    assert [p for p, ok in long.items() if not ok] == []

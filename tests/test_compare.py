@@ -37,7 +37,7 @@ def renders(case, small_scene):
     out = {}
     for t in TIMES:
         halves = [pipeline.run_snapshot(case.snapshot(t), small_scene, ("render",), spp=32, seed=s)
-                  for s in (0, compare.run.NOISE_SEED_OFFSET)]
+                  for s in (0, compare.uncertainty.NOISE_SEED_OFFSET)]
         out[t] = 0.5 * (halves[0].images["render"] + halves[1].images["render"])
         geom = halves[0].geometry
     return out, geom
@@ -382,7 +382,7 @@ def test_a_registration_scale_the_tips_do_not_share_is_no_calibration_claim():
     # a measurement that differs from the model only in brightness (gamma 0.5 of the model's
     # own image) registered at scale 1.28 with a -12 px shift, and was reported as a wrong
     # pixel size and injector; a wrong pixel size moves the tip by the same factor
-    from mitsuspray.compare.run import calibration_check
+    from mitsuspray.compare.check import calibration_check
 
     cal = compare.Calibration(1.5e-3, (4.0, 24.0))
     row = {"time_s": 1e-3, "scale": 1.28, "shift_px": [-12.2, 0.0], "nrmse_before": 0.3, "nrmse_after": 0.1}
@@ -535,7 +535,7 @@ def test_a_wrong_spray_axis_is_named_not_blamed_on_pixel_size_or_injector(case, 
     chk = res.calibration_check
     assert chk["status"] == "axis" and chk["suspect"], chk["message"]
     assert chk["suggested_axis_px"] == pytest.approx([0.0, 1.0], abs=0.05)
-    assert chk["axis_nrmse"] <= compare.run.REG_MAX_NRMSE < chk["stated_axis_nrmse"]
+    assert chk["axis_nrmse"] <= compare.check.REG_MAX_NRMSE < chk["stated_axis_nrmse"]
     assert "check --axis-px" in chk["message"] and "would be" not in chk["message"]
     assert "suggested_pixel_size_m" not in chk and chk["message"] in res.flags
     # the right axis passes
@@ -546,7 +546,7 @@ def test_a_wrong_spray_axis_is_named_not_blamed_on_pixel_size_or_injector(case, 
 def test_a_registration_that_explains_nothing_is_not_usable():
     # uniform noise "passed, scale 16.5, shift (-575, -19) px"; a 50-px square in a 4096^2 frame
     # "passed, scale 1.000, shift 0" because the optimiser never moved
-    from mitsuspray.compare.run import calibration_check
+    from mitsuspray.compare.check import calibration_check
 
     cal = compare.Calibration(1.5e-4, (4.0, 24.0))
     far = {"time_s": 1e-3, "scale": 16.5, "shift_px": [-575.0, -19.0], "nrmse_before": 0.45, "nrmse_after": 0.3}
@@ -637,7 +637,7 @@ def test_z_counts_the_model_side_and_gives_none_when_the_calibration_fails(case,
 def test_split_noise_estimates_the_variance_of_the_full_average():
     # independent check by Monte Carlo: values with variance c / n per render of n samples; the
     # squared estimate averages to the variance c / (n1 + n2) of the (n1 + n2)-sample average
-    from mitsuspray.compare.run import half_counts, split_noise
+    from mitsuspray.compare.uncertainty import half_counts, split_noise
 
     rng = np.random.default_rng(1)
     for n1, n2 in ((4, 4), (3, 1), (9, 8)):
@@ -652,7 +652,7 @@ def test_split_noise_estimates_the_variance_of_the_full_average():
 def test_a_render_counts_its_own_noise_from_two_independent_halves(case, small_scene, tmp_path):
     # a sampled model's noise was not in z: the render is run as two halves with independent
     # seeds, their average compared and their difference its noise
-    from mitsuspray.compare.run import NOISE_SEED_OFFSET
+    from mitsuspray.compare.uncertainty import NOISE_SEED_OFFSET
 
     px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
     shape, inj = (64, 64), (32.0, 2.5)

@@ -68,13 +68,14 @@ average upward).
 """
 
 
+from mitsuspray.compare import check, shots, uncertainty  # noqa: F401  (submodules of the package)
 from mitsuspray.compare.calibration import (CALIBRATION_TOLERANCE, Calibration, CompareError, scene_for_calibration,
-                          to_measurement_grid)
+                                            to_measurement_grid)
 from mitsuspray.compare.measurement import Measurement, load_measurement, measurement_from_pattern
 from mitsuspray.compare.outputs import CompareResult
 from mitsuspray.compare.registration import register
 from mitsuspray.compare.run import COMPARE_SET, compare
 
-__all__ = ["CompareError", "Calibration", "Measurement", "CompareResult", "COMPARE_SET", 
+__all__ = ["CompareError", "Calibration", "Measurement", "CompareResult", "COMPARE_SET",
            "compare", "scene_for_calibration", "to_measurement_grid", "register",
            "measurement_from_pattern", "load_measurement", "CALIBRATION_TOLERANCE"]

@@ -1,5 +1,8 @@
 """Diffuse back-illumination (DBI) extinction images of a snapshot and the ECN metrics.
 
+One file: the DBI render, its optical-depth products and the ECN metrics all read one
+:class:`DBIResult` and its conventions.
+
 The technique is the ECN's liquid-length measurement (Westlye, Penney, Ivarsson, Pickett,
 Manin and Skeen, "Diffuse back-illumination setup for high temporally resolved extinction
 imaging", Appl. Opt. 56(17), 5028 (2017)).

@@ -1,5 +1,8 @@
 """Camera sensor model: image radiance -> expected counts -> noisy camera frames.
 
+One file: radiance -> counts -> frames is one model whose steps share the sensor's constants;
+split, the same values would pass between modules.
+
 A render (or the ``incoherent`` model) gives radiance, W m^-2 sr^-1, for the scene's sheet
 irradiance.  A camera records counts.  This module makes the two the same kind of object:
 

@@ -1,5 +1,8 @@
 """VTK parcel files as written by OpenFOAM's ``foamToVTK`` (and ParaView).
 
+One file: the XML and legacy VTK layouts share the array decoding (encodings, compression, byte
+order), which is most of the length.
+
 * XML PolyData ``.vtp`` (``foamToVTK`` writes ``VTK/lagrangian/<cloud>/<cloud>_<i>.vtp``):
   ``format='ascii'``, ``'binary'`` (inline base64, one stream of header + data, as
   OpenFOAM and VTK write uncompressed arrays; header ``UInt32`` or ``UInt64``),

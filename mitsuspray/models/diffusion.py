@@ -1,6 +1,10 @@
 """A deterministic estimate of the multiply scattered light: delta-M single scattering plus
 order-by-order P1 transport of the rest.
 
+One file: ``incoherent_ms`` is one estimate whose terms (delta-M single scattering, the P1
+source, the order-by-order solve, the camera integral) share the voxel grid and conventions;
+each term is its own function, tested on its own.
+
 The ``incoherent_ms`` shortcut model is the sum of these terms on the render's voxel grid
 (:mod:`mitsuspray.medium`), all in radiance per unit sheet irradiance (W m^-2 sr^-1):
 

@@ -1,5 +1,8 @@
 """The paper's shortcut, eq. (12), and its incoherent-count variant.
 
+One file: it is one model (the paper's eq. (12)): its parameters, its parameter sweep and its
+report entries belong with the equation.
+
 ``eq12`` (relative image): per parcel ``I = sqrt(gamma * P(D) * (n^2/2 + n))``; P(D) is the
 single-droplet Mie scattering at the camera's scattering angle (see :class:`Eq12Params.phase`),
 gamma the sheltering factor from the depth rank of parcels sharing the same image x, y (a

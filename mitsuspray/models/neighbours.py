@@ -1,5 +1,8 @@
 """Neighbour searches of the shortcut models: isolated parcels and depth ranks in image bins.
 
+One file: each search has two paths (compiled cell lists, a KD-tree) that must make the same
+decisions bit for bit; side by side they are checked against each other.
+
 :func:`isolated_parcel_mask` (the paper's removal of isolated parcels before eq. (12)),
 :func:`median_spacing` (the radius it defaults to) and :func:`shelter_rank` (the depth rank of
 parcels sharing an image bin, from which :func:`mitsuspray.models.eq12.sheltering_factor` gives

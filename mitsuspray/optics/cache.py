@@ -1,5 +1,8 @@
 """On-disk cache of computed arrays (Mie tables, cross sections) under a content key.
 
+One file: key canonicalisation, atomic writes, checks on load and the per-namespace entry checks
+must agree on one file format.
+
 Mie tables cost seconds to minutes (large size parameters, fine angle grids) and are the
 same for every snapshot, model and Dask worker that shares a refractive index, wavelength,
 size bins and angle grid. This module stores such results once, keyed by a hash of

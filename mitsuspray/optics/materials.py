@@ -1,5 +1,8 @@
 """Refractive indices of fuels and ambients versus wavelength and temperature (with sources).
 
+One file: the refractive-index data of every fuel and ambient, each with its source; most of the
+length is those tables and their citations.
+
 All wavelengths are vacuum wavelengths in metres, temperatures in kelvin, pressures in
 pascal.  Liquids ignore ``pressure_Pa`` (compressibility effects on n are ~1e-5 per MPa for
 alkanes, below the other uncertainties here); gases scale with density.

@@ -1,5 +1,8 @@
 """Lorenz-Mie scattering of a homogeneous sphere (Python API over the native core).
 
+One file: the Python API of the native core, one function per Mie quantity, with the argument
+checks and conventions they share.
+
 Conventions (Bohren & Huffman [1]_, ch. 4):
 
 * relative refractive index ``m = n + i k`` with ``k >= 0`` for an absorbing sphere (time

@@ -1,5 +1,8 @@
 """Reading and validating scene files: TOML -> :class:`~mitsuspray.scene.spec.SceneSpec`.
 
+One file: one parse function per scene section, all through the same typed :class:`Section`
+accessor, so every error is phrased the same way.
+
 :func:`load_scene` reads a file of ``scenes/`` (or any path), :func:`scene_from_dict` validates a
 parsed tree, :func:`with_overrides` applies dotted-key overrides and :func:`as_scene` turns any
 scene argument (None, path, name, SceneSpec) into a SceneSpec. Every error is a
