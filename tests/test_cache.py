@@ -424,3 +424,26 @@ def test_eq12_tables_live_in_the_one_optics_cache(root):
     assert "negative" in cache.check_entry("eq12-mie", {"n": 3}, {"p": -np.ones(3)})
     assert "shape" in cache.check_entry("eq12-mie", {"n": 3}, {"p": np.ones(4)})
     assert cache.check_entry("eq12-mie", {"n": 3}, {"p": np.ones(3)}) is None
+
+
+def _dead_pid() -> int:
+    proc = mp.get_context("spawn").Process(target=int)
+    proc.start()
+    proc.join()
+    return proc.pid
+
+
+def test_temporaries_of_a_killed_writer_are_removed(root):
+    """A writer killed between writing its temporary and renaming it leaves ``.<name>.<pid>.<hex>.tmp``;
+    the next write into that folder, and ``clear``, remove it (a running writer's stays)."""
+    calls, compute = _counter()
+    target = cache.entry_path("mie-test", KEY)
+    target.parent.mkdir(parents=True)
+    dead = target.parent / f".{target.name}.{_dead_pid()}.0123abcd.tmp"
+    alive = target.parent / f".other.npz.{os.getpid()}.89abcdef.tmp"
+    dead.write_bytes(b"partial"), alive.write_bytes(b"in progress")
+    cache.cached_arrays("mie-test", KEY, compute)  # writes into that folder
+    assert target.is_file() and not dead.exists() and alive.exists()
+    dead.write_bytes(b"partial")
+    cache.clear("mie-test")
+    assert not dead.exists() and alive.exists()

@@ -47,7 +47,6 @@ import math
 import os
 import threading
 import time
-import uuid
 import zipfile
 import zlib
 from collections import OrderedDict
@@ -57,7 +56,7 @@ from typing import Any, Callable, Iterator, Mapping
 import numpy as np
 
 from mitsuspray._version import __version__
-from mitsuspray._files import json_default, json_object_hook
+from mitsuspray._files import json_default, json_object_hook, remove_dead_temporaries, temporary_name
 
 __all__ = ["CACHE_FORMAT", "CacheKeyError", "default_root", "cache_root", "configured_root", "cache_enabled",
            "configure", "settings", "stats", "clear_memory", "canonical_value", "canonical_key", "key_digest",
@@ -372,7 +371,7 @@ _unwritable_warned: set[str] = set()
 
 
 def _write_entry(path: Path, canonical: str, arrays: Mapping[str, np.ndarray]) -> None:
-    tmp = path.parent / f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+    tmp = temporary_name(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with open(tmp, "wb") as fh:
@@ -382,6 +381,7 @@ def _write_entry(path: Path, canonical: str, arrays: Mapping[str, np.ndarray]) -
             os.fsync(fh.fileno())
         os.replace(tmp, path)
         _stats["writes"] += 1
+        remove_dead_temporaries(path.parent)  # what a killed writer left here
     except OSError as exc:
         # A read-only or full cache must not stop the computation that asked for it; one
         # warning per cache folder, not one per table.
@@ -519,9 +519,10 @@ def cached_arrays(namespace: str, key: Mapping[str, Any],
 
 
 def clear(namespace: str | None = None, *, older_than_s: float | None = None) -> int:
-    """Delete cache entries (one namespace or all; optionally only those older than a time).
+    """Delete cache entries (one namespace or all; optionally only those older than a time),
+    and the temporaries of writers that no longer run.
 
-    Returns the number of files removed. Entries in use elsewhere stay valid for readers
+    Returns the number of entries removed. Entries in use elsewhere stay valid for readers
     that already opened them (POSIX unlink semantics).
     """
     root = cache_root()
@@ -530,6 +531,8 @@ def clear(namespace: str | None = None, *, older_than_s: float | None = None) ->
         return 0
     now = time.time()
     removed = 0
+    for folder in [base, *(p for p in base.rglob("*") if p.is_dir())]:
+        remove_dead_temporaries(folder)
     for path in base.rglob("*.npz"):
         if older_than_s is not None and now - path.stat().st_mtime < older_than_s:
             continue
