@@ -496,3 +496,38 @@ def test_fingerprint_follows_content_not_size_and_mtime(tmp_path):
     _rewrite_keeping_size_and_mtime(d, new)
     assert batch.input_fingerprint(case, TIMES[0]) != fp[TIMES[0]]
     assert batch.input_fingerprint(case, TIMES[1]) == fp[TIMES[1]]
+
+
+def nan_cone_pipeline(cloud, scene, models=(), threshold=0.5):
+    """fake_pipeline whose rows have no cone angle (NaN), as a model that found none."""
+    out = fake_pipeline(cloud, scene, models, threshold)
+    for r in out["rows"]:
+        r["cone_angle_deg"] = float("nan")
+    return out
+
+
+def _strict(text: str):
+    def refuse(name):
+        raise ValueError(f"non-standard JSON constant {name}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_task_records_are_standard_json_and_a_resume_gives_the_same_table(tmp_path, client):
+    """done.json and batch.json parse with a strict parser (NaN written as null), and a resumed
+    batch, which reads the rows back from done.json, writes the same results.csv (NaN stays NaN)."""
+    case = write_case(tmp_path / "sprayN", times=TIMES[:1])
+    out = tmp_path / "out"
+    first = batch.run_batch([case], out, models=["raw"], task_fn=nan_cone_pipeline, client=client,
+                            progress=False)
+    assert len(first.computed) == 1
+    for f in [*(out / "tasks").rglob("*.done.json"), out / "batch.json"]:
+        doc = _strict(f.read_text())
+        if f.name.endswith(".done.json"):
+            assert doc["rows"][0]["cone_angle_deg"] is None
+    csv_first = (out / "results.csv").read_bytes()
+    again = batch.run_batch([case], out, models=["raw"], task_fn=nan_cone_pipeline, client=client,
+                            progress=False)
+    assert again.computed == [] and len(again.skipped) == 1
+    assert (out / "results.csv").read_bytes() == csv_first
+    row = batch.read_table(out)[0]
+    assert row["cone_angle_deg"] != row["cone_angle_deg"]  # NaN, not None, in the resumed table

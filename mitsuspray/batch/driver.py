@@ -23,6 +23,7 @@ from mitsuspray import _files
 from mitsuspray.optics import cache as _cache
 from mitsuspray import models as _models
 from mitsuspray._checks import check_output_dir
+from mitsuspray.pipeline import blank_row
 from mitsuspray.scene import as_scene
 from mitsuspray.batch.plan import (
     DEFAULT_TASK_FN,
@@ -67,6 +68,10 @@ class BatchReport:
         return s
 
 
+#: Row columns that hold a float (NaN when undefined) in every model's row.
+_NUMBER_COLUMNS = tuple(k for k, v in blank_row(0.0, "", 0).items() if isinstance(v, float))
+
+
 def _load_done(path: Path, task: BatchTask, out_dir: Path) -> dict | None:
     try:
         record = json.loads(path.read_text())
@@ -76,6 +81,10 @@ def _load_done(path: Path, task: BatchTask, out_dir: Path) -> dict | None:
         return None
     if not all((out_dir / p).exists() for p in record.get("images", [])):
         return None
+    for row in record.get("rows", []):  # done.json is standard JSON: a number column's NaN was written null
+        for k in _NUMBER_COLUMNS:
+            if k in row and row[k] is None:
+                row[k] = float("nan")
     return record
 
 

@@ -52,8 +52,9 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 
 
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
-    """Write ``obj`` as indented JSON to ``path`` atomically (see :func:`atomic_write_text`)."""
-    atomic_write_text(path, json.dumps(obj, indent=1, default=_files.json_default_repr, allow_nan=True) + "\n")
+    """Write ``obj`` as indented standard JSON (NaN and infinities as ``null``) to ``path``
+    atomically (see :func:`atomic_write_text`)."""
+    atomic_write_text(path, _files.strict_json_text(obj, indent=1) + "\n")
 
 
 # ====================================================================== tasks
