@@ -681,3 +681,20 @@ def test_a_render_counts_its_own_noise_from_two_independent_halves(case, small_s
     r1 = one.row(PLUME_T, "render")
     assert np.isnan(r1["model_penetration_u_noise_m"]) and "sampling noise is not estimated" in r1["flag"]
     assert r1["model_penetration_u_m"] == pytest.approx(px / np.sqrt(12))
+
+
+def test_an_output_inside_the_measurement_folders_is_refused(tmp_path, capsys):
+    """The shots and the background are inputs: --out at or inside a folder that holds them is
+    refused, one line naming it, before anything is read or written."""
+    from mitsuspray.cli import main
+
+    pattern, bg = _plume_frames(tmp_path / "m", name="shots")
+    before = sorted(p.name for p in (tmp_path / "m").rglob("*"))
+    for out in (tmp_path / "m" / "shots" / "cmp", tmp_path / "m" / "shots", tmp_path / "m" / "cmp"):
+        rc = main(["compare", str(io.sample_case_path()), "--images", pattern, "--background", str(bg),
+                   "--time", "0.0005", "--pixel-size-mm", "0.15", "--injector-px", "2.5,32", "--out", str(out),
+                   "--models", "eq12"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1, err
+        assert f"--out {out}: is inside " in err[0] and "holds the measurement's frames" in err[0]
+    assert sorted(p.name for p in (tmp_path / "m").rglob("*")) == before

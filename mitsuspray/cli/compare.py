@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import os
 from dataclasses import replace
+from pathlib import Path
 
 from mitsuspray import models
+from mitsuspray._checks import OutputPathError
 from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.compare import (COMPARE_SET, Calibration, CompareError, compare, load_measurement,
     measurement_from_pattern)
@@ -84,6 +86,19 @@ def compare_command(args) -> str:
     return " ".join(parts)
 
 
+def _check_out_outside_measurement(out, meas) -> None:
+    """Refuse an ``--out`` at or inside a folder that holds shots or the background: the
+    measurement is an input, and nothing is written into an input folder."""
+    target = Path(out).expanduser().resolve()
+    folders = {Path(f).expanduser().resolve().parent for files in meas.shots for f in files}
+    if meas.background is not None:
+        folders.add(Path(meas.background).expanduser().resolve().parent)
+    for folder in sorted(folders):
+        if target == folder or target.is_relative_to(folder):
+            raise OutputPathError(f"--out {out}: is inside {folder}, which holds the measurement's frames; "
+                                  "nothing is written into an input folder, choose a place outside it")
+
+
 def run(args) -> int:
     # Arguments first, before any frame or snapshot is read (a reader's native threads still
     # running when an early error exits could abort the process).
@@ -127,6 +142,7 @@ def run(args) -> int:
                                         bit_depth=args.bit_depth, time_s=args.time)
     if args.background and not os.path.isfile(args.background):
         raise FileNotFoundError(f"--background {args.background}: no such file")
+    _check_out_outside_measurement(args.out, meas)
     try:
         threshold = float(args.threshold)
     except ValueError:
