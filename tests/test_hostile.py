@@ -34,7 +34,7 @@ from mitsuspray.analysis.cfd import projected_liquid_volume
 from mitsuspray.io import SnapshotReadError, read_case, read_snapshot, sample_case_path, sample_dir
 from mitsuspray.parcels import ParcelCloud
 
-from test_io_openfoam import ascii_scalar_file, header, make_cloud_dir, write
+from test_openfoam import ascii_scalar_file, header, make_cloud_dir, write  # tests/io/test_openfoam.py
 
 SAMPLE_CSV = sample_dir() / "sprayCloud_0.001.csv"
 

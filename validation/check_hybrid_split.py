@@ -1,7 +1,7 @@
 """Checks behind the hybrid estimator's ``forward_chain`` and the 1 ms truncation bin.
 
 1. ``forward_chain`` N = 2 and N = 3 against stock volpath on the forward-peaked test box of
-   tests/test_light_tracer.py (HG g = 0.7 / 0.95 classes, albedo 0.95): telecentric with 30 deg
+   tests/engine/test_light_tracer.py (HG g = 0.7 / 0.95 classes, albedo 0.95): telecentric with 30 deg
    and 3 deg cones (orders 1-6, 12 volpath seeds), perspective with a 10 deg cone (orders 1-5,
    48 volpath seeds); 8 hybrid seeds each at 64 spp.
 2. The dense synthetic spray (study_ms_truncation.py) at the scene's resolution, N = 2: the
@@ -34,7 +34,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-sys.path.insert(0, str(HERE.parent / "tests"))
+sys.path.insert(0, str(HERE.parent / "tests" / "engine"))  # test_light_tracer and its helpers
 RESULTS = HERE / "results"
 
 

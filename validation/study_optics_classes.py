@@ -113,7 +113,7 @@ def write_md():
           "droplets in it (8/8 classes exact on the 48-size spray), so there the total through the "
           "classes is +0.05 % of exact per-droplet Mie (rendered: +0.03 %; before: -1.7 %, and "
           "-8.5 % with 64 sub-diameters); in the optically thin limit it is exact "
-          "(tests/test_single_exact.py; the code before: +4.3 %). What no class table can fix is "
+          "(tests/engine/test_single_exact.py; the code before: +4.3 %). What no class table can fix is "
           "that a voxel's droplets are not its classes' average: in a dense cloud the few droplets "
           "nearest the sheet entry and the camera carry the light, so per 5-mm bin the classes "
           "miss by up to 20 % on the 48-size spray, and on the sample's continuous sizes (one "

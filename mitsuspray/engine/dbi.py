@@ -276,7 +276,7 @@ def plv_coefficient(cloud, optics, theta_c_rad: float, mu=None, phase=None,
 #: Gaussian smoothing (sigma, pixels) of a PLV image before its liquid length is read. On a
 #: synthetic tapered spray with pixel noise of 0.1x the low threshold, sigma = 1 px cut the
 #: noise bias of the length from +0.97 px to -0.04 px and its spread from 0.52 to 0.25 px, for
-#: a -0.13 px bias without noise (tests/test_dbi.py); 2 px costs -0.5 px.
+#: a -0.13 px bias without noise (tests/engine/test_dbi.py); 2 px costs -0.5 px.
 LIQUID_LENGTH_SMOOTH_PX = 1.0
 
 

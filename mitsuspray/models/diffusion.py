@@ -42,7 +42,7 @@ The ``incoherent_ms`` shortcut model is the sum of these terms on the render's v
    gradient, across the sheet, bounded by ``|F| <= phi``), which the camera integrates
    through the fine grid's truncated transmittance.
 
-There is no fitted constant. Limits (tested in tests/test_diffusion.py): albedo 0 -> no
+There is no fitted constant. Limits (tested in tests/models/test_diffusion.py): albedo 0 -> no
 diffuse term; optically thin -> the diffuse term vanishes as tau^2 against single
 scattering; at albedo 1 the light leaving through the vacuum faces equals the source
 (conservation); a uniform 1-D slab reproduces the analytic diffusion solution; the phase

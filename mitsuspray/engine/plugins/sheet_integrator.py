@@ -80,7 +80,7 @@ at each ray's own angle. Works for telecentric and perspective cameras.
 Checked against stock ``volpath`` (albedo 1, orders 1-3; forward-peaked g = 0.7/0.95 classes;
 each estimator option with roulette at albedo 0.8),
 Chandrasekhar's semi-infinite H-function solution (albedo 0.8, 0.99, 1; with and without
-roulette) in tests/test_render_physics.py and tests/test_render_integrator.py.
+roulette) in tests/engine/test_render_physics.py and tests/engine/test_render_integrator.py.
 """
 
 from __future__ import annotations

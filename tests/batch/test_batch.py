@@ -28,7 +28,8 @@ from mitsuspray.synthetic import synthetic_spray
 import foam_writers as of
 
 TIMES = (0.0005, 0.001, 0.0015)
-HERE = Path(__file__).resolve().parent
+HERE = Path(__file__).resolve().parent  # tests/batch
+ROOT = HERE.parents[1]  # the repository
 
 
 # ------------------------------------------------------------------ helpers (also used by workers)
@@ -155,13 +156,13 @@ def test_interrupted_batch_resumes_with_only_the_missing_tasks(tmp_path, client)
     (case / "block_after").write_text("2")  # tasks after the 2nd block until interrupted
     script = textwrap.dedent(f"""
         import sys
-        sys.path.insert(0, {str(HERE)!r})
+        sys.path[:0] = [{str(HERE)!r}, {str(HERE.parent)!r}]  # test_batch, foam_writers
         import test_batch
         from mitsuspray.batch import run_batch
         run_batch([{str(case)!r}], {str(out)!r}, models=["raw", "eq12"],
                   task_fn=test_batch.fake_pipeline, n_workers=2, progress=False)
     """)
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE.parent), os.environ.get("PYTHONPATH", "")]))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     # the child starts with Ctrl-C at its default disposition, as from a terminal: an ignored
     # SIGINT would be inherited, and Python then never raises KeyboardInterrupt in the child
     proc = subprocess.Popen([sys.executable, "-c", script], env=env, start_new_session=True,
@@ -274,7 +275,7 @@ def test_plan_rejects_bad_requests_with_clear_errors(tmp_path):
 
 
 # ------------------------------------------------------------------ the real pipeline
-SMALL_SCENE = HERE.parent / "scenes" / "small_test.toml"
+SMALL_SCENE = ROOT / "scenes" / "small_test.toml"
 
 
 def test_sample_case_real_pipeline_cli_scheduler_and_cache(tmp_path, client):

@@ -1,7 +1,7 @@
 """The README's main job end to end: ``mitsuspray demo`` on the bundled sample with the paper's
 scene (320 x 192 px, 64 spp, all three snapshots, every default model).  About a minute on two
 cores, so marked ``slow`` (run with ``MITSUSPRAY_SLOW=1``); the default suite keeps small real
-renders (tests/test_pipeline.py, tests/test_render_physics.py, tests/test_validate_cli.py).
+renders (tests/test_pipeline.py, tests/engine/test_render_physics.py, tests/cli/test_validate_cli.py).
 
 References: the sample's manifest (penetrations computed by the sample helper's own script and
 sprayFoam's log), and physical bounds on an image tip (see the comments)."""

@@ -535,7 +535,7 @@ def test_skewed_mesh_barycentric_matches_openfoam():
     to round-off (tests/data/openfoam_skewed/README.md)."""
     from pathlib import Path
 
-    case = Path(__file__).parent / "data" / "openfoam_skewed"
+    case = Path(__file__).resolve().parents[1] / "data" / "openfoam_skewed"
     cdir = case / "0.001" / "lagrangian" / "testCloud"
     ref = read_positions(cdir / "positions")
     cl = read_snapshot(case, positions="barycentric")  # binary faceCompactList mesh, binary records

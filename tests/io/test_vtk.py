@@ -197,7 +197,7 @@ def test_files_written_by_meshio(name):
     """Files from a peer writer (meshio 5.3.5; tests/data/vtk_meshio/README.md)."""
     from pathlib import Path
 
-    base = Path(__file__).parent / "data" / "vtk_meshio"
+    base = Path(__file__).resolve().parents[1] / "data" / "vtk_meshio"
     ref = json.loads((base / "reference.json").read_text())
     cl = read_snapshot(base / name, time=1e-3)
     rtol = 1e-11 if name == "xml_ascii.vtu" else 0  # meshio's VTU ASCII keeps 12 digits

@@ -17,7 +17,7 @@ from mitsuspray import io, models, pipeline
 from mitsuspray._plugins import PluginError
 from mitsuspray.scene import load_scene
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMALL_SCENE = ROOT / "scenes" / "small_test.toml"
 SAMPLE = io.sample_case_path()
 

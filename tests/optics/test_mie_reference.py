@@ -18,7 +18,7 @@ import pytest
 
 from mitsuspray.optics import mie
 
-REF = json.loads((Path(__file__).parent / "data" / "mie_reference.json").read_text())
+REF = json.loads((Path(__file__).resolve().parents[1] / "data" / "mie_reference.json").read_text())
 CASES = REF["cases"]
 
 
@@ -56,7 +56,7 @@ def test_reference_covers_the_target_grid():
         assert x in xs
 
 
-LARGE = Path(__file__).resolve().parent.parent / "validation" / "data" / "mie_reference_large.json"
+LARGE = Path(__file__).resolve().parents[2] / "validation" / "data" / "mie_reference_large.json"
 
 
 @pytest.mark.skipif(not LARGE.exists(), reason="x = 1e5 reference not generated")
