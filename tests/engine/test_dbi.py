@@ -311,10 +311,21 @@ def test_lens_cone_from_focal_length_and_f_number():
 def test_dbi_scene_does_not_need_the_sheet_to_hit_the_spray():
     d = 5e-6
     sc = _scene(1.0)
-    sc2 = scene_from_dict({**sc.raw, "sheet": {"offset_mm": 40.0}}, "dbi_test.toml")
+    raw = {**sc.raw, "sheet": {"offset_mm": 40.0}}  # the slab spans only +-1 mm about the sheet plane
+    sc2 = scene_from_dict(raw, "dbi_test.toml")
+    side = scene_from_dict({k: v for k, v in raw.items() if k != "backlight"}, "side.toml")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        place(sc2, _slab(d, 0.5))  # no SceneError: the light sheet plays no part in DBI
+        slab = _slab(d, 0.5)
+        # the premise: this sheet misses every droplet, which a side-scatter scene refuses
+        with pytest.raises(SceneError, match="no parcel lies inside the light sheet"):
+            place(side, slab)
+        geom = place(sc2, slab)  # no SceneError: the light sheet plays no part in DBI
+    assert geom.coverage["in_sheet"] == 0.0
+    assert geom.coverage["in_view"] > 0.0
+    assert geom.image_shape == (8, 8)  # the scene's camera, as asked
+    # the sheet where the scene file puts it: 40 mm from the injector (at 0) along the normal
+    assert float(geom.sheet_center @ geom.e_normal) == pytest.approx(40e-3, rel=1e-12)
 
 
 class _IsotropicOptics:
