@@ -32,6 +32,13 @@ def test_info_json(capsys):
 def test_info_text_and_vtk(capsys):
     rc, out, _ = run(capsys, "info", str(sample_dir() / "VTK"))
     assert rc == 0 and "vtk" in out and "d32_m" in out
+    # the foamToVTK export of the sample's latest time against the sample's manifest (sprayFoam's
+    # log): the parcel count exactly, D32 to the 6 digits printed
+    shown = {k.strip(): v.strip() for k, v in (line.split(":", 1) for line in out.splitlines())}
+    ref = max(json.loads((sample_dir() / "manifest.json").read_text())["times"], key=lambda e: e["time_s"])
+    assert shown["times"].startswith("3 ") and shown["snapshot"].startswith(f"t = {ref['time_s']:g} s")
+    assert int(shown["n_parcels"]) == ref["parcels"]
+    assert float(shown["d32_m"]) == pytest.approx(ref["openfoam_log"]["d32_m"], rel=1e-5)
 
 
 def test_penetration_rows(capsys):
@@ -63,6 +70,10 @@ def test_penetration_label_keeps_the_fraction(capsys):
     # 0.999999999 used to be labelled pen100_m, like --fraction 1
     rc, out, _ = run(capsys, "penetration", str(sample_case_path()), "--json", "--fraction", "0.999999999")
     assert rc == 0 and "pen99p9999999_m" in json.loads(out)[0]
+    # its value lies between the 99 % penetration and the farthest parcel of the sample's manifest
+    man = json.loads((sample_dir() / "manifest.json").read_text())["times"]
+    for r, e in zip(json.loads(out), man, strict=True):
+        assert e["pen99_axial_m"] < r["pen99p9999999_m"] <= e["max_axial_m"] * (1 + 1e-9), r
 
 
 def _strict(text):

@@ -38,6 +38,13 @@ def test_cli_mie_text(capsys):
     assert cli.main(["mie", "--m", "1.5+0.1j", "--diameter-um", "2"]) == 0
     text = capsys.readouterr().out
     assert "qext" in text and "qback" in text
+    # Reference: miepython on the same droplet at the default 650 nm (10 significant digits printed)
+    printed = {k.strip(): float(v) for k, v in (line.split(":", 1) for line in text.splitlines())}
+    x = math.pi * 2e-6 / 650e-9
+    assert printed["x"] == pytest.approx(x, rel=1e-9)
+    qext, qsca, qback, g = miepython.efficiencies_mx(1.5 + 0.1j, x)
+    for key, ref in (("qext", qext), ("qsca", qsca), ("qabs", qext - qsca), ("qback", qback), ("g", g)):
+        assert printed[key] == pytest.approx(float(ref), rel=1e-8), key
 
 
 def test_cli_mie_bad_input(capsys):

@@ -7,6 +7,7 @@ One test per hostile case; the promises they check are listed in tests/hostile_i
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -17,6 +18,7 @@ import pytest
 
 from mitsuspray import _checks, batch, cli
 from mitsuspray.io import sample_case_path
+from mitsuspray.io.images import read_exr
 
 from hostile_input import SMALL_SCENE, run, small_scene_file  # tests/hostile_input.py
 
@@ -32,6 +34,8 @@ def test_render_with_a_large_seed_and_negative_seed_rejected(tmp_path, capsys, s
                         scene_file, "--out", out, "--seed", 2**32 - 1, "--no-progress")
     assert rc == 0, err
     assert f"seed {2**32 - 1}" in text and out.exists()
+    assert json.loads(out.with_suffix(".json").read_text())["seed"] == 2**32 - 1  # the seed asked for
+    assert read_exr(out).shape == (32, 32)  # SMALL_SCENE's camera.resolution
     for bad in ("-1", "4294967296"):
         rc, _, err = run(capsys, "render", sample_case_path(), "--scene", scene_file, "--out", out,
                          "--seed", bad)

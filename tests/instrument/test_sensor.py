@@ -205,6 +205,15 @@ def test_a_constant_background_frame_is_written_with_a_warning(small_scene, tmp_
                                          r"\(read noise and background, 0 counts rms"):
         info = Z.write_camera_frames(_render_of(sc, 5e-4), sc, tmp_path / "f", 2)
     assert info["n_frames"] == 2 and (tmp_path / "f" / "background.tif").is_file()
+    # read back with the peer reader: a zero-radiance frame of a noiseless sensor with no
+    # background electrons is the scene's dark level in every pixel of the camera's image
+    import tifffile
+
+    assert sc.sensor.background_e == 0.0 and sc.sensor.read_noise_e == 0.0
+    bg = np.squeeze(tifffile.imread(tmp_path / "f" / "background.tif"))
+    assert bg.dtype == np.uint16 and bg.shape == tuple(sc.camera.image_shape)
+    assert (bg == sc.sensor.dark_level_counts).all()
+    assert sorted(p.name for p in (tmp_path / "f").glob("frame_*.tif")) == ["frame_0000.tif", "frame_0001.tif"]
 
 
 def test_check_frames_sensor_bounds_the_signal_range():

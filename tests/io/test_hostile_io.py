@@ -7,6 +7,10 @@ One test per hostile case; the promises they check are listed in tests/hostile_i
 
 from __future__ import annotations
 
+import csv
+import json
+
+import numpy as np
 import pytest
 
 from mitsuspray.io import SnapshotReadError, read_case, read_snapshot, sample_case_path
@@ -45,8 +49,6 @@ def test_table_in_micrometres_is_refused_with_a_units_hint(tmp_path, capsys):
     # read with the right units: the same D32 as the SI export of the same parcels
     rc, out, err = run(capsys, "info", um, "--units", "d=um", "--json")
     assert rc == 0
-    import json
-
     d32 = json.loads(out)["d32_m"]
     assert d32 == pytest.approx(read_snapshot(SAMPLE_CSV).d32, rel=1e-12)
     assert 1e-6 < d32 < 1e-4
@@ -56,8 +58,20 @@ def test_table_in_millimetres_and_renamed_columns(tmp_path, capsys):
     mm = scaled_csv(tmp_path / "mm.csv", {0: 1e3, 1: 1e3, 2: 1e3}, rename={3: "diameter_m"})
     rc, _, err = run(capsys, "info", mm, "--columns", "d=diameter_m")
     assert rc == 2 and "field 'position'" in err and "--units length=mm" in err
-    rc, out, err = run(capsys, "info", mm, "--columns", "d=diameter_m", "--units", "length=mm")
+    rc, out, err = run(capsys, "info", mm, "--columns", "d=diameter_m", "--units", "length=mm", "--json")
     assert rc == 0, err
+    # its values are the file's (this test wrote it): every row, D32 = sum n d^3 / sum n d^2 of the
+    # renamed column, and the positions in mm read as metres / 1000
+    rows = list(csv.DictReader(open(mm)))
+    d = np.array([float(r["diameter_m"]) for r in rows])
+    n = np.array([float(r["nParticle"]) for r in rows])
+    info = json.loads(out)
+    assert info["n_parcels"] == len(rows)
+    assert info["d32_m"] == pytest.approx((n * d**3).sum() / (n * d**2).sum(), rel=1e-12)
+    assert info["d_max_m"] == d.max()
+    xyz_mm = np.array([[float(r[k]) for k in "xyz"] for r in rows])
+    cloud = read_snapshot(mm, columns={"d": "diameter_m"}, units={"length": "mm"})
+    np.testing.assert_allclose(cloud.position, xyz_mm * 1e-3, rtol=1e-12, atol=0)
     # a missing mapping names the column and how to map it
     rc, _, err = run(capsys, "info", mm, "--units", "length=mm")
     assert rc == 2 and "missing column 'd'" in err
