@@ -8,7 +8,7 @@ shots and a background stack), compared with ``eq12`` in a fresh process per siz
 peak traced memory of the ``compare`` call and its share per pixel, and the pre-decoding
 estimate for the same set.
 
-    python validation/bench_compare_memory.py [N ...]   # -> validation/results/compare_memory.md
+    python validation/bench_compare_memory.py [N ...] [--shots=K,...]   # -> validation/results/compare_memory.md
 """
 
 from __future__ import annotations
@@ -68,20 +68,20 @@ def measure(n_px: int, n_shots: int = 3) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def main(sizes) -> None:
+def main(sizes, shot_counts) -> None:
     root = Path(__file__).resolve().parents[1]
-    rows = [measure(n) for n in sizes]
+    rows = [measure(n, k) for k in shot_counts for n in sizes]
     lines = ["# compare memory per frame pixel (bench_compare_memory.py)", "",
-             "Peak traced memory (tracemalloc) of one `compare` call: one time, 3 noisy 12-bit TIFF "
+             "Peak traced memory (tracemalloc) of one `compare` call: one time, K noisy 12-bit TIFF "
              "shots and a 2-frame background stack of the `eq12` image of the bundled sample at 0.5 ms, "
              "compared with `eq12` (`scenes/small_test.toml`, camera from the calibration), figures off.", "",
-             "| frame | pixels | peak MiB | peak B/pixel | estimate B/pixel |", "|---|---|---|---|---|"]
+             "| frame | shots K | peak MiB | peak B/pixel | of which frames (8 B x (K + 2)) | bound B/pixel |",
+             "|---|---:|---:|---:|---:|---:|"]
     for r in rows:
-        est = r["estimate_bytes"]
-        lines.append(f"| {r['n_px']}² | {r['pixels']} | {r['peak_bytes'] / 2**20:.0f} | "
-                     f"{r['peak_bytes'] / r['pixels']:.1f} | "
-                     + (f"{est / r['pixels']:.1f}" if est else "n/a") + " |")
-    lines += ["", "The estimate is what `compare` checks against `grid.memory_limit_MB` before decoding any "
+        px = r["pixels"]
+        lines.append(f"| {r['n_px']}² | {r['shots']} | {r['peak_bytes'] / 2**20:.0f} | {r['peak_bytes'] / px:.1f} | "
+                     f"{8 * (r['shots'] + 2)} | {r['estimate_bytes'] / px:.1f} |")
+    lines += ["", "The bound is what `compare` checks against `grid.memory_limit_MB` before decoding any "
               "frame: 8 B per pixel of every shot and background frame plus "
               "`WORK_BYTES_PER_PX` for the analysis; the peak must stay below it.", ""]
     out = root / "validation" / "results" / "compare_memory.md"
@@ -91,4 +91,6 @@ def main(sizes) -> None:
 
 
 if __name__ == "__main__":
-    main([int(a) for a in sys.argv[1:]] or [1024, 2048])
+    args = [a for a in sys.argv[1:] if not a.startswith("--shots=")]
+    shots = [int(v) for a in sys.argv[1:] if a.startswith("--shots=") for v in a.split("=")[1].split(",")]
+    main([int(a) for a in args] or [512, 1024], shots or [3, 20])

@@ -87,16 +87,18 @@ def compare_command(args) -> str:
 
 
 def _check_out_outside_measurement(out, meas) -> None:
-    """Refuse an ``--out`` at or inside a folder that holds shots or the background: the
-    measurement is an input, and nothing is written into an input folder."""
+    """Refuse an ``--out`` at or inside a folder that holds shots, or that is the background's
+    own folder: the frames are inputs, and nothing is written into an input folder (a
+    background kept in a working folder beside the results is fine)."""
     target = Path(out).expanduser().resolve()
-    folders = {Path(f).expanduser().resolve().parent for files in meas.shots for f in files}
-    if meas.background is not None:
-        folders.add(Path(meas.background).expanduser().resolve().parent)
-    for folder in sorted(folders):
+    shots = {Path(f).expanduser().resolve().parent for files in meas.shots for f in files}
+    for folder in sorted(shots):
         if target == folder or target.is_relative_to(folder):
-            raise OutputPathError(f"--out {out}: is inside {folder}, which holds the measurement's frames; "
+            raise OutputPathError(f"--out {out}: is inside {folder}, which holds the measurement's shots; "
                                   "nothing is written into an input folder, choose a place outside it")
+    if meas.background is not None and target == Path(meas.background).expanduser().resolve().parent:
+        raise OutputPathError(f"--out {out}: is the folder of the background {meas.background}; nothing is "
+                              "written into an input folder, choose a place outside it")
 
 
 def run(args) -> int:

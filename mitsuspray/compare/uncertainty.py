@@ -25,11 +25,13 @@ def bootstrap(sub: list, frame, threshold, ana: dict, n_boot: int = BOOTSTRAP_RE
     if n < 2:
         return float("nan"), float("nan")
     stack = np.asarray(sub)  # the shot stack itself (no copy) or a list of shots
+    flat = stack.reshape(n, -1)  # a view: the resample's mean is one weighted sum, not n copies
     rng = np.random.default_rng(seed)
     pen, cone = [], []
     for _ in range(int(n_boot)):
         idx = rng.integers(0, n, n)
-        m = _analysis.analyse_image(stack[idx].mean(axis=0), frame, threshold, **ana)
+        mean = (np.bincount(idx, minlength=n) / n) @ flat
+        m = _analysis.analyse_image(mean.reshape(stack.shape[1:]), frame, threshold, **ana)
         pen.append(m.penetration_m)
         cone.append(m.cone_angle_deg)
     pen, cone = np.array(pen), np.array(cone)

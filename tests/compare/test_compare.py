@@ -684,17 +684,23 @@ def test_a_render_counts_its_own_noise_from_two_independent_halves(case, small_s
 
 
 def test_an_output_inside_the_measurement_folders_is_refused(tmp_path, capsys):
-    """The shots and the background are inputs: --out at or inside a folder that holds them is
-    refused, one line naming it, before anything is read or written."""
+    """The shots are inputs: --out at or inside a folder that holds them, or the background's own
+    folder, is refused, one line naming it, before anything is read or written; a folder beside
+    the background is fine."""
     from mitsuspray.cli import main
 
     pattern, bg = _plume_frames(tmp_path / "m", name="shots")
     before = sorted(p.name for p in (tmp_path / "m").rglob("*"))
-    for out in (tmp_path / "m" / "shots" / "cmp", tmp_path / "m" / "shots", tmp_path / "m" / "cmp"):
-        rc = main(["compare", str(io.sample_case_path()), "--images", pattern, "--background", str(bg),
-                   "--time", "0.0005", "--pixel-size-mm", "0.15", "--injector-px", "2.5,32", "--out", str(out),
-                   "--models", "eq12"])
+    args = ["compare", str(io.sample_case_path()), "--images", pattern, "--background", str(bg), "--time",
+            str(PLUME_T), "--pixel-size-mm", "0.15", "--injector-px", "2.5,32", "--models", "eq12",
+            "--scene", str(scene.scenes_dir() / "small_test.toml")]
+    for out, why in ((tmp_path / "m" / "shots" / "cmp", "which holds the measurement's shots"),
+                     (tmp_path / "m" / "shots", "which holds the measurement's shots"),
+                     (tmp_path / "m", "is the folder of the background")):
+        rc = main(args + ["--out", str(out)])
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) == 1, err
-        assert f"--out {out}: is inside " in err[0] and "holds the measurement's frames" in err[0]
+        assert err[0].startswith(f"mitsuspray compare: error: --out {out}: ") and why in err[0]
     assert sorted(p.name for p in (tmp_path / "m").rglob("*")) == before
+    assert main(args + ["--out", str(tmp_path / "m" / "cmp")]) == 0  # beside the background
+    assert (tmp_path / "m" / "cmp" / "compare.csv").is_file()
