@@ -152,7 +152,8 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
     eq12_params : :class:`mitsuspray.models.eq12.Eq12Params` (the paper's free parameters).
     quick_spp, spp, seed : render sample counts (default: the scene's ``render.quick_spp`` and
         ``integrator.spp``) and seed (default the scene's; the quick render uses seed + 1 so its
-        noise is independent of the reference's).
+        noise is independent of the reference's). ``spp`` also replaces the DBI render's
+        ``[backlight] spp`` (its metadata's ``settings.spp_from`` says which it used).
     mass_fraction : liquid-mass fraction of the raw-CFD penetration (0.99, the paper's).
     reference : the model the others are compared with (default: the registry's reference);
         errors are NaN when it was not run or found no boundary.

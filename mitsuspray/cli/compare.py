@@ -10,7 +10,8 @@ from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.compare import (COMPARE_SET, Calibration, CompareError, compare, load_measurement,
     measurement_from_pattern)
 from mitsuspray.pipeline import PipelineError, check_models
-from mitsuspray.cli.options import floats, load_scene_arg, models_help, nonneg, positive, scene_overrides
+from mitsuspray.cli.options import (PIPELINE_KEYS, cli_overrides, floats, fraction, load_scene_arg, models_help,
+    nonneg, positive, render_options, scene_overrides)
 
 __all__ = ["add_parser", "run", "compare_command", "OPTION_NAMES"]
 
@@ -44,12 +45,10 @@ def add_parser(sub) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
                    help="override a scene key (file units); repeatable")
     p.add_argument("--models", default=",".join(models.names(COMPARE_SET)), help=models_help(COMPARE_SET))
-    p.add_argument("--spp", type=int, default=None, help="samples per pixel of the converged render")
-    p.add_argument("--quick-spp", type=int, default=None, help="samples per pixel of render_quick")
-    p.add_argument("--seed", type=int, default=None)
+    render_options(p)
     p.add_argument("--threshold", default="fraction_of_max",
                    help="fraction_of_max | cumulative | otsu | an absolute intensity")
-    p.add_argument("--fraction", type=float, default=None, help="the threshold rule's fraction")
+    p.add_argument("--fraction", type=fraction, default=None, help="the threshold rule's fraction")
     p.add_argument("--smooth-px", type=nonneg, default=2.0,
                    help="Gaussian blur (sigma, px) before thresholding, same for measurement and models")
     p.add_argument("--cfd-u-mm", type=nonneg, default=None,
@@ -131,13 +130,15 @@ def run(args) -> int:
         threshold = float(args.threshold)
     except ValueError:
         threshold = args.threshold
-    sc = load_scene_arg(args.scene, scene_overrides(args.set))
+    sets = scene_overrides(args.set)
+    sc = load_scene_arg(args.scene, sets)
     cmd = compare_command(args)
     res = compare(args.case, meas, args.out, scene=sc, models=models, threshold=threshold,
                   fraction=args.fraction, smooth_px=args.smooth_px, spp=args.spp,
                   quick_spp=args.quick_spp, seed=args.seed, command=cmd, names=OPTION_NAMES,
                   cfd_penetration_u_m=None if args.cfd_u_mm is None else args.cfd_u_mm * 1e-3,
-                  cfd_cone_u_deg=args.cfd_u_deg)
+                  cfd_cone_u_deg=args.cfd_u_deg,
+                  cli_overrides=cli_overrides(args, PIPELINE_KEYS, sets))
     print(f"{'t (ms)':>7s} {'source':<15s}{'pen (mm)':>9s}{'± u':>7s}{'cone':>7s}{'± u':>6s} "
           f"{'u_model pen (mm): res noise cfd':>33s}{'z':>7s}{'z cone':>7s}")
     for r in res.rows:

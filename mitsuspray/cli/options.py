@@ -12,7 +12,8 @@ from mitsuspray._files import strict_json_text
 
 __all__ = ["floats", "count", "frame_count", "seed", "fraction", "nonneg", "positive", "mapping",
            "reader_arguments", "reader_options", "cli_phrasing", "print_json", "models_help",
-           "scene_overrides", "load_scene_arg"]
+           "scene_overrides", "load_scene_arg", "SCENE_KEYS", "overrides_help", "cli_overrides",
+           "render_options", "PIPELINE_SPP_KEYS", "PIPELINE_KEYS"]
 
 
 def floats(text: str) -> list[float]:
@@ -179,3 +180,57 @@ def scene_overrides(items) -> dict:
 def load_scene_arg(path, overrides):
     sc = scene.as_scene(path or None)
     return scene.with_overrides(sc, overrides) if overrides else sc
+
+
+#: The scene keys each option that overrides the scene stands for, by the option's dest: its
+#: ``--help`` says so (:func:`overrides_help`) and a command's JSON records the ones given
+#: (:func:`cli_overrides`). ``--spp`` of validate and compare also gives the DBI render its
+#: paths per pixel, in place of the scene's ``[backlight] spp``.
+SCENE_KEYS = {
+    "spp": ("integrator.spp",),
+    "seed": ("integrator.seed",),
+    "quick_spp": ("render.quick_spp",),
+    "method": ("integrator.method",),
+    "max_scattering_order": ("integrator.max_scattering_order",),
+}
+#: ``--spp`` of the commands whose pipeline may run the DBI model (validate, demo, compare).
+PIPELINE_SPP_KEYS = ("integrator.spp", "backlight.spp")
+#: The options of :func:`render_options` and the scene keys they override.
+PIPELINE_KEYS = {"spp": PIPELINE_SPP_KEYS, "quick_spp": SCENE_KEYS["quick_spp"],
+                 "seed": SCENE_KEYS["seed"]}
+
+
+def _toml_key(key: str) -> str:
+    section, _, name = key.partition(".")
+    return f"[{section}] {name}"
+
+
+def overrides_help(text: str, keys) -> str:
+    """``text`` and the scene keys the option overrides: ``"samples per pixel (overrides the
+    scene's [integrator] spp)"``."""
+    return f"{text} (overrides the scene's {' and '.join(_toml_key(k) for k in keys)})"
+
+
+def cli_overrides(args, keys: dict | None = None, set_items=None) -> dict:
+    """``{scene key: value}`` of the options given on the command line that override a scene
+    key (``keys``: dest -> scene keys, default :data:`SCENE_KEYS`), and of ``--set`` items
+    (``set_items``: their parsed dict), for the command's JSON."""
+    out = dict(set_items or {})  # an option wins over a --set of the same key
+    for dest, names in (SCENE_KEYS if keys is None else keys).items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            out.update({k: value for k in names})
+    return out
+
+
+def render_options(p) -> None:
+    """``--spp``, ``--quick-spp`` and ``--seed`` of the commands that run the pipeline (validate,
+    demo, compare), each saying which scene keys it overrides."""
+    p.add_argument("--spp", type=count, default=None,
+                   help=overrides_help("samples per pixel of the converged renders; also the paths "
+                                       "per pixel of the DBI render", PIPELINE_SPP_KEYS))
+    p.add_argument("--quick-spp", type=count, default=None,
+                   help=overrides_help("samples per pixel of render_quick", SCENE_KEYS["quick_spp"]))
+    p.add_argument("--seed", type=seed, default=None,
+                   help=overrides_help("random seed, 0 <= seed < 2**32", SCENE_KEYS["seed"]))
+

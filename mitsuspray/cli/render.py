@@ -10,9 +10,13 @@ from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.io import read_snapshot
 from mitsuspray.scene import as_scene
 from mitsuspray.instrument.sensor import SensorError, check_frames_sensor, frames_nbytes, write_camera_frames
-from mitsuspray.cli.options import count, floats, frame_count, nonneg, reader_arguments, reader_options, seed
+from mitsuspray.cli.options import (SCENE_KEYS, cli_overrides, count, floats, frame_count, nonneg,
+    overrides_help, reader_arguments, reader_options, seed)
 
 __all__ = ["add_parser", "run"]
+
+#: The options of ``render`` that override a scene key (the sidecar's ``cli_overrides``).
+_KEYS = {k: SCENE_KEYS[k] for k in ("spp", "seed", "method", "max_scattering_order")}
 
 
 def add_parser(sub) -> None:
@@ -23,13 +27,16 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="output .exr (the .png preview and .json sidecar "
                    "are written next to it)")
     p.add_argument("--time", type=nonneg, default=None, help="snapshot time in seconds (case folders)")
-    p.add_argument("--spp", type=count, default=None, help="samples per pixel (default: the scene's)")
+    p.add_argument("--spp", type=count, default=None,
+                   help=overrides_help("samples per pixel", _KEYS["spp"]))
     p.add_argument("--seed", type=seed, default=None,
-                   help="random seed, 0 <= seed < 2**32 (default: the scene's)")
+                   help=overrides_help("random seed, 0 <= seed < 2**32", _KEYS["seed"]))
     p.add_argument("--method", choices=["sheet", "volpath"], default=None,
-                   help="integrator: sheet sampling (default) or stock Mitsuba volpath")
+                   help=overrides_help("integrator: sheet sampling or stock Mitsuba volpath",
+                                       _KEYS["method"]))
     p.add_argument("--max-scattering-order", type=count, default=None,
-                   help="scattering events per path (default: the scene's; 1 = single)")
+                   help=overrides_help("scattering events per path (1 = single)",
+                                       _KEYS["max_scattering_order"]))
     p.add_argument("--origin", type=floats, default=None,
                    help="injector position x,y,z in m (a table with --units length=U: in U), for "
                             "exports that do not state it")
@@ -47,10 +54,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from mitsuspray.engine import RenderError, render_snapshot, save_render  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
+    from mitsuspray.engine import RenderError, RenderSettings, render_snapshot, save_render  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
 
-    if args.spp is not None and args.spp < 1:
-        raise RenderError(f"--spp must be >= 1, got {args.spp}")
     if not str(args.out).lower().endswith(".exr"):
         raise RenderError(f"--out {args.out}: the output must end in .exr")
     out = Path(args.out)
@@ -70,6 +75,9 @@ def run(args) -> int:
             raise RenderError(f"--frames-dir {fdir}: is one of the render's own files (--out "
                               f"{out}); choose another folder")
     scene = as_scene(args.scene or None)
+    # the options were checked by their argparse types; the settings hold them from here on
+    settings = RenderSettings.from_scene(scene, spp=args.spp, seed=args.seed, method=args.method,
+                                         max_scattering_order=args.max_scattering_order)
     if fdir is not None:  # what the frames need is known from the scene: checked before rendering
         check_frames_sensor(scene.sensor)
         rows, cols = scene.camera.image_shape
@@ -88,11 +96,10 @@ def run(args) -> int:
     cloud = read_snapshot(args.snapshot, time=args.time, **injector,
                           **reader_options(args, injector=False))
     try:
-        result = render_snapshot(cloud, scene, spp=args.spp, seed=args.seed,
-                                 progress=not args.no_progress, method=args.method,
-                                 max_scattering_order=args.max_scattering_order)
+        result = render_snapshot(cloud, scene, settings, progress=not args.no_progress)
     except MemoryError:
         raise RenderError(out_of_memory(scene, "the render")) from None
+    result.metadata["cli_overrides"] = cli_overrides(args, _KEYS)
     files = save_render(result, args.out)
     rows, cols = result.image.shape
     print(f"rendered {cloud.source} t={cloud.time:g} s: {cols}x{rows} px, {result.spp} spp, "

@@ -14,8 +14,8 @@ from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.analysis import ImageAnalysisError, check_threshold
 from mitsuspray.io import read_case
 from mitsuspray.pipeline import PipelineError, check_models
-from mitsuspray.cli.options import (count, floats, fraction, load_scene_arg, models_help, nonneg, reader_arguments,
-                      reader_options, scene_overrides, seed)
+from mitsuspray.cli.options import (floats, fraction, load_scene_arg, models_help, nonneg, reader_arguments,
+    reader_options, render_options, scene_overrides)
 
 __all__ = ["add_parser", "run", "validation_options", "run_validation", "validation_command"]
 
@@ -27,9 +27,7 @@ def validation_options(p, default_set: str) -> None:
     p.add_argument("--models", default=",".join(models.names(default_set)),
                    help=models_help(default_set))
     p.add_argument("--times", type=floats, default=None, help="only these snapshot times, s, comma-separated")
-    p.add_argument("--spp", type=count, default=None, help="samples per pixel of the converged render")
-    p.add_argument("--quick-spp", type=count, default=None, help="samples per pixel of render_quick")
-    p.add_argument("--seed", type=seed, default=None, help="random seed, 0 <= seed < 2**32")
+    render_options(p)
     p.add_argument("--threshold", default="fraction_of_max",
                    help="fraction_of_max | cumulative | otsu | an absolute intensity")
     p.add_argument("--fraction", type=fraction, default=None,

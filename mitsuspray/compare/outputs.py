@@ -77,7 +77,8 @@ def jsonable(o):
 
 
 def write_outputs(result: CompareResult, out: Path, measurement: Measurement, models, reference,
-                   figures: bool, *, command: str, seconds: float, analysis: dict) -> None:
+                   figures: bool, *, command: str, seconds: float, analysis: dict,
+                   cli_overrides: dict | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     files = {}
     files["csv"] = str(atomic_write_text(out / "compare.csv", csv_text(result.rows, ROW_COLUMNS)))
@@ -87,7 +88,8 @@ def write_outputs(result: CompareResult, out: Path, measurement: Measurement, mo
     if figures:
         files["images_png"] = str(_fig.images_figure(result, measurement.calibration, out / "compare_images.png"))
         files["penetration_png"] = str(_fig.penetration_figure(result, out / "compare_penetration.png"))
-    summary = {"command": command, "seconds": seconds, "measurement": measurement.source,
+    summary = {"command": command, "cli_overrides": dict(cli_overrides or {}),
+               "seconds": seconds, "measurement": measurement.source,
                "calibration": measurement.calibration.to_dict(), "models": list(models),
                "reference": reference, "analysis": analysis,
                "background": str(measurement.background) if measurement.background else None,

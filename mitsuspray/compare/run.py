@@ -315,7 +315,8 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             fraction: float | None = None, smooth_px: float = 2.0, spp: int | None = None,
             quick_spp: int | None = None, seed: int | None = None, reference: str | None = None,
             figures: bool = True, command: str = "", names: dict | None = None,
-            cfd_penetration_u_m: float | None = None, cfd_cone_u_deg: float | None = None) -> CompareResult:
+            cfd_penetration_u_m: float | None = None, cfd_cone_u_deg: float | None = None,
+            cli_overrides: dict | None = None) -> CompareResult:
     """Compare ``case`` with ``measurement`` (see the module docstring).
 
     Parameters
@@ -334,6 +335,8 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     cfd_penetration_u_m, cfd_cone_u_deg : the stated standard uncertainty of the CFD's
         penetration (m) and cone angle (deg), if any: part of the model side of ``z`` (see
         :func:`model_u`).
+    cli_overrides : the scene keys the command line replaced and their values
+        (``{"integrator.spp": 64}``), recorded in ``compare.json``.
     """
     for key, v in (("cfd_penetration_u_m", cfd_penetration_u_m), ("cfd_cone_u_deg", cfd_cone_u_deg)):
         if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -555,6 +558,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     if out_dir is not None:
         write_outputs(result, Path(out_dir), measurement, models, reference, figures,
                        command=command, seconds=time.perf_counter() - t_start,
+                       cli_overrides=dict(cli_overrides or {}),
                        analysis={"threshold": threshold, "fraction": fraction, "smooth_px": smooth_px})
     return result
 

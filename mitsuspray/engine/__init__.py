@@ -19,7 +19,9 @@ Pipeline
    a ``heterogeneous`` medium (``gridvolume``s with nearest-voxel lookup, the ``size_phase``
    phase function). The integrator is ``sheet_integrator`` (default) or stock ``volpath``
    (reference), both reading the same grid.
-3. :func:`render_snapshot` renders in passes (progress bar), averages them, refuses an
+3. :func:`render_snapshot` renders with a :class:`RenderSettings` (the scene's
+   ``[integrator]`` and ``camera.lens``, some replaced by the caller, checked once when built;
+   :mod:`mitsuspray.engine.settings`) in passes (progress bar), averages them, refuses an
    all-zero or non-finite image, and returns a :class:`RenderResult`.
    :func:`save_render` writes EXR + PNG preview + JSON sidecar atomically.
 
@@ -57,9 +59,10 @@ from mitsuspray.engine.inputs import (BETA_NODE_SPACING_RAD, RADIANCE_UNIT, SCEN
     inputs_from_arrays, prepare, single_scattering_mu_nodes)
 from mitsuspray.engine.output import read_exr, save_render
 from mitsuspray.engine.scene_dict import load_mitsuba, mitsuba_scene
+from mitsuspray.engine.settings import DBISettings, RenderSettings, RenderSettingsError
 
 __all__ = ["SCENE_UNIT_M", "RADIANCE_UNIT", "RenderError", "RenderInputs", "BETA_NODE_SPACING_RAD",
            "single_scattering_mu_nodes", "prepare", "inputs_from_arrays", "load_mitsuba", "sensor_dict",
            "mitsuba_scene", "rescaled_geometry", "lens_half_angle_rad", "RenderResult", "render_snapshot",
            "FILM_BYTES_PER_PIXEL", "save_render", "read_exr", "TONE_MAP", "tone_map", "write_exr",
-           "write_png_preview"]
+           "write_png_preview", "RenderSettings", "DBISettings", "RenderSettingsError"]

@@ -57,6 +57,7 @@ from mitsuspray.analysis.cfd import ECN_PLV_THRESHOLDS, farthest_crossing, proje
 from mitsuspray.engine.plugins import register_data, release_data
 from mitsuspray.engine.plugins.dbi_integrator import BacklightData
 from mitsuspray.engine import SCENE_UNIT_M, sensor_dict
+from mitsuspray.engine.settings import DBISettings
 
 __all__ = ["DBIResult", "DBIError", "render_dbi", "forward_fraction", "acceptance",
            "collected_fraction", "plv_coefficient",
@@ -384,7 +385,7 @@ def _render_pass(mi, inputs, medium, bdata, spp, seed, mode_ballistic: bool):
 
 def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = None,
                inputs=None, optics=None, cfd_plv: bool = True,
-               variant: str = "llvm_ad_mono") -> DBIResult:
+               variant: str = "llvm_ad_mono", settings: DBISettings | None = None) -> DBIResult:
     """Render the DBI image of ``cloud`` for a scene with a ``[backlight]`` section.
 
     Parameters
@@ -395,9 +396,11 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
         Scene with ``[backlight]`` (``None``: the default scene); ignored when ``inputs`` is
         given.
     spp : int, optional
-        Paths per pixel (default ``[backlight] spp`` or ``[integrator] spp``).
+        Paths per pixel, >= 1, in place of the scene's ``[backlight] spp`` (default: that, or
+        ``[integrator] spp`` when it is not given).
     seed : int, optional
-        Random seed of the Monte Carlo render.
+        Random seed of the Monte Carlo render, 0 <= seed < 2**32 (default ``[integrator]
+        seed``).
     inputs : mitsuspray.engine.RenderInputs, optional
         From ``render.prepare`` (the same one a side-scatter render uses); built from
         ``cloud`` and ``scene`` if None.
@@ -407,6 +410,10 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
         Also compute the raw-CFD PLV and its liquid lengths (:mod:`mitsuspray.analysis.cfd`).
     variant : str, default "llvm_ad_mono"
         Mitsuba variant.
+    settings : DBISettings, optional
+        Prebuilt settings (:meth:`DBISettings.from_scene`) instead of ``spp`` and ``seed``.
+        Either way they are checked before any optics or voxels are built, and recorded in
+        ``metadata["settings"]`` (with where ``spp`` came from: ``spp_from``).
 
     Returns
     -------
@@ -432,6 +439,10 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
     if bl is None:
         raise DBIError(f"{scene.source}: a DBI render needs a [backlight] section "
                        "(source_diameter_mm, source_distance_mm; see mitsuspray.scene.backlight)")
+    if settings is None:
+        settings = DBISettings.from_scene(scene, spp=spp, seed=seed)
+    elif spp is not None or seed is not None:
+        raise DBIError("render_dbi: give settings= or spp=/seed=, not both")
     if inputs is None:
         inputs = render_mod.prepare(cloud, scene, optics=optics)
     theta_c = bl.collection_half_angle_rad
@@ -449,8 +460,7 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
                       "of the corrected Beer-Lambert model (and the render's forward peak) is "
                       f"unresolved: raise [optics] n_mu above {int(8 / (1 - math.cos(theta_c)))}",
                       stacklevel=2)
-    spp = int(spp if spp is not None else (bl.spp or scene.integrator.spp))
-    seed = int(seed if seed is not None else scene.integrator.seed)
+    spp, seed = settings.spp, settings.seed
     rows, cols = inputs.geometry.image_shape
     bdata = _backlight_data(inputs, bl, rows, cols)
     mi = render_mod.load_mitsuba(variant)
@@ -507,7 +517,8 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
         metrics["liquid_length_m"]["dbi_render_full_cext"] = liquid_length(tau_mc / k_naive, geom)
         metrics["liquid_length_m"]["beer_lambert_full"] = liquid_length(tau(bl_full) / k_naive,
                                                                         geom)
-    meta = {"kind": "dbi", "spp": spp, "seed": seed, "seconds_render": t1 - t0,
+    meta = {"kind": "dbi", "spp": spp, "seed": seed, "settings": settings.to_dict(),
+            "seconds_render": t1 - t0,
             "backlight": bl.describe(), "forward_fraction": [float(v) for v in F],
             "plv_coefficient_per_mm": k_plv, "tau_max": bl.tau_max,
             "deterministic_spp": n_det, "grid": inputs.grid_info}
@@ -532,7 +543,9 @@ def dbi_metrics(result: DBIResult) -> dict:
         (``liquid_length_noise_mm``), collection and lens half-angles [degree], the PLV
         coefficients [mm^-1] and the mean optical thickness [dimensionless] of each model over
         the pixels where the full-``C_ext`` Beer-Lambert tau exceeds 0.01 (a mask fixed by the
-        medium, the same for every collection angle).
+        medium, the same for every collection angle); ``settings``: the render's
+        :class:`DBISettings` (its ``spp_from`` says whether the spp is the scene's or an
+        argument's).
     """
     m = result.tau_beer_lambert > 0.01
     out = {"collection_half_angle_deg": result.metrics["collection_half_angle_deg"],
@@ -547,4 +560,5 @@ def dbi_metrics(result: DBIResult) -> dict:
     out["liquid_length_noise_mm"] = {k: {str(t): v * 1e3 for t, v in d.items()}
                                      for k, d in noise.items()}
     out["plv_coefficient_full_cext_per_mm"] = result.metrics.get("plv_coefficient_full_cext_per_mm")
+    out["settings"] = result.metadata.get("settings")
     return out

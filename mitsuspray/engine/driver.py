@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, field
 
@@ -11,9 +10,9 @@ import numpy as np
 
 from mitsuspray._version import __version__
 from mitsuspray import scene as scene_mod
-from mitsuspray._checks import check_seed, pass_seed
+from mitsuspray._checks import pass_seed
 from mitsuspray._files import plain_json
-from mitsuspray._llvm import DEFAULT_VARIANT, configure
+from mitsuspray._llvm import configure
 from mitsuspray.parcels import ParcelCloud
 from mitsuspray.engine.plugins import release_data
 from mitsuspray.engine.plugins.light_tracer import light_trace
@@ -21,8 +20,9 @@ from mitsuspray.engine.camera import camera_data, lens_half_angle_rad, rescaled_
 from mitsuspray.engine.inputs import RADIANCE_UNIT, RenderError, RenderInputs, prepare
 from mitsuspray.engine.ms_field import FieldSettings, field_image
 from mitsuspray.engine.scene_dict import mitsuba_scene
+from mitsuspray.engine.settings import RenderSettings
 
-__all__ = ["RenderResult", "render_snapshot", "FILM_BYTES_PER_PIXEL"]
+__all__ = ["RenderResult", "RenderSettings", "render_snapshot", "FILM_BYTES_PER_PIXEL"]
 
 
 @dataclass(eq=False)
@@ -31,7 +31,8 @@ class RenderResult:
 
     image : (rows, cols) float64 radiance, W m^-2 sr^-1 (see module docstring);
     seconds : wall time of the Mitsuba render passes (s); spp, seed : as rendered;
-    metadata : JSON-friendly dict (scene, snapshot, integrator, grid, timings, versions, units).
+    metadata : JSON-friendly dict (scene, snapshot, integrator, settings, grid, timings, versions,
+    units); settings : the :class:`RenderSettings` it was rendered with.
     """
 
     image: np.ndarray
@@ -40,108 +41,82 @@ class RenderResult:
     seed: int
     metadata: dict = field(default_factory=dict)
     geometry: object = None
+    settings: RenderSettings | None = None
 
 
-def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed: int | None = None,
-                    progress: bool = False, geometry=None, grid=None, *, optics=None,
-                    method: str | None = None, max_scattering_order: int | None = None,
-                    resolution: tuple[int, int] | None = None, passes: int | None = None,
-                    inputs: RenderInputs | None = None, variant: str = DEFAULT_VARIANT,
-                    single_scattering: bool = True, roulette_order: int | None = None,
-                    sheet_lobe_fraction: float | None = None,
-                    lens: str | None = None, integrator_extra: dict | None = None,
-                    estimator: str | None = None, light_photons: int | None = None) -> RenderResult:
+def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | None = None, *,
+                    progress: bool = False, geometry=None, grid=None, optics=None,
+                    inputs: RenderInputs | None = None, **overrides) -> RenderResult:
     """Render ``cloud`` with ``scene`` (default: the paper's) as the camera records it.
 
     Parameters
     ----------
-    spp, seed : samples per pixel and seed (default: the scene's [integrator] spp / seed).
+    cloud, scene : the snapshot and the scene (a SceneSpec, a scene TOML path or None: the
+        paper's); with ``inputs``, the scene is ``inputs.scene``.
+    settings : a :class:`mitsuspray.engine.settings.RenderSettings` (default: the scene's,
+        :meth:`RenderSettings.from_scene`).
     progress : show a tqdm progress bar over render passes.
     geometry, grid, optics : prebuilt SceneGeometry / voxel grid / OpticsTable (see prepare).
-    method : "sheet" (default, the scene's [integrator] method) or "volpath" (stock reference).
-    max_scattering_order : scattering events per path (default: the scene's
-        ``[integrator] max_scattering_order``; 1 = single scattering).
-    roulette_order, sheet_lobe_fraction : Russian-roulette start and MIS mixture share (default:
-        the scene's ``[integrator]`` keys; see :class:`mitsuspray.scene.IntegratorSpec`).
-    lens : ``"pinhole"`` or ``"thin"`` instead of the scene's ``camera.lens``.
-    integrator_extra : further sheet-integrator properties (studies and benchmarks, e.g. the
-        earlier estimator: ``{"walk_lobe_lit_only": False}``).
-    single_scattering : include order 1 (False: orders >= 2 only, for studies).
-    estimator : the scene's ``[integrator] estimator`` instead (``"hybrid"``: orders >= 2
-        mostly by light tracing from the sheet, see
-        :func:`mitsuspray.engine.plugins.light_tracer.light_trace`; ``"camera"``: all by the
-        camera-side walk). Only the sheet method with orders >= 2 uses it.
-    light_photons : photons the hybrid traces in all (default: ``spp`` x the scene's
-        ``[integrator] light_photons_per_sample`` x pixels).
-    resolution : (rows, cols) to render instead of the scene's (same field of view).
-    passes : number of render passes the spp are split into (default: ~8 spp per pass with a
-        progress bar, one pass otherwise). Each pass uses seed ``(seed * 1000003 + pass) mod 2**32``
-        (:func:`mitsuspray._checks.pass_seed`); ``seed`` must lie in [0, 2**32).
     inputs : a RenderInputs from :func:`prepare` (skips steps 1-3 of the pipeline).
+    overrides : fields of :class:`RenderSettings` in place of those of ``settings`` (None:
+        kept), e.g. ``spp``, ``seed``, ``method``, ``max_scattering_order``, ``resolution``
+        (rows, cols), ``passes``, ``lens``, ``estimator``, ``light_photons``,
+        ``roulette_order``, ``sheet_lobe_fraction``, ``single_scattering``, ``variant``,
+        ``integrator_extra`` (see the class for each one's meaning and range). They are checked
+        there, once, before optics and voxels are built. Each pass uses seed
+        ``(seed * 1000003 + pass) mod 2**32`` (:func:`mitsuspray._checks.pass_seed`).
 
-    Returns a :class:`RenderResult`; raises :class:`RenderError` for an all-zero or non-finite
-    image instead of returning it.
+    Returns a :class:`RenderResult` (its ``settings``, and ``metadata["settings"]`` as a dict);
+    raises :class:`RenderError` for an all-zero or non-finite image instead of returning it.
     """
     configure()  # no usable libLLVM -> LLVMNotFoundError now, before optics and voxels are built
-    check_seed(seed, "seed")  # a bad argument costs no optics or voxels
+    if settings is not None and not isinstance(settings, RenderSettings):
+        raise TypeError(f"settings must be a RenderSettings, got {type(settings).__name__} "
+                        "(spp, seed, ... are keywords)")
+    if inputs is not None:
+        scene = inputs.scene
+    else:
+        scene = scene_mod.as_scene(scene)
+    # a bad argument costs no optics or voxels
+    settings = (RenderSettings.from_scene(scene, **overrides) if settings is None
+                else settings.with_overrides(**overrides))
+    s = settings
+    resolution = s.resolution
     if inputs is None:
-        if scene is None:
-            scene = scene_mod.default_scene()
-        elif isinstance(scene, (str, os.PathLike)):
-            scene = scene_mod.load_scene(scene)
         # the film is checked before optics and voxels are built, like the grid
         _check_film_memory(*(resolution if resolution is not None else scene.camera.image_shape),
                            scene)
         # the exact single-scattering coefficient must span the lens's cone of ray directions
         inputs = prepare(cloud, scene, geometry=geometry, grid=grid, optics=optics,
-                         acceptance_half_angle_rad=lens_half_angle_rad(scene, lens))
-    scene = inputs.scene
-    isp = scene.integrator
-    spp = int(spp if spp is not None else isp.spp)
-    seed = check_seed(seed if seed is not None else isp.seed, "seed")
-    method = method or isp.method
-    if method not in ("sheet", "volpath"):
-        raise RenderError(f"method must be 'sheet' or 'volpath', got {method!r}")
-    order = int(max_scattering_order if max_scattering_order is not None else isp.max_scattering_order)
-    if spp < 1:
-        raise RenderError(f"spp must be >= 1, got {spp}")
-    if order < 1:
-        raise RenderError(f"integrator.max_scattering_order must be >= 1, got {order}")
-    rr = int(roulette_order if roulette_order is not None else getattr(isp, "roulette_order", order))
-    frac = float(sheet_lobe_fraction if sheet_lobe_fraction is not None
-                 else getattr(isp, "sheet_lobe_fraction", 0.5))
-    if rr < 1:
-        raise RenderError(f"integrator.roulette_order must be >= 1, got {rr}")
-    if not 0.0 <= frac < 1.0:
-        raise RenderError(f"integrator.sheet_lobe_fraction must be in [0, 1), got {frac:g}")
-    lens = lens or scene.camera.lens
+                         acceptance_half_angle_rad=lens_half_angle_rad(scene, s.lens))
+    spp, seed, method, order, lens = s.spp, s.seed, s.method, s.max_scattering_order, s.lens
+    rr, frac, estimator = s.roulette_order, s.sheet_lobe_fraction, s.estimator
+    single_scattering, variant, light_photons = s.single_scattering, s.variant, s.light_photons
+    integrator_extra = dict(s.integrator_extra) or None
     half_angle = lens_half_angle_rad(scene, lens)
-    estimator = estimator or isp.estimator
-    if estimator not in ("field", "hybrid", "camera"):
-        raise RenderError(f"integrator.estimator must be 'field', 'hybrid' or 'camera', got {estimator!r}")
     rows_, cols_ = resolution if resolution is not None else inputs.geometry.image_shape
     n_photons = int(light_photons if light_photons is not None else
                     max(MIN_PHOTONS_PER_SPP * spp,
-                        round(spp * rows_ * cols_ * getattr(isp, "light_photons_per_sample", 0.0625))))
-    if n_photons < 1:
-        raise RenderError(f"light_photons must be >= 1, got {n_photons}")
+                        round(spp * rows_ * cols_ * s.light_photons_per_sample)))
     hybrid = estimator == "hybrid" and method == "sheet" and order > 1
     field_ms = estimator == "field" and method == "sheet" and order > 1
-    cone_deg = float(getattr(isp, "forward_cone_deg", 10.0))
+    cone_deg = s.forward_cone_deg
     cos_cone = math.cos(math.radians(cone_deg))
     chain = None
     if hybrid:  # the walk keeps the paths ending in `chain` forward scatterings; its roulette
         # keeps a path with probability weight / first weight (the weight never grows: the
         # fixed survival's 1/0.9^k survivors were fireflies of 69 % in a 5-mm bin, dense spray)
         integrator_extra = {"forward_cone_cos": cos_cone, "rr_mode": "albedo",
-                            "forward_vertices": forward_chain(inputs), **(integrator_extra or {})}
+                            "forward_vertices": forward_chain(inputs, s.forward_chain),
+                            **(integrator_extra or {})}
         chain = int(integrator_extra["forward_vertices"])
     if method == "volpath" and half_angle > 0:
         raise RenderError(f"{scene.source}: the stock volpath reference models a pinhole camera; "
                           "set camera.lens = \"pinhole\" to compare with it")
+    passes = s.passes
     if passes is None:
         passes = max(1, min(spp, math.ceil(spp / 8))) if progress else 1
-    passes = max(1, min(int(passes), spp))
+    passes = min(passes, spp)
     base, extra = divmod(spp, passes)
     counts = [base + (1 if i < extra else 0) for i in range(passes)]
     sampler = "multijitter" if method == "sheet" else "independent"
@@ -186,8 +161,8 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
         t2 = time.perf_counter()
         ms, field_info = field_image(
             inputs, inputs.grid, image.shape[0], image.shape[1], math.tan(half_angle),
-            FieldSettings(photons=int(light_photons if light_photons is not None else spp * isp.field_photons_per_spp),
-                          forward_cone_deg=cone_deg, band_deg=float(isp.field_band_deg),
+            FieldSettings(photons=int(light_photons if light_photons is not None else spp * s.field_photons_per_spp),
+                          forward_cone_deg=cone_deg, band_deg=s.field_band_deg,
                           seed=pass_seed(seed, LIGHT_PASS), max_order=order))
         image = image + ms
         t_light = time.perf_counter() - t2
@@ -219,12 +194,14 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
     if field_ms:
         meta["integrator"]["estimator"] = "field"
         meta["integrator"]["field"] = field_info
+    meta["settings"] = settings.to_dict()
+    meta["settings_overrides"] = plain_json(settings.scene_overrides(scene))
     geom = inputs.geometry
     if resolution is not None:
         geom = rescaled_geometry(geom, image.shape[0], image.shape[1],
                                   geom.image_shape[1] / image.shape[1])
     return RenderResult(image=image, seconds=seconds, spp=spp, seed=seed, metadata=meta,
-                        geometry=geom)
+                        geometry=geom, settings=settings)
 
 
 #: ``[integrator] forward_chain = "auto"`` takes 4 (the light tracer's connections through up
@@ -238,9 +215,10 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
 LONG_CHAIN_CAMERA_DEPTH = 12.0
 
 
-def forward_chain(inputs) -> int:
-    """The hybrid's ``forward_chain`` for these inputs (the scene's key, "auto" resolved)."""
-    chain = getattr(inputs.scene.integrator, "forward_chain", "auto")
+def forward_chain(inputs, chain: int | str | None = None) -> int:
+    """The hybrid's ``forward_chain`` for these inputs: ``chain`` (2, 3, 4 or "auto"; default
+    the scene's ``[integrator] forward_chain``), "auto" resolved."""
+    chain = inputs.scene.integrator.forward_chain if chain is None else chain
     if chain == "auto":
         tau = float(inputs.grid_info.get("p99_optical_depth_normal", 0.0) or 0.0)
         return 4 if tau >= LONG_CHAIN_CAMERA_DEPTH else 2

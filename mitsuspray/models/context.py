@@ -22,7 +22,8 @@ class SnapshotContext:
     eq12_params : mitsuspray.models.eq12.Eq12Params or None
         The paper's free parameters (None: the defaults).
     quick_spp, full_spp : int or None
-        Samples per pixel of the quick and the converged renders (None: the scene's).
+        Samples per pixel of the quick and the converged renders (None: the scene's); ``full_spp``
+        also replaces the DBI render's ``[backlight] spp``.
     seed : int or None
         Render seed (None: the scene's).
     mass_fraction : float

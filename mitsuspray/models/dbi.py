@@ -129,6 +129,8 @@ def _dbi_result(cloud, geometry, ctx) -> DBIResult:
     """The snapshot's DBI render, made once for ``dbi`` and ``raw_plv``."""
     state = ctx.shared.setdefault(_KEY, {})
     if "result" not in state:
+        # the pipeline's spp (validate's --spp), when given, replaces [backlight] spp: recorded
+        # as the settings' spp_from = "argument" in the metadata
         res = _dbi.render_dbi(cloud, geometry.scene, spp=ctx.full_spp, seed=ctx.seed)
         state.update(result=res, spp=res.metadata["spp"], summary=_dbi.dbi_metrics(res))
     return state["result"]

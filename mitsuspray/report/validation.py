@@ -164,7 +164,8 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
         report tables (:class:`mitsuspray.models.ReportTable`) go to their CSV and section.
     times : only these snapshot times, s (default: all).
     image_time : the time shown in ``images.png`` / ``headline.png`` (default: the latest).
-    spp, quick_spp, seed : render settings (default: the scene's).
+    spp, quick_spp, seed : render settings (default: the scene's); ``spp`` also replaces the
+        DBI render's ``[backlight] spp``.
     sensitivity_study : also run the models' optional studies (their tables with ``optional``,
         e.g. eq. 12 with each free parameter moved off its default, which needs the
         reference).
