@@ -620,12 +620,15 @@ def test_z_counts_the_model_side_and_gives_none_when_the_calibration_fails(case,
     rc = main(["compare", str(io.sample_case_path()), "--images", pattern, "--background", str(bg),
                "--time", str(PLUME_T), "--pixel-size-mm", str(px * 1e3), "--injector-px", "32,2.5",
                "--axis-px", "1,0", "--models", "eq12", "--cfd-u-mm", "0.2", "--cfd-u-deg", "1.5",
-               "--scene", str(scene.scenes_dir() / "small_test.toml"), "--out", str(out)])
+               "--scene", str(scene.scenes_dir() / "small_test.toml"), "--out", str(out),
+               "--set", "integrator.seed=5", "--set", "render.quick_spp=2", "--seed", "3"])
     text = capsys.readouterr().out
     assert rc == 0, text
     line = next(x for x in text.splitlines() if " eq12 " in x)
     assert line.endswith("n/a (calibration failed)") and "0.200" in line, text
     data = json.loads((out / "compare.json").read_text(), parse_constant=lambda c: pytest.fail(f"JSON holds {c}"))
+    # the scene keys the command line replaced: --seed over --set integrator.seed
+    assert data["cli_overrides"] == {"integrator.seed": 3, "render.quick_spp": 2}
     jrow = next(r for r in data["rows"] if r["source"] == "eq12")
     assert jrow["calibration_failed"] is True and jrow["penetration_z"] is None and jrow["cone_angle_z"] is None
     assert jrow["model_penetration_u_cfd_m"] == pytest.approx(0.2e-3) and jrow["model_cone_angle_u_cfd_deg"] == 1.5

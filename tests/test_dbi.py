@@ -228,6 +228,9 @@ def test_pipeline_reports_dbi_and_raw_plv_liquid_length_next_to_mie_penetration(
         res = pipeline.run_snapshot(cloud, sc, models=("raw", "dbi", "raw_plv"))
     dbi_row, raw_plv = res.row("dbi"), res.row("raw_plv")
     ll = res.metadata["dbi"]["liquid_length_mm"]
+    # no spp given to the pipeline: the scene's [backlight] spp, and the metadata says so
+    assert dbi_row["spp"] == 2 and res.metadata["dbi"]["settings"]["spp"] == 2
+    assert res.metadata["dbi"]["settings"]["spp_from"] == "backlight.spp"
     assert dbi_row["penetration_m"] * 1e3 == pytest.approx(ll["dbi_render"]["0.0002"])
     assert raw_plv["penetration_m"] * 1e3 == pytest.approx(ll["raw_cfd_plv"]["0.0002"])
     # independent: the raw-CFD PLV of cfd_metrics on the same line of sight and pixels
