@@ -119,8 +119,11 @@ class RenderSettings:
         Scene: ``[integrator] roulette_order``.
     sheet_lobe_fraction : share of the one-sample MIS mixture that samples toward the sheet's
         source, in [0, 1) [dimensionless]. Scene: ``[integrator] sheet_lobe_fraction``.
-    estimator : how orders >= 2 are estimated: ``"field"``, ``"hybrid"`` or ``"camera"``
-        (the sheet method with orders >= 2 only). Scene: ``[integrator] estimator``.
+    estimator : how orders >= 2 are estimated: ``"field"`` (a field over the voxels imaged
+        deterministically, :mod:`mitsuspray.engine.ms_field`), ``"hybrid"`` (mostly by light
+        tracing from the sheet, :func:`mitsuspray.engine.plugins.light_tracer.light_trace`) or
+        ``"camera"`` (all by the camera-side walk); only the sheet method with orders >= 2
+        uses it. Scene: ``[integrator] estimator``.
     light_photons_per_sample : photons the hybrid traces per camera sample, > 0
         [photons / (pixel sample)]. Scene: ``[integrator] light_photons_per_sample``.
     forward_cone_deg : half angle of the forward cone that splits the hybrid's paths (and the
@@ -140,7 +143,8 @@ class RenderSettings:
         ``light_photons_per_sample`` (hybrid) or ``field_photons_per_spp`` (field).
     single_scattering : include order 1 (False: orders >= 2 only, for studies).
     variant : Mitsuba variant.
-    integrator_extra : further sheet-integrator properties (studies and benchmarks), a copy.
+    integrator_extra : further sheet-integrator properties (studies and benchmarks, e.g. the
+        earlier estimator: ``{"walk_lobe_lit_only": False}``), a copy.
     """
 
     method: str = _SCENE.integrator.method
