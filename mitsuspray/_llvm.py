@@ -18,6 +18,8 @@ import re
 import sys
 from pathlib import Path
 
+from mitsuspray import _lazy
+
 #: Oldest LLVM major version accepted. 15 and 16 abort inside Dr.Jit 1.5.
 MIN_LLVM_MAJOR = 17
 
@@ -115,6 +117,12 @@ def configure() -> tuple[Path, tuple[int, int, int]]:
     return _configured
 
 
+#: Dr.Jit and Mitsuba as :func:`mitsuspray._lazy.load` stand-ins: imported at their first use,
+#: after :func:`configure` (``from mitsuspray._llvm import drjit as dr`` at a module's top).
+#: Mitsuba's variant is set by :func:`import_mitsuba`.
+drjit = _lazy.load("drjit", before=configure)
+mitsuba = _lazy.load("mitsuba", before=configure)
+
 #: The Mitsuba variant of every render: LLVM backend, one wavelength (650 nm), AD-capable.
 DEFAULT_VARIANT = "llvm_ad_mono"
 
@@ -122,8 +130,7 @@ DEFAULT_VARIANT = "llvm_ad_mono"
 def import_mitsuba(variant: str = DEFAULT_VARIANT):
     """Configure libLLVM, import Mitsuba and set ``variant``; return the module."""
     configure()
-    import mitsuba as mi  # noqa: PLC0415  (import after choosing libLLVM is the point)
-
+    mi = _lazy.resolve(mitsuba)
     if variant not in mi.variants():
         raise RuntimeError(f"Mitsuba variant {variant!r} is not available; have {mi.variants()}")
     mi.set_variant(variant)
