@@ -11,6 +11,10 @@ from typing import Any
 
 import numpy as np
 
+from mitsuspray import _lazy
+
+spatial = _lazy.load("scipy.spatial")
+
 __all__ = ["ParcelDataError", "EmptyCloudError", "ParcelCloud", "median_spacing"]
 
 
@@ -215,8 +219,6 @@ def median_spacing(position: np.ndarray, n_sample: int = 20000, seed: int = 0, t
     float
         Median distance to the nearest other parcel (NaN for fewer than 2 parcels). [m]
     """
-    from scipy.spatial import cKDTree  # noqa: PLC0415  (heavy optional dependency)
-
     pos = np.asarray(position, dtype=np.float64)
     if len(pos) < 2:
         return float("nan")
@@ -224,7 +226,7 @@ def median_spacing(position: np.ndarray, n_sample: int = 20000, seed: int = 0, t
     if len(pos) > n_sample:
         q = pos[np.random.default_rng(seed).choice(len(pos), n_sample, replace=False)]
     if tree is None:
-        tree = cKDTree(pos, balanced_tree=False, compact_nodes=False)
+        tree = spatial.cKDTree(pos, balanced_tree=False, compact_nodes=False)
     d, _ = tree.query(q, k=[2], workers=-1)
     d = d[:, 0]
     if exclude_coincident:

@@ -22,7 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray.parcels import ParcelCloud, ParcelDataError
+
+ndimage = _lazy.load("scipy.ndimage")
 
 __all__ = ["ECN_PLV_THRESHOLDS", "PLV_MAX_PIXELS", "PLV_BULK_FRACTION", "PLV_BULK_MARGIN", "PLVResult",
            "axial_distance", "liquid_penetration", "projected_liquid_volume", "farthest_crossing",
@@ -245,9 +248,7 @@ def projected_liquid_volume(cloud: ParcelCloud, line_of_sight=None, pixel_size_m
     ok = (r >= 0) & (r < nrows) & (c >= 0) & (c < ncols)
     img = np.bincount(r[ok] * ncols + c[ok], vol[ok], nrows * ncols).reshape(nrows, ncols)
     if smoothing_sigma_m:
-        from scipy.ndimage import gaussian_filter  # noqa: PLC0415  (heavy optional dependency)
-
-        img = gaussian_filter(img, smoothing_sigma_m / pixel_size_m, mode="constant")
+        img = ndimage.gaussian_filter(img, smoothing_sigma_m / pixel_size_m, mode="constant")
     img = img * 1e9 / (pixel_size_m**2 * 1e6)  # m^3 -> mm^3, m^2 -> mm^2
     res = PLVResult(img, float(pixel_size_m), float(s_min), float(lat_min), a, e_lat, los, {})
     prof = img.max(axis=1)

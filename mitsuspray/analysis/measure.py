@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray.analysis.frame import DEFAULT_RULE, ImageAnalysisError, ImageFrame, SprayMeasurement
 from mitsuspray.analysis.reading import as_image
 from mitsuspray.analysis.threshold import subtract_background, threshold_value
+
+ndimage = _lazy.load("scipy.ndimage")
+skimage_measure = _lazy.load("skimage.measure")
 
 __all__ = ["spray_mask", "bilinear", "nan_measurement", "analyse_image", "MAX_SMOOTH_FRACTION",
            "check_smooth_px"]
@@ -75,8 +79,6 @@ def spray_mask(image, threshold: float, region: str = "largest") -> np.ndarray:
     numpy.ndarray
         (rows, cols) bool mask.
     """
-    from scipy import ndimage  # noqa: PLC0415  (heavy optional dependency)
-
     img = as_image(image)
     if region not in ("largest", "all"):
         raise ImageAnalysisError(f"region must be 'largest' or 'all', got {region!r}")
@@ -173,11 +175,9 @@ def analyse_image(image, frame, threshold: str | float = DEFAULT_RULE, *,
         if not (np.isfinite(smooth_px) and smooth_px > 0):
             raise ImageAnalysisError(f"smooth_px must be >= 0, got {smooth_px!r}")
         check_smooth_px(smooth_px, img.shape)
-        from scipy.ndimage import gaussian_filter  # noqa: PLC0415  (heavy optional dependency)
-
         # reflective padding: zeros outside the frame would dim a spray that leaves it, so its
         # region would stop short of the border and "tip at image edge" would never fire
-        img = gaussian_filter(img, float(smooth_px), mode="reflect")
+        img = ndimage.gaussian_filter(img, float(smooth_px), mode="reflect")
     if isinstance(threshold, str):
         rule = threshold
         thr = threshold_value(img, rule, fraction)
@@ -190,16 +190,12 @@ def analyse_image(image, frame, threshold: str | float = DEFAULT_RULE, *,
         return nan_measurement(thr, rule, f"no boundary found: threshold {thr:.4g} above every pixel")
     mask = spray_mask(img, thr, region)
 
-    from skimage.measure import find_contours  # noqa: PLC0415  (heavy optional dependency)
-
     # Sub-pixel contour of the chosen region only: zero the image outside it (1-px margin).
-    from scipy import ndimage  # noqa: PLC0415  (heavy optional dependency)
-
     keep = ndimage.binary_dilation(mask, iterations=1)
     work = np.where(keep, img, 0.0)
     work = np.where(mask, np.maximum(work, thr), np.minimum(work, np.nextafter(thr, -np.inf)))
     padded = np.pad(work, 1, constant_values=0.0)  # closes contours at the image edge
-    contours = find_contours(padded, level=thr)
+    contours = skimage_measure.find_contours(padded, level=thr)
     if contours:
         pts = np.concatenate(contours) - 1.0 + 0.5  # undo padding; array index -> pixel centre
         # For plotting: the contours one after the other, separated by a NaN row.

@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray.analysis.frame import ImageAnalysisError
 from mitsuspray.analysis.reading import as_image
+
+skimage_metrics = _lazy.load("skimage.metrics")
 
 __all__ = ["image_errors"]
 
@@ -37,8 +40,6 @@ def image_errors(image, reference, *, normalise: str = "max") -> dict:
            from error visibility to structural similarity", *IEEE Transactions on Image
            Processing* 13(4), 600-612, 2004.
     """
-    from skimage.metrics import structural_similarity  # noqa: PLC0415  (heavy optional dependency)
-
     a = as_image(image, "image")
     b = as_image(reference, "reference")
     if a.shape != b.shape:
@@ -59,6 +60,6 @@ def image_errors(image, reference, *, normalise: str = "max") -> dict:
     nb = float(np.linalg.norm(b))
     nrmse = float(np.linalg.norm(a - b) / nb) if nb > 0 else float("nan")
     win = min(7, min(a.shape) - (1 - min(a.shape) % 2))
-    ssim = float(structural_similarity(a, b, data_range=rng, win_size=max(win, 3))) if min(a.shape) >= 3 \
-        else float("nan")
+    ssim = (float(skimage_metrics.structural_similarity(a, b, data_range=rng, win_size=max(win, 3)))
+            if min(a.shape) >= 3 else float("nan"))
     return {"nrmse": nrmse, "ssim": ssim}

@@ -8,8 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray.io.images import ImageFileError, read_exr
 from mitsuspray.analysis.frame import ImageAnalysisError
+
+skimage_io = _lazy.load("skimage.io")
 
 __all__ = ["as_image", "read_image", "read_exr_image"]
 
@@ -63,14 +66,13 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         return as_image(np.load(path, allow_pickle=False), str(path))
     if suffix == ".exr":
         return as_image(read_exr_image(path), str(path))
-    import skimage.io  # noqa: PLC0415  (heavy optional dependency)
-
+    imread = skimage_io.imread  # a missing scikit-image is an ImportError, not an unreadable file
     try:
         with warnings.catch_warnings():
             # imageio imports its legacy DICOM plugin while it looks for a reader and warns
             # that the plugin is deprecated: nothing a caller of read_image can act on
             warnings.filterwarnings("ignore", message="The legacy `DICOM` plugin", category=DeprecationWarning)
-            data = skimage.io.imread(str(path))
+            data = imread(str(path))
     except Exception as exc:  # imageio raises many types for unreadable files
         raise ImageAnalysisError(f"{path}: cannot read as an image ({type(exc).__name__}: {exc})") from None
     return as_image(data, str(path))

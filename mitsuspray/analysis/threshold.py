@@ -6,8 +6,11 @@ from typing import Iterable
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray.analysis.frame import DEFAULT_FRACTION, DEFAULT_RULE, THRESHOLD_RULES, ImageAnalysisError
 from mitsuspray.analysis.reading import as_image
+
+skimage_filters = _lazy.load("skimage.filters")
 
 __all__ = ["subtract_background", "ensemble_average", "check_threshold", "threshold_value"]
 
@@ -165,11 +168,9 @@ def threshold_value(image, rule: str = DEFAULT_RULE, fraction: float | None = No
         k = int(np.searchsorted(cum, f * cum[-1]))
         return float(v[min(k, len(v) - 1)])
     # otsu
-    from skimage.filters import threshold_otsu  # noqa: PLC0415  (heavy optional dependency)
-
     if float(img.min()) == peak:
         return float("inf")  # uniform image: no two classes
-    t = float(threshold_otsu(img))
+    t = float(skimage_filters.threshold_otsu(img))
     if t <= 0.0:  # the boundary step takes everything outside the image as 0: above t
         raise ImageAnalysisError(
             f"Otsu's threshold of this image is {t:g} <= 0: its background lies below zero, and a "

@@ -19,7 +19,7 @@ import uuid
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from mitsuspray import _files
+from mitsuspray import _files, _lazy
 from mitsuspray.optics import cache as _cache
 from mitsuspray import models as _models
 from mitsuspray._checks import check_output_dir
@@ -36,6 +36,9 @@ from mitsuspray.batch.plan import (
 )
 from mitsuspray.batch.table import write_table
 from mitsuspray.batch.worker import error_rows, execute_task, limit_render_threads, task_paths, uses_mitsuba
+
+distributed = _lazy.load("distributed")
+tqdm_auto = _lazy.load("tqdm.auto")
 
 __all__ = ["BatchReport", "dask_client", "run_batch"]
 
@@ -95,11 +98,9 @@ def dask_client(scheduler: str | None = None, n_workers: int | None = None,
     The LocalCluster has ``n_workers`` (default: the usable cores) single-threaded worker
     processes and no dashboard; it is closed on exit.
     """
-    from distributed import Client, LocalCluster  # noqa: PLC0415  (heavy optional dependency)
-
     if scheduler:
         try:
-            client = Client(scheduler)
+            client = distributed.Client(scheduler)
         except (OSError, TimeoutError) as exc:
             raise BatchError(f"cannot connect to the Dask scheduler at {scheduler!r}: {exc}") from exc
         try:
@@ -115,12 +116,12 @@ def dask_client(scheduler: str | None = None, n_workers: int | None = None,
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
-                               **cluster_kwargs)
+        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
+                                           **cluster_kwargs)
     finally:
         if main:
             signal.signal(signal.SIGINT, old)
-    with cluster, Client(cluster) as client:
+    with cluster, distributed.Client(cluster) as client:
         yield client
 
 
@@ -302,10 +303,8 @@ def _run_batch(cases, out: Path, t_start: float, *, scene, models, sweep, times,
     nonlocal_rows: list[dict[str, Any]] = []
     bar = None
     if progress:
-        from tqdm.auto import tqdm  # noqa: PLC0415  (heavy optional dependency)
-
-        bar = tqdm(total=len(tasks), initial=len(skipped), desc="mitsuspray batch", unit="task",
-                   dynamic_ncols=True, file=sys.stderr)
+        bar = tqdm_auto.tqdm(total=len(tasks), initial=len(skipped), desc="mitsuspray batch", unit="task",
+                             dynamic_ncols=True, file=sys.stderr)
     files: dict[str, Path] = {}
     try:
         if pending:
@@ -362,8 +361,6 @@ def _share_cores(client) -> None:
 
 
 def _run_pending(client, pending, config, records, computed, failed, log_lines, bar) -> None:
-    from distributed import as_completed  # noqa: PLC0415  (heavy optional dependency)
-
     if any(uses_mitsuba(t.models) for t in pending):
         _share_cores(client)
     futures = {}
@@ -372,7 +369,7 @@ def _run_pending(client, pending, config, records, computed, failed, log_lines, 
                             f"{uuid.uuid4().hex[:6]}", pure=False, retries=0)
         futures[fut] = task
     try:
-        for fut in as_completed(futures):
+        for fut in distributed.as_completed(futures):
             task = futures[fut]
             try:
                 record = fut.result()

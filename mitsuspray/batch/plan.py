@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import importlib
+import inspect
 import itertools
 import json
 import logging
@@ -18,7 +19,9 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from mitsuspray import _files
+from mitsuspray import analysis as _analysis
 from mitsuspray import models as _models
+from mitsuspray import pipeline as _pipeline
 from mitsuspray._version import __version__
 from mitsuspray.io import input_files, read_case
 from mitsuspray.io.times import nearest_time_index
@@ -243,11 +246,6 @@ def check_pipeline_options(kwargs: Mapping[str, Any]) -> None:
     """Refuse, before any task runs, a sweep point whose options
     :func:`mitsuspray.pipeline.run_snapshot` does not take or would refuse (each bad task used
     to fail on a worker, a traceback in errors.log per task)."""
-    import inspect  # noqa: PLC0415
-
-    from mitsuspray import analysis as _analysis  # noqa: PLC0415
-    from mitsuspray import pipeline as _pipeline  # noqa: PLC0415
-
     allowed = set(inspect.signature(_pipeline.run_snapshot).parameters) - {"cloud", "scene", "models",
                                                                           "out_dir"}
     bad = sorted(set(kwargs) - allowed)

@@ -9,8 +9,12 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from mitsuspray import _lazy
 from mitsuspray._files import atomic_path
 from mitsuspray.batch.plan import LEADING_COLUMNS, TRAILING_COLUMNS, atomic_write_text
+
+pa = _lazy.load("pyarrow")
+pq = _lazy.load("pyarrow.parquet")
 
 __all__ = ["write_table", "read_table"]
 
@@ -40,9 +44,6 @@ def _column_values(rows: Sequence[Mapping[str, Any]], col: str) -> list[Any]:
 def write_table(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike,
                 sweep_names: Sequence[str] = ()) -> dict[str, Path]:
     """Write ``results.parquet`` and ``results.csv`` atomically; return their paths."""
-    import pyarrow as pa  # noqa: PLC0415  (heavy optional dependency)
-    import pyarrow.parquet as pq  # noqa: PLC0415  (heavy optional dependency)
-
     out = Path(out_dir)
     cols = _columns(rows, sweep_names)
     data = {c: _column_values(rows, c) for c in cols}
@@ -73,6 +74,4 @@ def write_table(rows: Sequence[Mapping[str, Any]], out_dir: str | os.PathLike,
 
 def read_table(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
     """The rows of a batch's ``results.parquet`` as dicts."""
-    import pyarrow.parquet as pq  # noqa: PLC0415  (heavy optional dependency)
-
     return pq.read_table(Path(out_dir) / "results.parquet").to_pylist()

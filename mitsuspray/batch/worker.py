@@ -20,7 +20,7 @@ import numpy as np
 from mitsuspray.optics import cache as _cache
 from mitsuspray import models as _models
 from mitsuspray._files import atomic_path
-from mitsuspray._llvm import LLVMNotFoundError, configure
+from mitsuspray._llvm import LLVMNotFoundError, configure, drjit as dr
 from mitsuspray.io.images import write_png_preview
 from mitsuspray.batch.plan import (
     BatchTask,
@@ -146,8 +146,6 @@ def limit_render_threads(n: int | None, models: Sequence[str] | None = None) -> 
         return
     try:
         configure()
-        import drjit as dr  # noqa: PLC0415  (after configure(), which chooses libLLVM)
-
         dr.set_thread_count(int(n))
         _render_threads_set = n
     except (LLVMNotFoundError, ImportError) as exc:  # the render itself reports these clearly

@@ -9,6 +9,7 @@ import sys
 from mitsuspray import models
 from mitsuspray._checks import check_output_dir
 from mitsuspray.io import read_case
+from mitsuspray.batch import run_batch
 from mitsuspray.cli.options import count, floats, models_help, reader_arguments, reader_options
 
 __all__ = ["add_parser", "run", "case_opener"]
@@ -76,8 +77,6 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from mitsuspray.batch import run_batch  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
-
     check_output_dir(args.out, "--out")
     sweep = {}
     for name, values in args.sweep:

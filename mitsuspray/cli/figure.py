@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 from mitsuspray._checks import check_output_file
+from mitsuspray.scene.parse import GAS_MATERIALS
+from mitsuspray.report.mie_figure import figure_mie_intensity
 
 __all__ = ["add_parser", "run"]
 
@@ -19,9 +21,6 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from mitsuspray.report.mie_figure import figure_mie_intensity  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
-    from mitsuspray.scene.parse import GAS_MATERIALS  # noqa: PLC0415
-
     # the figure's own checks name its Python arguments (out_png, wavelength_m): say the options
     if not str(args.out).lower().endswith(".png"):
         raise ValueError(f"--out {args.out}: the figure is a PNG; the name must end in .png")

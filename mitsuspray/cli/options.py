@@ -9,6 +9,7 @@ import tomllib
 from mitsuspray import models, scene
 from mitsuspray._checks import check_count, check_seed
 from mitsuspray._files import strict_json_text
+from mitsuspray.instrument.sensor import MAX_FRAMES
 
 __all__ = ["floats", "count", "frame_count", "seed", "fraction", "nonneg", "positive", "mapping",
            "reader_arguments", "reader_options", "cli_phrasing", "print_json", "models_help",
@@ -38,8 +39,6 @@ def count(text: str) -> int:
 
 def frame_count(text: str) -> int:
     """An integer in [1, sensor.MAX_FRAMES] (``render --frames``)."""
-    from mitsuspray.instrument.sensor import MAX_FRAMES  # noqa: PLC0415  (numpy: loaded when the option is parsed)
-
     try:
         v = int(text)
     except ValueError:

@@ -9,6 +9,7 @@ from mitsuspray._checks import check_output_dir, check_output_file
 from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.io import read_snapshot
 from mitsuspray.scene import as_scene
+from mitsuspray.engine import RenderError, render_snapshot, save_render
 from mitsuspray.instrument.sensor import SensorError, check_frames_sensor, frames_nbytes, write_camera_frames
 from mitsuspray.cli.options import count, floats, frame_count, nonneg, reader_arguments, reader_options, seed
 
@@ -47,8 +48,6 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from mitsuspray.engine import RenderError, render_snapshot, save_render  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
-
     if args.spp is not None and args.spp < 1:
         raise RenderError(f"--spp must be >= 1, got {args.spp}")
     if not str(args.out).lower().endswith(".exr"):

@@ -14,6 +14,7 @@ from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.analysis import ImageAnalysisError, check_threshold
 from mitsuspray.io import read_case
 from mitsuspray.pipeline import PipelineError, check_models
+from mitsuspray.report import validate
 from mitsuspray.cli.options import (count, floats, fraction, load_scene_arg, models_help, nonneg, reader_arguments,
                       reader_options, scene_overrides, seed)
 
@@ -42,8 +43,6 @@ def validation_options(p, default_set: str) -> None:
 
 
 def run_validation(args, case, out, command) -> int:
-    from mitsuspray.report import validate  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
-
     models = tuple(m.strip() for m in args.models.split(",") if m.strip())
     try:  # before reading any snapshot
         check_models(models)

@@ -8,8 +8,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray import analysis as _analysis
 from mitsuspray import scene as _scene
+
+ndimage = _lazy.load("scipy.ndimage")
 
 __all__ = ["CompareError", "CALIBRATION_TOLERANCE", "Calibration", "GridMap", "grid_map",
            "scene_for_calibration", "to_measurement_grid"]
@@ -132,8 +135,6 @@ def scene_for_calibration(scene, cal: Calibration, shape):
 
 def to_measurement_grid(image, cal: Calibration, gm: GridMap, shape) -> np.ndarray:
     """A scene-camera image (``gm.rows`` x ``gm.cols``) on the measurement's pixel grid."""
-    from scipy.ndimage import map_coordinates  # noqa: PLC0415  (heavy optional dependency)
-
     img = np.asarray(image, dtype=np.float64)
     if img.shape != (gm.rows, gm.cols):
         raise CompareError(f"model image shape {img.shape} differs from the scene camera's {(gm.rows, gm.cols)}")
@@ -143,4 +144,4 @@ def to_measurement_grid(image, cal: Calibration, gm: GridMap, shape) -> np.ndarr
     a, lat = cal.axis_px, cal.lateral_px
     R = gm.r0 + d_r * a[0] + d_c * a[1]
     C = gm.c0 + d_r * lat[0] + d_c * lat[1]
-    return map_coordinates(img, [R - 0.5, C - 0.5], order=1, mode="constant", cval=0.0)
+    return ndimage.map_coordinates(img, [R - 0.5, C - 0.5], order=1, mode="constant", cval=0.0)

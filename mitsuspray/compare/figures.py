@@ -1,4 +1,4 @@
-"""Figures of :func:`mitsuspray.compare.compare` (matplotlib is imported inside the functions).
+"""Figures of :func:`mitsuspray.compare.compare` (matplotlib is imported when a figure is drawn).
 
 ``images_figure``: one row per measurement time, the measurement's ensemble average first and
 then every model's image on the measurement's pixel grid, each scaled to its own 99.5th
@@ -16,7 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray._files import atomic_path
+
+plt = _lazy.pyplot()
 
 __all__ = ["MEAS_COLOR", "MODEL_COLOR", "images_figure", "penetration_figure"]
 
@@ -25,11 +28,6 @@ MODEL_COLOR = "#ff8c00"
 
 
 def images_figure(result, cal, path) -> Path:
-    import matplotlib  # noqa: PLC0415  (heavy optional dependency)
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt  # noqa: PLC0415  (after choosing the Agg backend)
-
     times = sorted(result.images)
     sources = ["measurement"] + [s for s in result.images[times[0]] if s != "measurement"]
     rows, cols = result.images[times[0]]["measurement"].shape
@@ -79,11 +77,6 @@ def images_figure(result, cal, path) -> Path:
 
 
 def penetration_figure(result, path) -> Path:
-    import matplotlib  # noqa: PLC0415  (heavy optional dependency)
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt  # noqa: PLC0415  (after choosing the Agg backend)
-
     rows = result.rows
     meas = sorted((r for r in rows if r["source"] == "measurement"), key=lambda r: r["time_s"])
     t = np.array([r["time_s"] for r in meas]) * 1e3

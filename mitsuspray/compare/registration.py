@@ -6,6 +6,11 @@ import math
 
 import numpy as np
 
+from mitsuspray import _lazy
+
+ndimage = _lazy.load("scipy.ndimage")
+optimize = _lazy.load("scipy.optimize")
+skimage_registration = _lazy.load("skimage.registration")
 
 __all__ = ["REGISTER_MAX_SIDE", "warp", "block_mean", "register"]
 
@@ -13,16 +18,14 @@ __all__ = ["REGISTER_MAX_SIDE", "warp", "block_mean", "register"]
 def warp(img: np.ndarray, inj, scale: float, shift, *, prefiltered: bool = False) -> np.ndarray:
     """``img`` magnified by ``scale`` about ``inj`` and shifted by ``shift`` (rows, cols px).
     ``prefiltered``: ``img`` holds cubic B-spline coefficients (``scipy.ndimage.spline_filter``)."""
-    from scipy.ndimage import map_coordinates  # noqa: PLC0415  (heavy optional dependency)
-
     rows, cols = img.shape
     rr, cc = np.meshgrid(np.arange(rows) + 0.5, np.arange(cols) + 0.5, indexing="ij")
     src_r = inj[0] + (rr - shift[0] - inj[0]) / scale
     src_c = inj[1] + (cc - shift[1] - inj[1]) / scale
     # cubic splines: bilinear interpolation blurs by an amount that varies with the sub-pixel
     # offset, which biases the fitted scale by ~1 % on images with 2-5 px features
-    return map_coordinates(img, [src_r - 0.5, src_c - 0.5], order=3, mode="constant", cval=0.0,
-                           prefilter=not prefiltered)
+    return ndimage.map_coordinates(img, [src_r - 0.5, src_c - 0.5], order=3, mode="constant", cval=0.0,
+                                   prefilter=not prefiltered)
 
 
 #: Registration works on images block-averaged to at most this many pixels on a side (the
@@ -47,11 +50,6 @@ def register(measured, model, injector_px, *, smooth_px: float = 2.0) -> dict:
     ``shift_px`` (the measured injector lies at the stated one plus this), ``nrmse`` before
     and after.
     """
-    # scipy.ndimage/optimize add ~1 s to every CLI start (cli imports this module): local
-    from scipy.ndimage import gaussian_filter, spline_filter  # noqa: PLC0415  (heavy optional dependency)
-    from scipy.optimize import minimize  # noqa: PLC0415  (heavy optional dependency)
-    from skimage.registration import phase_cross_correlation  # noqa: PLC0415  (heavy optional dependency)
-
     a = np.asarray(measured, float)
     b = np.asarray(model, float)
     if a.ndim != 2 or a.shape != b.shape:
@@ -68,7 +66,7 @@ def register(measured, model, injector_px, *, smooth_px: float = 2.0) -> dict:
         smooth_px = smooth_px / f
 
     def blur(x):
-        return gaussian_filter(x, smooth_px, mode="constant") if smooth_px else x
+        return ndimage.gaussian_filter(x, smooth_px, mode="constant") if smooth_px else x
 
     a = blur(a)
     bb = blur(b)
@@ -76,7 +74,7 @@ def register(measured, model, injector_px, *, smooth_px: float = 2.0) -> dict:
         return {"scale": float("nan"), "shift_px": [float("nan")] * 2, "nrmse_before": float("nan"),
                 "nrmse_after": float("nan")}
     a = a / a.max()
-    b = spline_filter(b / bb.max(), order=3, mode="constant")
+    b = ndimage.spline_filter(b / bb.max(), order=3, mode="constant")
     na = float(np.linalg.norm(a))
     inj = tuple(injector_px)
 
@@ -88,13 +86,13 @@ def register(measured, model, injector_px, *, smooth_px: float = 2.0) -> dict:
         g = float(np.vdot(w, a)) / ww if ww > 0 else 0.0
         return float(np.linalg.norm(g * w - a)) / na
 
-    sh0 = phase_cross_correlation(a, bb / bb.max(), upsample_factor=1, normalization=None)[0]
+    sh0 = skimage_registration.phase_cross_correlation(a, bb / bb.max(), upsample_factor=1, normalization=None)[0]
     starts = [np.array([0.0, 0.0, 0.0]), np.array([0.0, float(sh0[0]), float(sh0[1])])]
     best = None
     for x0 in starts:
-        res = minimize(cost, x0, method="Nelder-Mead",
-                       options={"xatol": 1e-5, "fatol": 1e-12, "maxiter": 3000,
-                                "initial_simplex": x0 + np.array([[0, 0, 0], [0.05, 0, 0], [0, 3, 0], [0, 0, 3]])})
+        simplex = x0 + np.array([[0, 0, 0], [0.05, 0, 0], [0, 3, 0], [0, 0, 3]])
+        res = optimize.minimize(cost, x0, method="Nelder-Mead",
+                                options={"xatol": 1e-5, "fatol": 1e-12, "maxiter": 3000, "initial_simplex": simplex})
         if best is None or res.fun < best.fun:
             best = res
     return {"scale": float(math.exp(best.x[0])), "shift_px": [float(best.x[1]) * f, float(best.x[2]) * f],

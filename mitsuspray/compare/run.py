@@ -5,11 +5,13 @@ from __future__ import annotations
 import math
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray import analysis as _analysis
 from mitsuspray import io as _io
 from mitsuspray import models as _models
@@ -23,6 +25,8 @@ from mitsuspray.compare.outputs import ROW_COLUMNS, CompareResult, write_outputs
 from mitsuspray.compare.registration import register
 from mitsuspray.instrument import frames as _frames
 from mitsuspray.io.times import nearest_time_index
+
+ndimage = _lazy.load("scipy.ndimage")
 
 __all__ = ["COMPARE_SET", "BOOTSTRAP_RESAMPLES", "DARK_SNR", "bootstrap",
            "signal_to_noise", "border_median", "match_time", "nan_row", "compare",
@@ -73,9 +77,7 @@ DARK_SNR = 5.0
 def signal_to_noise(img: np.ndarray, smooth_px: float) -> tuple[float, float]:
     """Peak of the blurred image and the robust rms noise of its blurred border ring (1.4826
     x the median absolute deviation: the spray may touch the border)."""
-    from scipy.ndimage import gaussian_filter  # noqa: PLC0415  (heavy optional dependency)
-
-    sm = gaussian_filter(img, smooth_px, mode="nearest") if smooth_px else img
+    sm = ndimage.gaussian_filter(img, smooth_px, mode="nearest") if smooth_px else img
     ring = np.concatenate([sm[0], sm[-1], sm[1:-1, 0], sm[1:-1, -1]])
     noise = 1.4826 * float(np.median(np.abs(ring - np.median(ring))))
     return float(sm.max()), noise
@@ -615,8 +617,6 @@ def axis_hypotheses(store: list, cal: Calibration, shape, smooth_px: float, refe
     """Register the reference image laid along other spray axes -- the four pixel directions and
     the measured principal axis of each time -- and, when one fits (usable, NRMSE under
     :data:`REG_MIN_GAIN` x the stated axis's), the check naming the axis; else ``stated``."""
-    from dataclasses import replace  # noqa: PLC0415
-
     a0 = np.array(cal.axis_px)
     hyps: list[np.ndarray] = []
     for h in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] + [x[4] for x in store if x[4] is not None]:

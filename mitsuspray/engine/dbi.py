@@ -50,6 +50,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray import engine as render_mod
 from mitsuspray import scene as scene_mod
 from mitsuspray._llvm import configure
@@ -57,6 +58,8 @@ from mitsuspray.analysis.cfd import ECN_PLV_THRESHOLDS, farthest_crossing, proje
 from mitsuspray.engine.plugins import register_data, release_data
 from mitsuspray.engine.plugins.dbi_integrator import BacklightData
 from mitsuspray.engine import SCENE_UNIT_M, sensor_dict
+
+ndimage = _lazy.load("scipy.ndimage")
 
 __all__ = ["DBIResult", "DBIError", "render_dbi", "forward_fraction", "acceptance",
            "collected_fraction", "plv_coefficient",
@@ -284,9 +287,7 @@ def _smoothed(plv: np.ndarray, smooth_px: float) -> np.ndarray:
     img = np.asarray(plv, float)
     if not smooth_px:
         return img
-    from scipy.ndimage import gaussian_filter  # noqa: PLC0415  (heavy optional dependency)
-
-    return gaussian_filter(img, float(smooth_px), mode="reflect")  # reflect: no dark frame edge
+    return ndimage.gaussian_filter(img, float(smooth_px), mode="reflect")  # reflect: no dark frame edge
 
 
 def liquid_length(plv: np.ndarray, geometry, thresholds=ECN_PLV_THRESHOLDS,

@@ -10,10 +10,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mitsuspray._version import __version__
+from mitsuspray import _lazy
 from mitsuspray import scene as scene_mod
 from mitsuspray._checks import check_seed, pass_seed
 from mitsuspray._files import plain_json
-from mitsuspray._llvm import DEFAULT_VARIANT, configure
+from mitsuspray._llvm import DEFAULT_VARIANT, configure, drjit as dr
 from mitsuspray.parcels import ParcelCloud
 from mitsuspray.engine.plugins import release_data
 from mitsuspray.engine.plugins.light_tracer import light_trace
@@ -21,6 +22,8 @@ from mitsuspray.engine.camera import camera_data, lens_half_angle_rad, rescaled_
 from mitsuspray.engine.inputs import RADIANCE_UNIT, RenderError, RenderInputs, prepare
 from mitsuspray.engine.ms_field import FieldSettings, field_image
 from mitsuspray.engine.scene_dict import mitsuba_scene
+
+tqdm = _lazy.load("tqdm")
 
 __all__ = ["RenderResult", "render_snapshot", "FILM_BYTES_PER_PIXEL"]
 
@@ -162,9 +165,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, spp: int | None = None, seed
     acc = None
     bar = None
     if progress:
-        from tqdm import tqdm  # noqa: PLC0415  (heavy optional dependency)
-
-        bar = tqdm(total=spp, unit="spp", desc="render", leave=False)
+        bar = tqdm.tqdm(total=spp, unit="spp", desc="render", leave=False)
     t1 = time.perf_counter()
     try:
         for i, n in enumerate(counts if (single_scattering or not field_ms) else []):
@@ -296,8 +297,6 @@ def _multijitter_split(n: int) -> list[int]:
 
 
 def _metadata(inputs, mi, **kw) -> dict:
-    import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
-
     sc = inputs.scene
     cloud = inputs.cloud
     return {

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray.optics import droplet_scattering
 from mitsuspray.medium import weights as _weights
 from mitsuspray.medium.grid import GridTooLargeError
@@ -54,6 +55,10 @@ from mitsuspray.medium.weights import deposit_weights, slice_for
 from mitsuspray.engine.plugins._data import face_cells
 from mitsuspray.engine.camera import camera_data
 from mitsuspray.engine.inputs import SCENE_UNIT_M
+
+ndimage = _lazy.load("scipy.ndimage")
+#: the numba kernels (compiled on first use)
+fk = _lazy.load("mitsuspray.engine._field_kernels")
 
 __all__ = ["FieldSettings", "band_edges_rad", "last_scattering_bands", "field_image"]
 
@@ -352,10 +357,6 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
     info : dict
         Photons, recorded segments, bands, internal grid, seconds per step.
     """
-    from scipy.ndimage import map_coordinates  # noqa: PLC0415  (heavy optional dependency)
-
-    from mitsuspray.engine import _field_kernels as fk  # noqa: PLC0415  (heavy optional dependency: numba)
-
     t0 = time.perf_counter()
     med, sheet = inputs.medium, inputs.sheet
     n0, n1, n2 = med.shape
@@ -432,7 +433,7 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
         r = (np.arange(rows) + 0.5) * ri / rows - 0.5
         c = (np.arange(cols) + 0.5) * ci / cols - 0.5
         R, C = np.meshgrid(r, c, indexing="ij")
-        img = map_coordinates(img_i, [R, C], order=1, mode="nearest")
+        img = ndimage.map_coordinates(img_i, [R, C], order=1, mode="nearest")
     else:
         img = img_i
     t3 = time.perf_counter()

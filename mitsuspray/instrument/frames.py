@@ -31,8 +31,13 @@ from typing import Sequence
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray._files import atomic_path
 from mitsuspray.analysis import ImageAnalysisError, read_exr_image
+
+tifffile = _lazy.load("tifffile")
+iio = _lazy.load("imageio.v3")
+PIL_Image = _lazy.load("PIL.Image")
 
 __all__ = ["FrameError", "FrameStack", "ShotSet", "read_frames", "read_shot_set", "declared_shape",
            "IMAGE_SUFFIXES", "write_tiff_frames"]
@@ -85,10 +90,9 @@ def _bits_of_dtype(dtype: np.dtype) -> int | None:
 
 
 def _read_tiff(path: Path):
-    import tifffile  # noqa: PLC0415  (heavy optional dependency)
-
+    TiffFile = tifffile.TiffFile  # a missing tifffile is an ImportError, not an unreadable file
     try:
-        with tifffile.TiffFile(str(path)) as tif:
+        with TiffFile(str(path)) as tif:
             series = tif.series[0]
             data = series.asarray()
             axes = series.axes
@@ -118,10 +122,9 @@ def _read_tiff(path: Path):
 
 
 def _read_plain(path: Path):
-    import imageio.v3 as iio  # noqa: PLC0415  (heavy optional dependency)
-
+    imread = iio.imread  # a missing imageio is an ImportError, not an unreadable file
     try:
-        data = iio.imread(str(path))
+        data = imread(str(path))
     except Exception as exc:  # imageio raises many types for unreadable files
         raise FrameError(f"{path}: cannot read as an image ({type(exc).__name__}: {exc})") from None
     data = np.asarray(data)
@@ -139,8 +142,6 @@ def declared_shape(path: str | os.PathLike) -> tuple[int, int, int] | None:
     suffix = path.suffix.lower()
     try:
         if suffix in (".tif", ".tiff"):
-            import tifffile  # noqa: PLC0415  (heavy optional dependency)
-
             with tifffile.TiffFile(str(path)) as tif:
                 series = tif.series[0]
                 shape, axes = tuple(int(n) for n in series.shape), series.axes
@@ -149,9 +150,7 @@ def declared_shape(path: str | os.PathLike) -> tuple[int, int, int] | None:
         elif suffix == ".npy":
             shape = tuple(int(n) for n in np.load(path, mmap_mode="r", allow_pickle=False).shape)
         elif suffix in (".png", ".jpg", ".jpeg", ".bmp"):
-            from PIL import Image  # noqa: PLC0415  (heavy optional dependency)
-
-            with Image.open(path) as im:  # reads the header only
+            with PIL_Image.open(path) as im:  # reads the header only
                 shape = (int(im.size[1]), int(im.size[0]))
         else:
             return None
@@ -296,8 +295,6 @@ def write_tiff_frames(path: str | os.PathLike, frames: np.ndarray, *, bit_depth:
                       metadata: dict | None = None) -> Path:
     """Write one 16-bit TIFF (``frames`` (rows, cols), or a stack -> a multi-page TIFF),
     atomically, with a JSON ImageDescription holding ``bit_depth`` and ``metadata``."""
-    import tifffile  # noqa: PLC0415  (heavy optional dependency)
-
     arr = np.asarray(frames)
     if arr.dtype != np.uint16:
         if arr.min() < 0 or arr.max() > 65535:

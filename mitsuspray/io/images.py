@@ -14,7 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray._files import atomic_path
+
+OpenEXR = _lazy.load("OpenEXR")
+mpimg = _lazy.load("matplotlib.image")
 
 __all__ = ["ImageFileError", "read_exr", "write_exr", "TONE_MAP", "tone_map", "write_png_preview"]
 
@@ -25,11 +29,10 @@ class ImageFileError(ValueError):
 
 def _openexr():
     try:
-        import OpenEXR  # noqa: PLC0415  (heavy optional dependency)
+        return _lazy.resolve(OpenEXR)
     except ImportError:
         raise ImageFileError("reading or writing EXR needs the OpenEXR package "
                              "(pip install OpenEXR)") from None
-    return OpenEXR
 
 
 def write_exr(path: str | os.PathLike, image: np.ndarray, *, atomic: bool = True) -> Path:
@@ -125,8 +128,6 @@ def tone_map(image: np.ndarray) -> tuple[np.ndarray, float]:
 def write_png_preview(path: str | os.PathLike, image: np.ndarray, *, atomic: bool = True) -> float:
     """Write the :func:`tone_map` preview of ``image`` as an 8-bit grey PNG; returns the value
     that maps to white. ``atomic`` as in :func:`write_exr`."""
-    import matplotlib.image as mpimg  # noqa: PLC0415  (heavy optional dependency)
-
     png, white = tone_map(image)
     path = Path(path)
     if not atomic:

@@ -24,10 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray.parcels import ParcelCloud
 from mitsuspray.io.common import Case, SnapshotReadError
 from mitsuspray.io.registry import ReaderSpec, register_reader
 from mitsuspray.io.times import same_time
+
+pa = _lazy.load("pyarrow")
+pacsv = _lazy.load("pyarrow.csv")
+pc = _lazy.load("pyarrow.compute")
+pq = _lazy.load("pyarrow.parquet")
 
 __all__ = ["read_table", "table_times", "CANONICAL", "REQUIRED", "ALIASES", "SUFFIXES"]
 
@@ -77,18 +83,12 @@ def _scale(key: str, unit: str, path) -> tuple[float, float]:
 
 def _load(path: Path, delimiter: str | None, only: str | None = None, names_only: bool = False):
     """The table (or only its column ``only``, or with ``names_only`` its column names)."""
-    import pyarrow as pa  # noqa: PLC0415  (heavy optional dependency)
-
     name = path.name.lower()
     try:
         if name.endswith((".parquet", ".pq")):
-            import pyarrow.parquet as pq  # noqa: PLC0415  (heavy optional dependency)
-
             if names_only:
                 return pq.read_schema(path).names
             return pq.read_table(path, columns=None if only is None else [only])
-        import pyarrow.csv as pacsv  # noqa: PLC0415  (heavy optional dependency)
-
         if delimiter is None and name.endswith((".tsv", ".txt")):
             delimiter = "\t" if name.endswith(".tsv") else " "
         parse = pacsv.ParseOptions(delimiter=delimiter or ",")
@@ -211,9 +211,6 @@ def read_table(path, columns: dict | None = None, units: dict | None = None, tim
 
 
 def _numeric(tab, col: str, path) -> np.ndarray:
-    import pyarrow as pa  # noqa: PLC0415  (heavy optional dependency)
-    import pyarrow.compute as pc  # noqa: PLC0415  (heavy optional dependency)
-
     arr = tab.column(col)
     if not (pa.types.is_integer(arr.type) or pa.types.is_floating(arr.type) or pa.types.is_null(arr.type)):
         raise SnapshotReadError(f"{path}: column {col!r} is not numeric (type {arr.type})")

@@ -6,8 +6,11 @@ import math
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray.parcels import median_spacing
 from mitsuspray.medium.grid import grid_bytes_per_voxel, grid_dims, pad_voxels
+
+spatial = _lazy.load("scipy.spatial")
 
 __all__ = ["SMOOTHING_NEIGHBOURS", "SMOOTHING_CAP", "POISSON_MEDIAN_TO_CELL", "smoothing_lengths",
            "choose_voxel_size", "voxel_size_for"]
@@ -58,9 +61,7 @@ def smoothing_lengths(q_scene: np.ndarray, mode="auto", *, k: int = SMOOTHING_NE
     q = np.asarray(q_scene, float)
     n = len(q)
     if mode == "local" and n > k:
-        from scipy.spatial import cKDTree  # noqa: PLC0415  (heavy optional dependency)
-
-        dist, _ = cKDTree(q).query(q, k=k + 1, workers=-1)
+        dist, _ = spatial.cKDTree(q).query(q, k=k + 1, workers=-1)
         ell = dist[:, k] * (4.0 * math.pi / (3.0 * k)) ** (1.0 / 3.0)
         med = float(np.median(ell))
         return np.minimum(ell, cap * med) if med > 0 else ell

@@ -6,6 +6,10 @@ import math
 
 import numpy as np
 
+from mitsuspray import _lazy
+
+special = _lazy.load("scipy.special")
+
 __all__ = ["linear_weights", "box_weights", "deposit_weights", "DEPOSIT_SLICE", "slice_for",
            "kernel_voxels_per_axis", "BOX_BYTES_PER_VOXEL", "gaussian_weights", "kernel_support",
            "GAUSS_SUPPORT"]
@@ -60,8 +64,6 @@ def gaussian_weights(u: np.ndarray, half: np.ndarray, dims: np.ndarray) -> tuple
     (sigma = 2 half / sqrt(12) voxels, cut at 3 sigma and renormalised), integrated exactly
     over the voxels: flat indices and weights (n, m^3) per unit volume, as :func:`box_weights`.
     A smooth kernel: the box's faces show as squares once pixels are finer than its width."""
-    from scipy.special import ndtr  # noqa: PLC0415  (heavy optional dependency)
-
     sig = np.asarray(half, float)[:, None] * (2.0 / math.sqrt(12.0))
     reach = 3.0 * sig
     m = int(math.ceil(2.0 * float(reach.max()) - 1e-9)) + 1
@@ -72,7 +74,7 @@ def gaussian_weights(u: np.ndarray, half: np.ndarray, dims: np.ndarray) -> tuple
         idx = i0[:, d:d + 1] + js[None, :]
         lo = np.maximum(idx, u[:, d:d + 1] - reach)
         hi = np.minimum(idx + 1.0, u[:, d:d + 1] + reach)
-        w = np.where(hi > lo, ndtr((hi - u[:, d:d + 1]) / sig) - ndtr((lo - u[:, d:d + 1]) / sig), 0.0)
+        w = np.where(hi > lo, special.ndtr((hi - u[:, d:d + 1]) / sig) - special.ndtr((lo - u[:, d:d + 1]) / sig), 0.0)
         w /= w.sum(axis=1, keepdims=True)
         per_axis.append((np.clip(idx, 0, dims[d] - 1), w))
     (ix, wx), (iy, wy), (iz, wz) = per_axis

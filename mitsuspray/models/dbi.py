@@ -31,6 +31,8 @@ from mitsuspray.engine.dbi import DBIResult
 from mitsuspray.models.registry import NO_IMAGE, ModelSpec, ReportTable, register
 from mitsuspray.models.sets import VOXEL_PARCELS
 
+plt = _lazy.pyplot()
+
 __all__ = ["ECN_PLV_THRESHOLD", "VALIDATE_BACKLIGHT", "dbi_figure", "dbi_table_row"]
 
 #: ECN liquid-length threshold of the ``dbi``/``raw_plv`` rows, mm^3 of liquid per mm^2.
@@ -77,7 +79,6 @@ def dbi_figure(result: DBIResult, path) -> str:
     str
         ``path``.
     """
-    plt = _lazy.pyplot()
     g = result.geometry
     ext = g.image_extent_mm()
     vmax = float(max(result.tau.max(), result.tau_beer_lambert.max(), 1e-6))  # one scale: the ratio shows

@@ -80,12 +80,16 @@ from dataclasses import replace
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray import medium as voxels
 from mitsuspray import optics as _optics
 from mitsuspray.models.incoherent import incoherent_image
 from mitsuspray.models.projection import splat
 from mitsuspray.models.registry import ABSOLUTE, ModelSpec, register
 from mitsuspray.models.sets import DEFAULTS, FAST
+
+sparse = _lazy.load("scipy.sparse")
+sparse_linalg = _lazy.load("scipy.sparse.linalg")
 
 __all__ = ["forward_lobe_image", "DiffusionError", "truncated_grid", "block_mean", "DiffusionSolution",
            "levermore_pomraning", "solve_diffusion", "column_radiance", "grid_image",
@@ -293,10 +297,6 @@ def solve_diffusion(sigma_tr, sigma_a, q0, h: float, q1=None, *, medium=None,
     .. [2] A. Ishimaru, *Wave Propagation and Scattering in Random Media*, Academic Press,
            1978.
     """
-    # scipy.sparse.linalg adds ~0.6 s to every CLI start (models imports this module): local
-    from scipy.sparse import coo_matrix  # noqa: PLC0415  (heavy optional dependency)
-    from scipy.sparse.linalg import LinearOperator, cg  # noqa: PLC0415  (heavy optional dependency)
-
     sigma_tr = np.asarray(sigma_tr, dtype=np.float64)
     sigma_a = np.asarray(sigma_a, dtype=np.float64)
     q0 = np.asarray(q0, dtype=np.float64)
@@ -375,7 +375,7 @@ def solve_diffusion(sigma_tr, sigma_a, q0, h: float, q1=None, *, medium=None,
         rows.append(np.arange(n))
         cols.append(np.arange(n))
         vals.append(dvec)
-        M = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+        M = sparse.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                        shape=(n, n)).tocsr()
         return M, rhs.ravel()[ii], leak_coef
 
@@ -389,16 +389,16 @@ def solve_diffusion(sigma_tr, sigma_a, q0, h: float, q1=None, *, medium=None,
             x = np.zeros(n)
             break
         dinv = 1.0 / M.diagonal()
-        pre = LinearOperator((n, n), matvec=lambda v: dinv * v, dtype=np.float64)
+        pre = sparse_linalg.LinearOperator((n, n), matvec=lambda v: dinv * v, dtype=np.float64)
         it = [0]
 
         def count(_):
             it[0] += 1
 
         try:
-            x, info = cg(M, b, x0=x, rtol=rtol, maxiter=maxiter, M=pre, callback=count)
+            x, info = sparse_linalg.cg(M, b, x0=x, rtol=rtol, maxiter=maxiter, M=pre, callback=count)
         except TypeError:  # scipy < 1.12 spells it tol
-            x, info = cg(M, b, x0=x, tol=rtol, maxiter=maxiter, M=pre, callback=count)
+            x, info = sparse_linalg.cg(M, b, x0=x, tol=rtol, maxiter=maxiter, M=pre, callback=count)
         if info < 0:
             raise DiffusionError(f"diffusion solve failed (scipy cg info={info})")
         total_it += it[0]

@@ -21,7 +21,11 @@ from typing import Iterator
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray.parcels import median_spacing
+
+numba = _lazy.load("numba")
+spatial = _lazy.load("scipy.spatial")
 
 __all__ = ["NumbaUnavailableError", "isolated_parcel_mask", "kdtree_path", "median_spacing", "shelter_rank"]
 
@@ -98,13 +102,11 @@ def _isolated(position, radius_m, min_neighbours, radius_factor):
 
 
 def _isolated_kdtree(pos, radius_m, min_neighbours, radius_factor):
-    from scipy.spatial import cKDTree  # noqa: PLC0415  (heavy optional dependency)
-
     n = len(pos)
     ext = float(np.max(pos.max(axis=0) - pos.min(axis=0)))
     order = _spatial_order(pos, max(ext / 256.0, 1e-12))
     ps = pos[order]
-    tree = cKDTree(ps, balanced_tree=False, compact_nodes=False)
+    tree = spatial.cKDTree(ps, balanced_tree=False, compact_nodes=False)
     if radius_m is None:
         radius_m = radius_factor * median_spacing(ps, tree=tree)
     if not (radius_m > 0):  # all parcels coincident: none isolated
@@ -361,13 +363,13 @@ def _cell_kernels():
             _CELL_KERNELS = False
         else:
             try:
-                import numba  # noqa: PLC0415  (heavy optional dependency)
+                njit = numba.njit
             except ImportError as exc:
                 raise NumbaUnavailableError(
                     f"numba, a required dependency of mitsuspray's neighbour search, cannot be "
                     f"imported ({exc}); install it (pip install numba), or set "
                     f"MITSUSPRAY_CELL_FILTER=0 to choose the KD-tree path") from exc
-            jit = numba.njit(cache=True, nogil=True)
+            jit = njit(cache=True, nogil=True)
             _CELL_KERNELS = (jit(_isolated_cells_kernel), jit(_nn_cells_kernel), jit(_cell_sort_kernel),
                              jit(_radix_order_kernel), jit(_shelter_rank_kernel))
     return _CELL_KERNELS or None

@@ -10,13 +10,14 @@ from typing import Sequence
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray import models as _models
 from mitsuspray._files import atomic_path
 from mitsuspray.analysis import LIQUID_LENGTH_RULE
 
+plt = _lazy.load("matplotlib.pyplot")
+
 __all__ = ["figure_penetration", "figure_images", "figure_pareto", "figure_headline"]
-
-
 
 
 def _style(model: str) -> dict:
@@ -30,8 +31,6 @@ def _sqrt_display(img: np.ndarray) -> np.ndarray:
 
 
 def _savefig(fig, path: Path) -> Path:
-    import matplotlib.pyplot as plt  # noqa: PLC0415  (heavy optional dependency)
-
     try:
         with atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
@@ -48,8 +47,6 @@ def _ms(t):
 def figure_penetration(rows: Sequence[dict], path, reference: str | None = None) -> Path:
     """Penetration vs time for all models (Fig. 5a) and deviation from the reference (Fig. 5b;
     default: the registry's reference)."""
-    import matplotlib.pyplot as plt  # noqa: PLC0415  (heavy optional dependency)
-
     reference = _models.reference() if reference is None else reference
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     models = list(dict.fromkeys(r["model"] for r in rows))
@@ -124,8 +121,6 @@ def _show(ax, img, geometry, title, meas=None, mass_pen=None, crop=None):
 def figure_images(result, path, mass_pen=None) -> Path:
     """The models' images side by side (Fig. 4): max-normalised, square-root grey scale, with
     the spray boundary (orange), tip (orange line) and raw-CFD 99 %-mass penetration (cyan dashes)."""
-    import matplotlib.pyplot as plt  # noqa: PLC0415  (heavy optional dependency)
-
     names = list(result.images)
     n = len(names)
     crop = _crop_limits(result)
@@ -157,8 +152,6 @@ def _pareto_front(x, y):
 
 def figure_pareto(summary: dict, path, reference: str | None = None) -> Path:
     """Speed against error: time per snapshot vs |penetration error|, NRMSE and 1 - SSIM."""
-    import matplotlib.pyplot as plt  # noqa: PLC0415  (heavy optional dependency)
-
     reference = _models.reference() if reference is None else reference
     models = [m for m in summary if m != reference and np.isfinite(summary[m]["seconds"])
               and not summary[m].get("liquid_length")]  # ECN liquid lengths are no image model
@@ -202,8 +195,6 @@ def figure_pareto(summary: dict, path, reference: str | None = None) -> Path:
 def figure_headline(result, rows, path, mass_pen=None, reference: str | None = None) -> Path:
     """README figure: the render with each model's boundary, and penetration vs time (the
     models whose registry entry has ``headline``)."""
-    import matplotlib.pyplot as plt  # noqa: PLC0415  (heavy optional dependency)
-
     reference = _models.reference() if reference is None else reference
     base = reference if reference in result.images else next(iter(result.images))
     img = result.images[base]

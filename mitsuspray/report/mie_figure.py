@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray._files import atomic_savefig
 from mitsuspray.optics import materials, mie
+
+plt = _lazy.pyplot()
 
 __all__ = ["figure_mie_intensity", "mie_intensity_data"]
 
@@ -115,11 +118,6 @@ def figure_mie_intensity(out_png, fuel: str = "isooctane", wavelength_m: float =
     to the small-diameter end and the diameter where it stops holding (see
     :func:`mie_intensity_data` for the definitions).  Writes ``out_png`` atomically and
     returns the fitted numbers (JSON-serialisable)."""
-    import matplotlib  # noqa: PLC0415  (heavy optional dependency)
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415  (after choosing the Agg backend)
-
     data = mie_intensity_data(fuel, wavelength_m, **options)
     d_um = data["diameter_m"] * 1e6
     fig, ax = plt.subplots(figsize=(7.5, 5.0))

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+from mitsuspray import _lazy
 from mitsuspray import analysis as _analysis
 from mitsuspray import models as _models
 from mitsuspray import pipeline as _pipeline
@@ -23,6 +24,8 @@ from mitsuspray.io.times import nearest_time_index
 from mitsuspray.report.diagnostics import region_ratios, size_shares
 from mitsuspray.report.figures import figure_headline, figure_images, figure_pareto, figure_penetration
 from mitsuspray.report.markdown import summarise, write_csv, write_markdown
+
+tqdm = _lazy.load("tqdm")
 
 __all__ = ["ValidationError", "ValidationReport", "SnapshotStudy", "validate", "output_files"]
 
@@ -255,9 +258,7 @@ def _validate_into(out, c, case, sc, models, side_models, own_scenes, notes, all
     it = all_times
     if progress:
         try:
-            from tqdm import tqdm  # noqa: PLC0415  (heavy optional dependency)
-
-            it = tqdm(all_times, desc="validate", unit="snapshot")
+            it = tqdm.tqdm(all_times, desc="validate", unit="snapshot")
         except ImportError:
             pass
     for t in it:

@@ -22,6 +22,7 @@ import numpy as np
 from mitsuspray.optics import materials
 from mitsuspray.scene.backlight import parse_backlight
 from mitsuspray.optics.index_law import IndexLawError, parse_index_law
+from mitsuspray.optics.mie import ABS_M_MAX, RE_M_MIN
 from mitsuspray.scene.sensor import parse_sensor_section
 from mitsuspray.scene.spec import (CameraSpec, GridSpec, IntegratorSpec, LightSheetSpec, MaterialSpec, OpticsSpec,
     PlacementSpec, RenderSpec, SceneError, SceneSpec, camera_acceptance_half_angle_rad)
@@ -457,8 +458,6 @@ def _check_materials(source: str, wavelength_m: float, fuel: MaterialSpec,
     if abs(m - 1) < MIN_INDEX_CONTRAST:  # C_sca ~ |m - 1|^2: nothing a camera could record
         raise SceneError(f"{source}: {key}: the droplets do not scatter {at}, the ambient's own "
                          "index; check fuel.index / fuel.name against ambient")
-    from mitsuspray.optics.mie import ABS_M_MAX, RE_M_MIN  # noqa: PLC0415  (the native core: loaded when a scene is checked)
-
     if m.real < RE_M_MIN:  # the Mie core refuses it at render time, naming neither file nor key
         raise SceneError(f"{source}: {key}: Re m = {m.real:.4g} {at}, below the Mie core's limit "
                          f"Re m >= {RE_M_MIN:g}")

@@ -336,7 +336,7 @@ class SceneSpec:
     source: str = "<memory>"
     raw: dict = field(default_factory=dict, compare=False, repr=False)
 
-    # -- materials (mitsuspray.optics.materials is imported lazily: it may need the native core) --
+    # -- materials (through mitsuspray.optics.materials) --
     def n_medium(self) -> float:
         """Real refractive index of the ambient at the scene's wavelength."""
         return float(np.real(self.ambient.refractive_index(self.wavelength_m)))

@@ -22,6 +22,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mitsuspray import _lazy
+
+special = _lazy.load("scipy.special")
+
 _REGISTRY: dict[str, object] = {}
 _counter = itertools.count()
 
@@ -222,11 +226,9 @@ class FaceCells:
         """Signed distances from the mid-plane of points of cells ``k`` distributed like the
         sheet's profile across them, for uniforms ``u``."""
         if self.sheet.profile == "gaussian":
-            from scipy.special import ndtr, ndtri  # noqa: PLC0415  (heavy optional dependency)
-
             sg = float(self.sheet.sigma)
-            p_lo, p_hi = ndtr(self.s_lo[k] / sg), ndtr(self.s_hi[k] / sg)
-            return sg * ndtri(p_lo + u * (p_hi - p_lo))
+            p_lo, p_hi = special.ndtr(self.s_lo[k] / sg), special.ndtr(self.s_hi[k] / sg)
+            return sg * special.ndtri(p_lo + u * (p_hi - p_lo))
         return self.s_lo[k] + u * (self.s_hi[k] - self.s_lo[k])
 
     def points(self, j: np.ndarray, k: np.ndarray, u_n: np.ndarray, u_a: np.ndarray) -> np.ndarray:
@@ -260,11 +262,9 @@ def face_cells(sheet: SheetData, medium: MediumData) -> FaceCells:
     a_hi_c = np.minimum(np.maximum(a_edges[:-1], a_edges[1:]), sheet.axial_hi)
     len_a = np.clip(a_hi_c - a_lo_c, 0.0, None)
     if sheet.profile == "gaussian":
-        from scipy.special import ndtr  # noqa: PLC0415  (heavy optional dependency)
-
         sg, W = float(sheet.sigma), float(sheet.half_extent)
         lo, hi = np.clip(s_lo_c, -W, W), np.clip(s_hi_c, -W, W)
-        width = sg * math.sqrt(2 * math.pi) * (ndtr(hi / sg) - ndtr(lo / sg))  # \u222b profile ds
+        width = sg * math.sqrt(2 * math.pi) * (special.ndtr(hi / sg) - special.ndtr(lo / sg))  # \u222b profile ds
     else:
         t2 = 0.5 * float(sheet.thickness)
         lo, hi = np.clip(s_lo_c, -t2, t2), np.clip(s_hi_c, -t2, t2)

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from mitsuspray._llvm import drjit as dr
+
 
 def opaque_float(mi, v):
     """``v`` as an opaque Dr.Jit Float: an input of the kernels rather than a literal compiled
     into them, so that one compiled kernel serves every snapshot of a scene (a literal per
     grid or placement recompiled the render, ~5-7 s, for each new snapshot)."""
-    import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
-
     return dr.opaque(mi.Float, float(v))
 
 
@@ -32,8 +32,6 @@ class JitMedium:
     """Dr.Jit copies of a :class:`MediumData` plus lookup helpers (one Mitsuba variant)."""
 
     def __init__(self, mi, data):
-        import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
-
         self.mi, self.dr, self.data = mi, dr, data
         n0, n1, n2 = data.shape
         self.n = (n0, n1, n2)
@@ -409,8 +407,6 @@ class JitSheet:
         self.W = opaque_float(mi, sheet.slab_half_width)
 
     def irradiance(self, p):
-        import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
-
         mi, s = self.mi, self.s
         sn = dr.dot(p - self.center, self.e_normal)
         if s.profile == "gaussian":

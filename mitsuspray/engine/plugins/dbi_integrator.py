@@ -35,6 +35,7 @@ from mitsuspray.engine.plugins._data import get_data
 from mitsuspray.engine.plugins._jit import JitMedium, opaque_float, opaque_point
 from mitsuspray.engine.plugins._variant import per_variant
 from mitsuspray.engine.plugins.size_phase import phase_class
+from mitsuspray._llvm import drjit as dr
 
 __all__ = ["BacklightData", "integrator_class"]
 
@@ -78,8 +79,6 @@ class BacklightData:
 
 @per_variant
 def integrator_class(mi):
-    import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
-
     class DBIIntegrator(mi.SamplingIntegrator):
         def __init__(self, props):
             super().__init__(props)

@@ -58,7 +58,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mitsuspray._llvm import import_mitsuba
+from mitsuspray._llvm import drjit as dr, import_mitsuba
 from mitsuspray.engine.plugins._data import MediumData, SheetData, face_cells
 from mitsuspray.engine.plugins._jit import opaque_float, opaque_point
 from mitsuspray.engine.plugins.size_phase import phase_for
@@ -169,7 +169,6 @@ def light_trace(medium: MediumData, sheet: SheetData, camera: CameraData, *, n_p
         raise ValueError(f"light_trace rr_survival must be in (0, 1], got {rr_survival}")
     rows, cols = (int(v) for v in camera.shape)
     mi = import_mitsuba(variant)
-    import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
 
     phase = phase_for(mi, medium)
     med = phase.med  # one Dr.Jit copy of the grids

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mitsuspray._llvm import import_mitsuba
+from mitsuspray._llvm import drjit as dr, import_mitsuba
 from mitsuspray.engine.plugins._data import MediumData
 from mitsuspray.engine.plugins.size_phase import phase_for
 
@@ -131,8 +131,6 @@ def random_walk(medium: MediumData, origins, directions, *, mode: str = "weight"
     d_np = d_np / norm
 
     mi = import_mitsuba(variant)
-    import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
-
 
     phase = phase_for(mi, medium)
     med = phase.med  # one Dr.Jit copy of the grids

@@ -13,6 +13,7 @@ from __future__ import annotations
 from mitsuspray.engine.plugins._data import get_data
 from mitsuspray.engine.plugins._jit import JitSheet
 from mitsuspray.engine.plugins._variant import per_variant
+from mitsuspray._llvm import drjit as dr
 
 __all__ = ["emitter_class"]
 
@@ -20,8 +21,6 @@ __all__ = ["emitter_class"]
 @per_variant
 def emitter_class(mi):
     """The emitter class for the current Mitsuba variant (created once per variant)."""
-    import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
-
     class SheetEmitter(mi.Emitter):
         def __init__(self, props):
             super().__init__(props)

@@ -91,6 +91,7 @@ from mitsuspray.engine.plugins._data import get_data
 from mitsuspray.engine.plugins._jit import JitMedium, JitSheet, opaque_float
 from mitsuspray.engine.plugins._variant import per_variant
 from mitsuspray.engine.plugins.size_phase import phase_class
+from mitsuspray._llvm import drjit as dr
 
 __all__ = ["integrator_class"]
 
@@ -102,8 +103,6 @@ _DIAG_CHANNELS = ("o1", "o2_phase", "o2_lobe", "o3_4", "o5_16", "o17up")
 
 @per_variant
 def integrator_class(mi):
-    import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
-
     class _LoopSampler:
         """The ``next_1d``/``next_2d`` interface over a PCG32 stream (inside symbolic loops)."""
 

@@ -18,14 +18,13 @@ from __future__ import annotations
 from mitsuspray.engine.plugins._data import get_data, register_data, release_data
 from mitsuspray.engine.plugins._jit import JitMedium
 from mitsuspray.engine.plugins._variant import per_variant
+from mitsuspray._llvm import drjit as dr
 
 __all__ = ["phase_class", "phase_for"]
 
 
 @per_variant
 def phase_class(mi):
-    import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
-
     class SizePhase(mi.PhaseFunction):
         def __init__(self, props):
             super().__init__(props)

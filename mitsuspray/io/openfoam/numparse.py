@@ -12,7 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray.io.common import SnapshotReadError
+
+numba = _lazy.load("numba")
+pa = _lazy.load("pyarrow")
+pacsv = _lazy.load("pyarrow.csv")
 
 __all__ = ["parse_numbers", "parse_ascii_table", "get_fast_kernel"]
 
@@ -146,13 +151,13 @@ def get_fast_kernel(load: bool = True):
         _fast_kernel = False
     if _fast_kernel is None and load:
         try:
-            import numba  # noqa: PLC0415  (heavy optional dependency)
+            njit = numba.njit
         except ImportError as exc:
             raise ImportError(
                 f"numba, a required dependency of mitsuspray's OpenFOAM reader, cannot be imported "
                 f"({exc}); install it (pip install numba), or set MITSUSPRAY_FAST_PARSE=0 to "
                 f"parse without it") from exc
-        _fast_kernel = numba.njit(cache=True, nogil=True)(_kernel_py)
+        _fast_kernel = njit(cache=True, nogil=True)(_kernel_py)
     return _fast_kernel or None
 
 
@@ -195,9 +200,6 @@ def parse_ascii_table(text: bytes, ncols: int, path: Path, field: str, nrows: in
     if b"(" in text or b")" in text:
         text = text.translate(None, b"()")
     if nrows > 64:
-        import pyarrow as pa  # noqa: PLC0415  (heavy optional dependency)
-        import pyarrow.csv as pacsv  # noqa: PLC0415  (heavy optional dependency)
-
         names = [f"c{i}" for i in range(ncols)]
         try:
             tab = pacsv.read_csv(
