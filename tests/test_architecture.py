@@ -164,6 +164,121 @@ def test_the_layer_check_sees_a_violation():
         assert len(found) == 1, line
 
 
+
+# ---- imports at the top; heavy dependencies through mitsuspray._lazy -----------------------
+
+#: Files allowed an import statement inside a function (the lazy mechanism itself, if it needs
+#: one: today it imports through importlib, so none).
+FUNCTION_IMPORT_ALLOWED: set[str] = set()
+
+
+def _function_level_imports(source: str, filename: str = "<source>") -> list[str]:
+    """``line: statement`` of every ``import`` / ``from ... import`` inside a function or method
+    body (at any depth: nested functions, classes or blocks inside a function)."""
+    found = []
+
+    def visit(node, in_function):
+        for child in ast.iter_child_nodes(node):
+            if in_function and isinstance(child, (ast.Import, ast.ImportFrom)):
+                found.append(f"{child.lineno}: {ast.unparse(child)}")
+            visit(child, in_function or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)))
+
+    visit(ast.parse(source, filename=filename), False)
+    return found
+
+
+def test_no_import_inside_a_function():
+    """Every module imports at its top; a heavy optional dependency is a module-level
+    ``_lazy.load(...)`` stand-in (mitsuspray/_lazy.py says why)."""
+    bad = []
+    for p in sorted(PKG.rglob("*.py")):
+        rel = str(p.relative_to(PKG))
+        if rel in FUNCTION_IMPORT_ALLOWED:
+            continue
+        bad += [f"{rel}:{hit}" for hit in _function_level_imports(p.read_text(), str(p))]
+    assert bad == []
+
+
+def test_the_function_import_check_sees_one():
+    """The checker itself: a function-level import (plain, from-, in a method, nested in a block
+    or an inner function) is found; module-level ones (also under ``try`` / ``if``) are not."""
+    top = ("import os\ntry:\n    import numpy\nexcept ImportError:\n    numpy = None\n"
+           "if os.name:\n    from math import pi\n")
+    assert _function_level_imports(top) == []
+    for src in ("def f():\n    import scipy.ndimage\n",
+                "def f():\n    from scipy import ndimage\n",
+                "class A:\n    def m(self):\n        from mitsuspray import scene\n",
+                "def f(x):\n    if x:\n        try:\n            import numba\n"
+                "        except ImportError:\n            pass\n",
+                "def f():\n    def g():\n        import drjit as dr\n    return g\n",
+                "async def f():\n    import tqdm\n"):
+        assert len(_function_level_imports(top + src)) == 1, src
+    real = (PKG / "io" / "images.py").read_text()
+    assert len(_function_level_imports(real + "\ndef _late():\n    import OpenEXR\n")) == 1
+
+
+# ---- startup stays light (a fresh interpreter each: sys.modules of one import) -------------
+
+#: Top-level modules that ``import mitsuspray`` and the CLI's ``--help`` must not load.
+HEAVY = ("matplotlib", "scipy", "numba", "mitsuba", "drjit", "dask", "distributed", "pyarrow",
+         "skimage", "tqdm", "imageio", "tifffile", "OpenEXR", "PIL")
+
+
+def _modules_after(code: str) -> tuple[set[str], str]:
+    import json
+    import subprocess
+    import sys
+
+    probe = code + "\nimport json as _j, sys as _s\nprint(_j.dumps(sorted(_s.modules)))\n"
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120,
+                          cwd=PKG.parent)
+    assert proc.returncode == 0, proc.stderr
+    *text, last = proc.stdout.strip().splitlines()
+    return {m.split(".")[0] for m in json.loads(last)}, "\n".join(text)
+
+
+def test_import_mitsuspray_scene_io_loads_no_heavy_dependency():
+    mods, _ = _modules_after("import mitsuspray, mitsuspray.scene, mitsuspray.io")
+    assert "mitsuspray" in mods
+    assert sorted(mods & set(HEAVY)) == []
+
+
+def test_cli_help_loads_no_heavy_dependency():
+    code = ("import runpy, sys\nsys.argv = ['mitsuspray', '--help']\ntry:\n"
+            "    runpy.run_module('mitsuspray.cli', run_name='__main__')\nexcept SystemExit:\n    pass")
+    mods, out = _modules_after(code)
+    assert "usage: mitsuspray" in out
+    assert sorted(mods & set(HEAVY)) == []
+
+
+# ---- the lazy mechanism itself ------------------------------------------------------------
+
+def test_lazy_load_imports_at_first_use_after_before(monkeypatch):
+    import sys
+    import types
+
+    from mitsuspray import _lazy
+
+    calls = []
+    fake = types.ModuleType("mitsuspray_lazy_probe")
+    fake.value = 42
+
+    def before():
+        calls.append(len(calls))
+        monkeypatch.setitem(sys.modules, "mitsuspray_lazy_probe", fake)  # "the import"
+
+    mod = _lazy.load("mitsuspray_lazy_probe", before=before)
+    assert calls == [] and "not loaded yet" in repr(mod)
+    assert mod.value == 42 and mod.value == 42
+    assert calls == [0]  # once
+    assert _lazy.resolve(mod) is fake and _lazy.resolve(fake) is fake
+    monkeypatch.setitem(sys.modules, "mitsuspray_lazy_probe", None)  # as for an import statement
+    with pytest.raises(ImportError):
+        mod.value
+    with pytest.raises(ModuleNotFoundError):
+        _lazy.load("mitsuspray_no_such_module_anywhere").anything
+
+
 # ---- model names live in their own module -------------------------------------------------
 
 #: String constants equal to a model name that are not that model: (file, string, why).
