@@ -9,7 +9,8 @@ from mitsuspray._checks import check_output_dir, check_output_file
 from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.io import read_snapshot
 from mitsuspray.scene import as_scene
-from mitsuspray.engine import RenderError, render_snapshot, save_render
+from mitsuspray import engine
+from mitsuspray.engine import RenderError
 from mitsuspray.instrument.sensor import SensorError, check_frames_sensor, frames_nbytes, write_camera_frames
 from mitsuspray.cli.options import count, floats, frame_count, nonneg, reader_arguments, reader_options, seed
 
@@ -87,12 +88,12 @@ def run(args) -> int:
     cloud = read_snapshot(args.snapshot, time=args.time, **injector,
                           **reader_options(args, injector=False))
     try:
-        result = render_snapshot(cloud, scene, spp=args.spp, seed=args.seed,
-                                 progress=not args.no_progress, method=args.method,
-                                 max_scattering_order=args.max_scattering_order)
+        result = engine.render_snapshot(cloud, scene, spp=args.spp, seed=args.seed,
+                                        progress=not args.no_progress, method=args.method,
+                                        max_scattering_order=args.max_scattering_order)
     except MemoryError:
         raise RenderError(out_of_memory(scene, "the render")) from None
-    files = save_render(result, args.out)
+    files = engine.save_render(result, args.out)
     rows, cols = result.image.shape
     print(f"rendered {cloud.source} t={cloud.time:g} s: {cols}x{rows} px, {result.spp} spp, "
           f"seed {result.seed}, {result.seconds:.1f} s ({result.metadata['integrator']['method']})")
