@@ -9,6 +9,8 @@ from mitsuspray._checks import check_output_dir, check_output_file
 from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.io import read_snapshot
 from mitsuspray.scene import as_scene
+from mitsuspray import engine
+from mitsuspray.engine import RenderError, RenderSettings
 from mitsuspray.instrument.sensor import SensorError, check_frames_sensor, frames_nbytes, write_camera_frames
 from mitsuspray.cli.options import (SCENE_KEYS, cli_overrides, count, floats, frame_count, nonneg,
     overrides_help, reader_arguments, reader_options, seed)
@@ -54,8 +56,6 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from mitsuspray.engine import RenderError, RenderSettings, render_snapshot, save_render  # noqa: PLC0415  (CLI subcommand: loaded when it runs)
-
     if not str(args.out).lower().endswith(".exr"):
         raise RenderError(f"--out {args.out}: the output must end in .exr")
     out = Path(args.out)
@@ -96,11 +96,11 @@ def run(args) -> int:
     cloud = read_snapshot(args.snapshot, time=args.time, **injector,
                           **reader_options(args, injector=False))
     try:
-        result = render_snapshot(cloud, scene, settings, progress=not args.no_progress)
+        result = engine.render_snapshot(cloud, scene, settings, progress=not args.no_progress)
     except MemoryError:
         raise RenderError(out_of_memory(scene, "the render")) from None
     result.metadata["cli_overrides"] = cli_overrides(args, _KEYS)
-    files = save_render(result, args.out)
+    files = engine.save_render(result, args.out)
     rows, cols = result.image.shape
     print(f"rendered {cloud.source} t={cloud.time:g} s: {cols}x{rows} px, {result.spp} spp, "
           f"seed {result.seed}, {result.seconds:.1f} s ({result.metadata['integrator']['method']})")

@@ -7,9 +7,12 @@ import math
 
 import numpy as np
 
+from mitsuspray import _lazy
 from mitsuspray.compare.calibration import Calibration, CompareError
 from mitsuspray.compare.measurement import Measurement
 from mitsuspray.instrument import frames as _frames
+
+ndimage = _lazy.load("scipy.ndimage")
 
 __all__ = ["DARK_SNR", "signal_to_noise", "WORK_BYTES_PER_PX", "check_frame_memory", "border_ring",
            "FREE_PERCENTILE", "residual_background", "background_mismatch", "noise_peak", "BACKGROUND_LEFT",
@@ -24,9 +27,7 @@ DARK_SNR = 5.0
 def signal_to_noise(img: np.ndarray, smooth_px: float) -> tuple[float, float]:
     """Peak of the blurred image and the robust rms noise of its blurred border ring (1.4826
     x the median absolute deviation: the spray may touch the border)."""
-    from scipy.ndimage import gaussian_filter  # noqa: PLC0415  (heavy optional dependency)
-
-    sm = gaussian_filter(img, smooth_px, mode="nearest") if smooth_px else img
+    sm = ndimage.gaussian_filter(img, smooth_px, mode="nearest") if smooth_px else img
     ring = np.concatenate([sm[0], sm[-1], sm[1:-1, 0], sm[1:-1, -1]])
     noise = 1.4826 * float(np.median(np.abs(ring - np.median(ring))))
     return float(sm.max()), noise

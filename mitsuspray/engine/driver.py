@@ -9,10 +9,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mitsuspray._version import __version__
+from mitsuspray import _lazy
 from mitsuspray import scene as scene_mod
 from mitsuspray._checks import pass_seed
 from mitsuspray._files import plain_json
-from mitsuspray._llvm import configure
+from mitsuspray._llvm import configure, drjit as dr
 from mitsuspray.parcels import ParcelCloud
 from mitsuspray.engine.plugins import release_data
 from mitsuspray.engine.plugins.light_tracer import light_trace
@@ -21,6 +22,8 @@ from mitsuspray.engine.inputs import RADIANCE_UNIT, RenderError, RenderInputs, p
 from mitsuspray.engine.ms_field import FieldSettings, field_image
 from mitsuspray.engine.scene_dict import mitsuba_scene
 from mitsuspray.engine.settings import RenderSettings
+
+tqdm = _lazy.load("tqdm")
 
 __all__ = ["RenderResult", "RenderSettings", "render_snapshot", "FILM_BYTES_PER_PIXEL"]
 
@@ -137,9 +140,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
     acc = None
     bar = None
     if progress:
-        from tqdm import tqdm  # noqa: PLC0415  (heavy optional dependency)
-
-        bar = tqdm(total=spp, unit="spp", desc="render", leave=False)
+        bar = tqdm.tqdm(total=spp, unit="spp", desc="render", leave=False)
     t1 = time.perf_counter()
     try:
         for i, n in enumerate(counts if (single_scattering or not field_ms) else []):
@@ -274,8 +275,6 @@ def _multijitter_split(n: int) -> list[int]:
 
 
 def _metadata(inputs, mi, **kw) -> dict:
-    import drjit as dr  # noqa: PLC0415  (heavy optional dependency)
-
     sc = inputs.scene
     cloud = inputs.cloud
     return {
