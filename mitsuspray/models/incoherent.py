@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mitsuspray._text import num as _num
+from mitsuspray._text import pct as _pct
 from mitsuspray import medium as _medium
 from mitsuspray import optics as _optics
 from mitsuspray.models.projection import camera_scattering_angle_rad, check_cloud, project_cloud, scene_of, splat
@@ -117,15 +119,19 @@ def _no_lit_parts(lit: np.ndarray) -> dict:
             "p": empty.copy(), "weight": empty.copy()}
 
 
-def _absolute_level(summary, reference) -> list[str]:
+def _findings(summary, reference) -> list[str]:
     rg = summary.get("incoherent")
-    if rg is None or not np.isfinite(rg.get("region_total_ratio", np.nan)):
+    if rg is None:
         return []
-    return [f"**Absolute level:** the render holds {rg['region_total_ratio']:.3g} x the total radiance of "
+    out = [f"**Physically based single scattering:** `incoherent` (n C_sca p, extinction from the voxel "
+           f"grid) has NRMSE {_num(rg['nrmse_mean'])} and penetration deviation {_pct(rg['abs_dev_mean'])}."]
+    if not np.isfinite(rg.get("region_total_ratio", np.nan)):
+        return out
+    return out + [f"**Absolute level:** the render holds {rg['region_total_ratio']:.3g} x the total radiance of "
             f"`incoherent` (mean over snapshots; least-squares factor {rg['region_lsq_scale']:.3g}, lower "
             "because the render's voxel deposition blurs the parcel-sharp `incoherent` image). "
             "`incoherent` is single scattering only; the render adds every higher order when "
-            "`[integrator] max_scattering_order` > 1 (the default; the single-scattering render is its "
+            "`[integrator] max_scattering_order` > 1 (the default; `render_ss` is its "
             "single-scattering part) and places the scatterers through the voxel grid's deposited sigma_s "
             "(cloud-in-cell kernel, nearest-voxel lookup) instead of at the exact parcel positions."]
 
@@ -145,5 +151,5 @@ register(ModelSpec(
     "incoherent", _run_incoherent, ABSOLUTE, "shortcut", "incoherent single scattering",
     "n C_sca p(theta) E_sheet exp(-tau_sheet - tau_cam), tau from the render's voxel grid; "
     "absolute radiance", sets=DEFAULTS | FAST, color="tab:green", marker="^", order=40,
-    parcels="lit by the sheet scatter; all shelter", findings=_absolute_level,
+    parcels="lit by the sheet scatter; all shelter", findings=_findings,
     signal_share=_single_scattering_share))

@@ -191,9 +191,10 @@ def write_markdown(path, summary: dict, rows, shares, files: dict, meta: dict, s
                  f"{_num(s['nrmse_abs_mean'])} | {_num(s['region_core'], '.2f')} | {_num(s['region_edge'], '.2f')} | "
                  f"{_num(s['region_tip'], '.2f')} | {s['found']}/{s['n']} |")
     L.append("")
+    absolute = [f"`{m}`" for m in _models.names(kind=_models.ABSOLUTE) if m in summary]
     L.append("Columns: deviation = (penetration - render's) / render's; NRMSE = ||a - b|| / ||b|| of "
              "max-normalised images; SSIM from scikit-image (7x7 window); NRMSE abs compares absolute "
-             "radiance (only the models of kind absolute); core / edge / tip = "
+             f"radiance (only the absolute models: {', '.join(absolute) or 'none run'}); core / edge / tip = "
              "the model's light in that region of the render's spray / the render's, after scaling the model "
              "to hold the render's light inside the rendered spray (1 = right; see `region_ratios`).\n")
     for table, trows in sections:
