@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from mitsuspray import scene as _scene
-from mitsuspray.models import neighbours, shortcut
+from mitsuspray.models import eq12, incoherent, neighbours, raw
 from mitsuspray.synthetic import synthetic_spray
 
 
@@ -67,11 +67,11 @@ def main(argv=None) -> dict:
     res["baseline_histogram2d_s"] = t_base
 
     t0 = time.perf_counter()
-    shortcut.eq12_image(cloud, geo)  # first call builds the P(D) Mie table
+    eq12.eq12_image(cloud, geo)  # first call builds the P(D) Mie table
     res["eq12_first_call_s"] = time.perf_counter() - t0
 
-    runs = {"raw": lambda: shortcut.raw_image(cloud, geo),
-            "eq12": lambda: shortcut.eq12_image(cloud, geo)}
+    runs = {"raw": lambda: raw.raw_image(cloud, geo),
+            "eq12": lambda: eq12.eq12_image(cloud, geo)}
     try:
         from mitsuspray import optics
         from mitsuspray import medium as voxels
@@ -89,15 +89,15 @@ def main(argv=None) -> dict:
         grid = voxels.voxelize(cloud, table, geo)
         res["voxel_grid_s"] = time.perf_counter() - t0
         res["voxel_grid_shape"] = list(np.shape(grid.sigma_t))
-        runs["incoherent"] = lambda: shortcut.incoherent_image(cloud, geo, table, grid)
+        runs["incoherent"] = lambda: incoherent.incoherent_image(cloud, geo, table, grid)
     except ImportError as exc:  # voxels not available
         res["incoherent_skipped"] = str(exc)
 
     # eq12 parts, to see where the time goes.
-    p = shortcut.Eq12Params()
-    res["eq12_filter_radius_m"] = shortcut.isolated_parcel_mask(
+    p = eq12.Eq12Params()
+    res["eq12_filter_radius_m"] = neighbours.isolated_parcel_mask(
         cloud.position, p.filter_radius_m, p.filter_min_neighbours, p.filter_radius_factor, return_radius=True)[1]
-    runs["eq12:isolated_filter"] = lambda: shortcut.isolated_parcel_mask(
+    runs["eq12:isolated_filter"] = lambda: neighbours.isolated_parcel_mask(
         cloud.position, p.filter_radius_m, p.filter_min_neighbours, p.filter_radius_factor)
 
     # The previous code path, measured in the same run: KD-tree filter and numpy sorts
@@ -110,16 +110,16 @@ def main(argv=None) -> dict:
 
     runs["eq12 (KD-tree filter, numpy sorts)"] = without_kernels(runs["eq12"])
     runs["eq12:isolated_filter (KD-tree)"] = without_kernels(runs["eq12:isolated_filter"])
-    fast = shortcut.isolated_parcel_mask(cloud.position, p.filter_radius_m, p.filter_min_neighbours,
+    fast = neighbours.isolated_parcel_mask(cloud.position, p.filter_radius_m, p.filter_min_neighbours,
                                          p.filter_radius_factor, return_radius=True)
-    slow = without_kernels(lambda: shortcut.isolated_parcel_mask(
+    slow = without_kernels(lambda: neighbours.isolated_parcel_mask(
         cloud.position, p.filter_radius_m, p.filter_min_neighbours, p.filter_radius_factor,
         return_radius=True))()
     res["eq12_filter_same_mask_and_radius_as_kdtree"] = bool(
         np.array_equal(fast[0], slow[0]) and fast[1] == slow[1])
     res["eq12_filter_isolated_parcels"] = int(fast[0].sum())
     res["eq12_same_image_as_kdtree_path"] = bool(np.array_equal(
-        shortcut.eq12_image(cloud, geo), without_kernels(lambda: shortcut.eq12_image(cloud, geo))()))
+        eq12.eq12_image(cloud, geo), without_kernels(lambda: eq12.eq12_image(cloud, geo))()))
     # Interleaved rounds (every model once per round), best of --repeat: load changes hit all.
     rounds = {name: [] for name in runs}
     for _ in range(args.repeat):
