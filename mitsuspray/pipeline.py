@@ -28,6 +28,8 @@ analysis; the image analysis time is in ``analysis_seconds``.
 from __future__ import annotations
 
 import io
+import math
+import numbers
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +53,48 @@ __all__ = ["PipelineError", "SnapshotResult",
 ROW_COLUMNS = ("time_s", "model", "penetration_m", "cone_angle_deg", "seconds", "area_m2",
                "nrmse", "ssim", "nrmse_abs", "penetration_dev", "boundary_found", "flag",
                "analysis_seconds", "threshold", "threshold_rule", "spp", "n_parcels")
+
+
+#: What a model without image may put in its row (the rest is the pipeline's).
+NO_IMAGE_KEYS = frozenset({"penetration_m", "cone_angle_deg", "area_m2", "boundary_found", "flag", "threshold",
+                           "threshold_rule", "spp"})
+
+
+def _bad_output(spec, out, shape) -> str | None:
+    """What is wrong with what ``spec.run`` returned (None when it is usable)."""
+    if not spec.has_image:
+        if not isinstance(out, dict):
+            return f"returned {type(out).__name__}, not a dict of row values"
+        extra = sorted(set(out) - NO_IMAGE_KEYS)
+        if extra:
+            return f"row keys {extra} are not its to set (allowed: {', '.join(sorted(NO_IMAGE_KEYS))})"
+        for key, lo, hi in (("penetration_m", 0.0, math.inf), ("cone_angle_deg", 0.0, 180.0),
+                            ("area_m2", 0.0, math.inf), ("threshold", 0.0, math.inf)):
+            if key in out:
+                v = out[key]
+                if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (
+                        math.isnan(v) or lo <= v <= hi):
+                    return f"{key} = {v!r} is not a number in [{lo:g}, {hi:g}] (or NaN)"
+        if "spp" in out and (isinstance(out["spp"], bool) or not isinstance(out["spp"], numbers.Integral)
+                             or out["spp"] < 0):
+            return f"spp = {out['spp']!r} is not an integer >= 0"
+        return None
+    if not (isinstance(out, tuple) and len(out) == 2):
+        return f"returned {type(out).__name__}{'' if not isinstance(out, tuple) else f' of {len(out)}'}, " \
+               "not (image, spp)"
+    img, spp = out
+    if not isinstance(img, np.ndarray) or img.dtype.kind not in "fiu":
+        return f"image is {type(img).__name__}{'' if not isinstance(img, np.ndarray) else ' of ' + str(img.dtype)}, " \
+               "not a real NumPy array"
+    if img.ndim != 2 or (shape is not None and img.shape != tuple(shape)):
+        return f"image shape {img.shape} does not match the scene's camera {shape} (rows, cols)"
+    if not np.isfinite(img).all():
+        return f"image holds {int((~np.isfinite(img)).sum())} non-finite pixel(s)"
+    if (img < 0).any():
+        return f"image holds {int((img < 0).sum())} negative pixel(s) (an image is light: >= 0)"
+    if spp is not None and (isinstance(spp, bool) or not isinstance(spp, numbers.Integral) or spp < 0):
+        return f"spp = {spp!r} is not None or an integer >= 0"
+    return None
 
 
 def _analyse_mie(image, frame, rule: dict):
@@ -203,7 +247,15 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
         ctx.used_prep = False
         had_prep = ctx.grid is not None
         try:
-            out = spec.run(cloud, geometry, ctx)
+            try:
+                out = spec.run(cloud, geometry, ctx)
+            except ValueError:
+                raise
+            except Exception as exc:  # a model's bug or a plugin's: one error naming the model
+                raise _models.ModelError(f"model {spec.name!r} failed: {type(exc).__name__}: {exc}") from exc
+            why = _bad_output(spec, out, frame.image_shape)
+            if why is not None:
+                raise _models.ModelError(f"model {spec.name!r}: {why}")
         except ValueError as exc:
             if on_error == "raise":
                 raise
@@ -219,6 +271,7 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
             rows.append(row)
             continue
         img, used_spp = out
+        img = np.asarray(img, dtype=np.float64)
         row["spp"] = used_spp or 0
         t1 = time.perf_counter()
         m = ANALYSES[spec.analysis](img, frame, rule)

@@ -114,3 +114,50 @@ def test_a_bad_plugin_named_in_the_environment_is_one_line_from_the_cli(tmp_path
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "typo_model.py: TypeError" in lines[0] and "Traceback" not in proc.stderr
+
+
+def _image(cloud, geometry):
+    from mitsuspray.models.raw import raw_image
+
+    return raw_image(cloud, geometry)
+
+
+BAD_RUNS = {
+    "returns None": (models.RELATIVE, lambda c, g, x: None, "returned NoneType, not (image, spp)"),
+    "raises a bug": (models.RELATIVE, lambda c, g, x: 1 / 0, "failed: ZeroDivisionError: division by zero"),
+    "a list image": (models.RELATIVE, lambda c, g, x: (_image(c, g).tolist(), None), "image is list"),
+    "a complex image": (models.RELATIVE, lambda c, g, x: (_image(c, g).astype(complex), None), "complex128"),
+    "a negative image": (models.RELATIVE, lambda c, g, x: (-_image(c, g) - 1.0, None), "negative pixel"),
+    "a 3-D image": (models.RELATIVE, lambda c, g, x: (np.stack([_image(c, g)] * 3, -1), None), "image shape"),
+    "a NaN image": (models.RELATIVE, lambda c, g, x: (_image(c, g) * np.nan, None), "non-finite pixel"),
+    "a string spp": (models.RELATIVE, lambda c, g, x: (_image(c, g), "abc"), "spp = 'abc'"),
+    "three values": (models.RELATIVE, lambda c, g, x: (_image(c, g), None, 1), "returned tuple of 3"),
+    "no dict": (models.NO_IMAGE, lambda c, g, x: [1, 2], "returned list, not a dict"),
+    "another model's row": (models.NO_IMAGE, lambda c, g, x: {"model": "raw", "time_s": 99.0},
+                            "row keys ['model', 'time_s'] are not its to set"),
+    "a negative penetration": (models.NO_IMAGE, lambda c, g, x: {"penetration_m": -1.0}, "penetration_m = -1.0"),
+    "a cone of 500 deg": (models.NO_IMAGE, lambda c, g, x: {"cone_angle_deg": 500.0}, "cone_angle_deg = 500.0"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_RUNS))
+def test_what_a_model_returns_is_checked_and_its_errors_name_it(case):
+    """A model (here registered in-process, as a plugin file would) that returns the wrong thing
+    or raises anything is one ModelError naming it -- a row with the error under on_error="row" --
+    never a traceback from deep in the pipeline or a silently wrong row."""
+    kind, run, why = BAD_RUNS[case]
+    name = "bad_" + os.urandom(3).hex()
+    models.register(models.ModelSpec(name, run, kind, "shortcut", name, "a model that misbehaves",
+                                     analysis=None if kind == models.NO_IMAGE else "mie"))
+    try:
+        case_ = io.read_case(SAMPLE)
+        cloud, sc = case_.snapshot(case_.times[0]), load_scene(SMALL_SCENE)
+        with pytest.raises(models.ModelError, match=f"model '{name}'") as err:
+            pipeline.run_snapshot(cloud, sc, ("raw", name), save_images=False)
+        assert why in str(err.value)
+        res = pipeline.run_snapshot(cloud, sc, ("raw", name), save_images=False, on_error="row")
+        assert [r["model"] for r in res.rows] == ["raw", name]  # no row but its own
+        assert res.row(name)["flag"].startswith(f"error: ModelError: model '{name}'")
+        assert name not in res.images
+    finally:
+        models.unregister(name)
