@@ -44,12 +44,20 @@ def pass_seed(seed: int, index: int) -> int:
     return (int(seed) * _PASS_STRIDE + int(index)) % SEED_LIMIT
 
 
-def check_count(value, arg: str, minimum: int = 1) -> int | None:
-    """An integer count (samples per pixel, workers...) >= ``minimum``; None passes through."""
+#: Most samples per pixel a render takes (as the scene's keys): beyond it a render would run for
+#: days, and Mitsuba's sample count overflows at 2**32.
+MAX_SPP = 1 << 24
+
+
+def check_count(value, arg: str, minimum: int = 1, maximum: int | None = None) -> int | None:
+    """An integer count (samples per pixel, workers...) >= ``minimum`` (and <= ``maximum``);
+    None passes through."""
     if value is None:
         return None
     if isinstance(value, bool) or not float(value).is_integer() or int(value) < minimum:
         raise ArgumentError(f"{arg} must be an integer >= {minimum}, got {value!r}")
+    if maximum is not None and int(value) > maximum:
+        raise ArgumentError(f"{arg} must be an integer <= {maximum} ({maximum:.3g}), got {value!r}")
     return int(value)
 
 

@@ -40,7 +40,7 @@ import numpy as np
 from mitsuspray import analysis as _analysis
 from mitsuspray import models as _models
 from mitsuspray import scene as _scene
-from mitsuspray._checks import check_count, check_seed
+from mitsuspray._checks import MAX_SPP, check_count, check_seed
 from mitsuspray._files import atomic_write_bytes, strict_json_text
 from mitsuspray._llvm import DEFAULT_VARIANT, import_mitsuba
 from mitsuspray.parcels import ParcelCloud
@@ -218,7 +218,7 @@ def run_snapshot(cloud: ParcelCloud, scene=None, models: Sequence[str] | None = 
     if on_error not in ("raise", "row"):
         raise PipelineError(f"on_error must be 'raise' or 'row', got {on_error!r}")
     # checked here, not per model: with on_error="row" a bad count would only reach a flag
-    spp, quick_spp = check_count(spp, "spp"), check_count(quick_spp, "quick_spp")
+    spp, quick_spp = check_count(spp, "spp", maximum=MAX_SPP), check_count(quick_spp, "quick_spp", maximum=MAX_SPP)
     seed = check_seed(seed, "seed")
     _analysis.check_threshold(threshold, fraction)
     reference = _models.reference() if reference is None else reference

@@ -15,7 +15,7 @@ from mitsuspray import io as _io
 from mitsuspray import models as _models
 from mitsuspray import pipeline as _pipeline
 from mitsuspray import scene as _scene
-from mitsuspray._checks import check_count
+from mitsuspray._checks import MAX_SPP, check_count
 from mitsuspray.compare.calibration import CompareError, scene_for_calibration, to_measurement_grid
 from mitsuspray.compare.measurement import Measurement
 from mitsuspray.compare.outputs import ROW_COLUMNS, CompareResult, write_outputs
@@ -110,7 +110,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise CompareError(f"{(names or {}).get(key, key)}: must be an uncertainty >= 0, got {v!r}")
     names = {"smooth_px": "smooth_px", **(names or {})}
-    spp, quick_spp = check_count(spp, "spp"), check_count(quick_spp, "quick_spp")
+    spp, quick_spp = check_count(spp, "spp", maximum=MAX_SPP), check_count(quick_spp, "quick_spp", maximum=MAX_SPP)
     t_start = time.perf_counter()
     sc0 = _scene.as_scene(scene)
     cs = _io.read_case(case) if isinstance(case, (str, os.PathLike)) else case

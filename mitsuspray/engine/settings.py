@@ -15,7 +15,7 @@ import numbers
 from dataclasses import asdict, dataclass, field, fields, replace
 
 from mitsuspray import scene as scene_mod
-from mitsuspray._checks import ArgumentError, check_count, check_seed
+from mitsuspray._checks import MAX_SPP, ArgumentError, check_count, check_seed
 from mitsuspray._files import plain_json
 from mitsuspray._llvm import DEFAULT_VARIANT
 from mitsuspray.engine.inputs import RenderError
@@ -64,13 +64,14 @@ def _err(arg: str, what: str, value) -> RenderSettingsError:
     return RenderSettingsError(f"{arg} must be {what}, got {value!r}")
 
 
-def _count(value, arg: str, minimum: int = 1) -> int:
+def _count(value, arg: str, minimum: int = 1, maximum: int | None = None) -> int:
+    want = f"an integer >= {minimum}" + (f" and <= {maximum}" if maximum is not None else "")
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise _err(arg, f"an integer >= {minimum}", value)
+        raise _err(arg, want, value)
     try:
-        return check_count(value, arg, minimum)
+        return check_count(value, arg, minimum, maximum)
     except (TypeError, ValueError, OverflowError):
-        raise _err(arg, f"an integer >= {minimum}", value) from None
+        raise _err(arg, want, value) from None
 
 
 def _seed(value) -> int:
@@ -170,7 +171,7 @@ class RenderSettings:
     def __post_init__(self):
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731  (frozen)
         put("method", _choice(self.method, "method", METHODS))
-        put("spp", _count(self.spp, "spp"))
+        put("spp", _count(self.spp, "spp", maximum=MAX_SPP))
         put("seed", _seed(self.seed))
         put("max_scattering_order", _count(self.max_scattering_order, "max_scattering_order"))
         put("roulette_order", _count(self.roulette_order, "roulette_order"))
@@ -186,7 +187,7 @@ class RenderSettings:
         if isinstance(chain, bool) or chain not in FORWARD_CHAINS:
             raise _err("forward_chain", "2, 3, 4 or 'auto'", chain)
         put("forward_chain", chain if chain == "auto" else int(chain))
-        put("field_photons_per_spp", _count(self.field_photons_per_spp, "field_photons_per_spp"))
+        put("field_photons_per_spp", _count(self.field_photons_per_spp, "field_photons_per_spp", maximum=MAX_SPP))
         put("field_band_deg", _number(self.field_band_deg, "field_band_deg",
                                       "an angle in [0.05, 10] deg", lambda v: 0.05 <= v <= 10))
         put("lens", _choice(self.lens, "lens", LENSES))
@@ -271,7 +272,7 @@ class DBISettings:
     seed_from: str = "argument"
 
     def __post_init__(self):
-        object.__setattr__(self, "spp", _count(self.spp, "spp"))
+        object.__setattr__(self, "spp", _count(self.spp, "spp", maximum=MAX_SPP))
         object.__setattr__(self, "seed", _seed(self.seed))
 
     @classmethod

@@ -17,7 +17,7 @@ from mitsuspray import analysis as _analysis
 from mitsuspray import models as _models
 from mitsuspray import pipeline as _pipeline
 from mitsuspray import scene as _scene
-from mitsuspray._checks import check_count, check_output_dir, check_seed
+from mitsuspray._checks import MAX_SPP, check_count, check_output_dir, check_seed
 from mitsuspray._files import atomic_write_bytes, remove_dead_temporaries
 from mitsuspray.io import read_case
 from mitsuspray.io.times import nearest_time_index
@@ -182,7 +182,7 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
     """
     t_start = time.perf_counter()
     final = check_output_dir(out_dir, "out_dir")
-    spp, quick_spp = check_count(spp, "spp"), check_count(quick_spp, "quick_spp")
+    spp, quick_spp = check_count(spp, "spp", maximum=MAX_SPP), check_count(quick_spp, "quick_spp", maximum=MAX_SPP)
     seed = check_seed(seed, "seed")
     _analysis.check_threshold(pipeline_kw.get("threshold", _analysis.DEFAULT_RULE),
                               pipeline_kw.get("fraction"))

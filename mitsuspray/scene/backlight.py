@@ -64,6 +64,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mitsuspray._checks import MAX_SPP
 from mitsuspray.scene.lens import camera_acceptance_half_angle_rad
 
 __all__ = ["BacklightSpec", "parse_backlight"]
@@ -191,7 +192,7 @@ def parse_backlight(sec, camera) -> BacklightSpec:
                       + "): the diffuser would not fill the lens's collection cone")
     floor = sec.number("min_transmission", 1e-4, gt=0, lt=1)
     order = sec.number("max_scattering_order", 64, ge=1, le=10000, integer=True)
-    spp = sec.number("spp", None, ge=1, le=1 << 24, integer=True, allow_none=True)
+    spp = sec.number("spp", None, ge=1, le=MAX_SPP, integer=True, allow_none=True)
     sec.done()
     # The diffuser must fill every pixel's lens cone where the rays reach it.
     w, h = camera.field_of_view_m

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from mitsuspray._checks import MAX_SPP
 from mitsuspray.optics import materials
 from mitsuspray.scene.backlight import parse_backlight
 from mitsuspray.optics.index_law import IndexLawError, parse_index_law
@@ -403,7 +404,7 @@ def _parse_optics(sec: Section) -> OpticsSpec:
 def _parse_integrator(sec: Section) -> IntegratorSpec:
     d = IntegratorSpec()
     method = sec.choice("method", d.method, ("sheet", "volpath"))
-    spp = sec.number("spp", d.spp, ge=1, le=1 << 24, integer=True)
+    spp = sec.number("spp", d.spp, ge=1, le=MAX_SPP, integer=True)
     seed = sec.number("seed", d.seed, ge=0, lt=2**32, integer=True)
     order = sec.get("max_scattering_order", d.max_scattering_order)
     if isinstance(order, (int, float)) and not isinstance(order, bool) and order < 1:
@@ -502,7 +503,7 @@ def scene_from_dict(data: dict, source: str = "<dict>") -> SceneSpec:
     optics = _parse_optics(sec("optics"))
     integ = _parse_integrator(sec("integrator"))
     rs = sec("render")
-    quick = rs.number("quick_spp", RenderSpec().quick_spp, ge=1, le=1 << 24, integer=True)
+    quick = rs.number("quick_spp", RenderSpec().quick_spp, ge=1, le=MAX_SPP, integer=True)
     rs.done()
     backlight = None
     if "backlight" in data:

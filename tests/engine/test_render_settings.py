@@ -286,3 +286,19 @@ def test_settings_built_explicitly_render_the_same_image_as_the_keywords(small_i
     assert other.seed == kw["seed"] + 1 and other.spp == kw["spp"]
     assert not np.array_equal(other.image, new.image)
 
+
+
+@pytest.mark.parametrize("spp", [(1 << 24) + 1, 4294967297, 10**23])
+def test_a_sample_count_past_the_scene_bound_is_refused_before_rendering(spp, tmp_path, capsys):
+    """The scene refuses integrator.spp > 2**24; an argument past it was accepted and hung in the
+    sample split (1e23) or reached Mitsuba's 32-bit sample count (2**32 + 1)."""
+    sc = load_scene(SMALL)
+    with pytest.raises(RenderSettingsError, match=r"spp must be an integer >= 1 and <= 16777216"):
+        RenderSettings.from_scene(sc, spp=spp)
+    with pytest.raises(RenderSettingsError, match="spp must be an integer"):
+        DBISettings(spp=spp, seed=0)
+    out = tmp_path / "r.exr"
+    rc = cli.main(["render", str(sample_case_path()), "--time", "0.0005", "--scene", str(SMALL),
+                   "--out", str(out), "--spp", str(spp)])
+    assert rc == 2 and "<= 16777216" in capsys.readouterr().err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
