@@ -85,19 +85,21 @@ def compare_command(args) -> str:
     return " ".join(parts)
 
 
-def _check_out_outside_measurement(out, meas) -> None:
-    """Refuse an ``--out`` at or inside a folder that holds shots, or that is the background's
-    own folder: the frames are inputs, and nothing is written into an input folder (a
-    background kept in a working folder beside the results is fine)."""
+def _check_out_outside_measurement(out, meas, toml=None) -> None:
+    """Refuse an ``--out`` at or inside a folder that holds shots, or that is the folder of the
+    background or of the measurement TOML: the frames and the TOML are inputs, and nothing is
+    written into an input folder (compare's own file names could replace them). A results
+    folder below the background's or the TOML's folder is fine."""
     target = Path(out).expanduser().resolve()
     shots = {Path(f).expanduser().resolve().parent for files in meas.shots for f in files}
     for folder in sorted(shots):
         if target == folder or target.is_relative_to(folder):
             raise OutputPathError(f"--out {out}: is inside {folder}, which holds the measurement's shots; "
                                   "nothing is written into an input folder, choose a place outside it")
-    if meas.background is not None and target == Path(meas.background).expanduser().resolve().parent:
-        raise OutputPathError(f"--out {out}: is the folder of the background {meas.background}; nothing is "
-                              "written into an input folder, choose a place outside it")
+    for what, path in (("the background", meas.background), ("the measurement file", toml)):
+        if path is not None and target == Path(path).expanduser().resolve().parent:
+            raise OutputPathError(f"--out {out}: is the folder of {what} {path}; nothing is written into "
+                                  "an input folder, choose a place outside it")
 
 
 def run(args) -> int:
@@ -143,7 +145,7 @@ def run(args) -> int:
                                         bit_depth=args.bit_depth, time_s=args.time)
     if args.background and not os.path.isfile(args.background):
         raise FileNotFoundError(f"--background {args.background}: no such file")
-    _check_out_outside_measurement(args.out, meas)
+    _check_out_outside_measurement(args.out, meas, args.measurement)
     try:
         threshold = float(args.threshold)
     except ValueError:

@@ -705,5 +705,18 @@ def test_an_output_inside_the_measurement_folders_is_refused(tmp_path, capsys):
         assert rc == 2 and len(err) == 1, err
         assert err[0].startswith(f"mitsuspray compare: error: --out {out}: ") and why in err[0]
     assert sorted(p.name for p in (tmp_path / "m").rglob("*")) == before
-    assert main(args + ["--out", str(tmp_path / "m" / "cmp")]) == 0  # beside the background
+    assert main(args + ["--out", str(tmp_path / "m" / "cmp")]) == 0  # below the background's folder
     assert (tmp_path / "m" / "cmp" / "compare.csv").is_file()
+    capsys.readouterr()
+    # a measurement TOML named like one of compare's outputs, with --out its own folder, was
+    # replaced by compare's report
+    toml = tmp_path / "t" / "report.md"
+    toml.parent.mkdir()
+    toml.write_text(f'background = "{bg}"\n[[time]]\ntime_s = {PLUME_T}\nimages = "{pattern}"\n'
+                    '[calibration]\npixel_size_mm = 0.15\ninjector_px = [2.5, 32]\n')
+    before = toml.read_bytes()
+    rc = main(["compare", str(io.sample_case_path()), "--measurement", str(toml), "--models", "eq12",
+               "--scene", str(scene.scenes_dir() / "small_test.toml"), "--out", str(toml.parent)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "is the folder of the measurement file" in err[0], err
+    assert toml.read_bytes() == before and sorted(toml.parent.iterdir()) == [toml]
