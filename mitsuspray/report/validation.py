@@ -270,8 +270,11 @@ def _validate_into(out, c, case, sc, models, side_models, own_scenes, notes, all
                 r["flag"] = "empty snapshot (no parcels)"
                 rows.append(r)
             continue
-        res = _pipeline.run_snapshot(cloud, sc, side_models, out_dir=out / "snapshots", spp=spp,
-                                     quick_spp=quick_spp, seed=seed, on_error="row", **pipeline_kw)
+        if side_models:
+            res = _pipeline.run_snapshot(cloud, sc, side_models, out_dir=out / "snapshots", spp=spp,
+                                         quick_spp=quick_spp, seed=seed, on_error="row", **pipeline_kw)
+        else:  # every model runs in a scene of its own (e.g. --models dbi)
+            res = _pipeline.SnapshotResult(time_s=float(cloud.time), rows=[], geometry=_scene.place(sc, cloud))
         snap_rows = list(res.rows)
         ref_row = next((r for r in res.rows if r["model"] == reference), None)
         ran_in = {m: res for m in side_models}

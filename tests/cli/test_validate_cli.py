@@ -248,3 +248,20 @@ def test_a_killed_runs_staging_folder_is_removed_by_the_next_run(tmp_path):
     report.validate(sample_case_path(), out, _small_scene_path(), ("raw",), times=[0.0005],
                     sensitivity_study=False)
     assert not stale.exists() and alive.is_dir()
+
+
+def test_validate_runs_a_model_that_needs_its_own_scene_alone(tmp_path, capsys):
+    """--models dbi (it renders in a back-lit scene of its own, no side-scatter model beside it)
+    was refused as "no models given"; alone it gives the same row as beside raw_plv."""
+    from mitsuspray.io import sample_case_path
+
+    rows = {}
+    for name, models in (("alone", "dbi"), ("beside", "raw_plv,dbi")):
+        out = tmp_path / name
+        rc = main(["validate", str(sample_case_path()), "--out", str(out), "--scene", _small_scene_path(),
+                   "--times", "0.00025", "--no-sensitivity", "--models", models, "--spp", "2"])
+        assert rc == 0, capsys.readouterr().err
+        rows[name] = {r["model"]: r for r in csv.DictReader((out / "results.csv").open())}
+    assert list(rows["alone"]) == ["dbi"]
+    assert rows["alone"]["dbi"]["penetration_m"] == rows["beside"]["dbi"]["penetration_m"]
+    assert float(rows["alone"]["dbi"]["penetration_m"]) > 0 and rows["alone"]["dbi"]["spp"] == "2"
