@@ -44,7 +44,7 @@ def add_parser(sub) -> None:
                     "'case' first, 'error' for failed ones), images in DIR/images/. A rerun with the same --out "
                     "skips each task whose done-marker (DIR/tasks/...done.json) matches: same case "
                     "path, snapshot time, model, scene, sweep point, reader options and mitsuspray "
-                    "version, and the same size and modification time of every input file the "
+                    "version, and the same content (SHA-256) of every input file the "
                     "snapshot is read from (its time directory and constant/, or the table, VTK or "
                     "EnSight files). Anything else (new, failed, or with changed inputs) is run "
                     "again; --force reruns everything.")

@@ -35,12 +35,13 @@ the models of one module share). It returns
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
 from mitsuspray import _plugins
 
-__all__ = ["ABSOLUTE", "RELATIVE", "NO_IMAGE", "KINDS", "FAMILIES", "ModelSpec", "ModelError", "ReportTable",
+__all__ = ["ABSOLUTE", "RELATIVE", "NO_IMAGE", "KINDS", "FAMILIES", "SETS", "ModelSpec", "ModelError", "ReportTable",
            "register", "unregister", "get", "names", "specs", "reference", "is_registered"]
 
 #: Image in absolute radiance (W m^-2 sr^-1 per unit sheet irradiance): ``nrmse_abs`` is filled.
@@ -49,6 +50,9 @@ ABSOLUTE = "absolute"
 RELATIVE = "relative"
 #: No image; the model gives its numbers directly (e.g. the raw-CFD mass penetration).
 NO_IMAGE = "none"
+#: The default sets a model may belong to (who runs it when no model list is given).
+SETS = ("pipeline", "validate", "demo", "batch", "shortcut")
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]{0,63}")
 KINDS = (ABSOLUTE, RELATIVE, NO_IMAGE)
 #: What a model is built from: the raw CFD numbers, a cheap image model, or a Mitsuba render
 #: (``render`` models make the pipeline import Mitsuba before timing, and batch limit threads).
@@ -149,10 +153,9 @@ class ModelSpec:
     validate_scene: Callable | None = None
 
     def __post_init__(self):
-        if not isinstance(self.name, str) or not self.name or "," in self.name or \
-                self.name != self.name.strip() or "/" in self.name:
-            raise ModelError(f"model name {self.name!r}: a non-empty name without ',', '/' or "
-                             "surrounding spaces")
+        if not isinstance(self.name, str) or not _NAME.fullmatch(self.name):
+            raise ModelError(f"model name {self.name!r}: 1-64 letters, digits or _ . + - (not first: "
+                             "'.', '+', '-'); it names files and CSV rows")
         if not callable(self.run):
             raise ModelError(f"model {self.name!r}: run must be callable, got {type(self.run).__name__}")
         if self.kind not in KINDS:
@@ -162,6 +165,11 @@ class ModelSpec:
         if (self.kind == NO_IMAGE) != (self.analysis is None):
             raise ModelError(f"model {self.name!r}: a model has an image analysis exactly when it "
                              f"has an image (kind {self.kind!r}, analysis {self.analysis!r})")
+        if isinstance(self.sets, str) or not all(isinstance(x, str) for x in self.sets):
+            raise ModelError(f"model {self.name!r}: sets must be a set of set names, got {self.sets!r}")
+        unknown = sorted(set(self.sets) - set(SETS))
+        if unknown:
+            raise ModelError(f"model {self.name!r}: unknown default set(s) {unknown}; choose from {', '.join(SETS)}")
         object.__setattr__(self, "sets", frozenset(self.sets))
         object.__setattr__(self, "tables", tuple(self.tables))
         for hook in ("outputs", "metadata", "findings", "signal_share", "validate_scene"):

@@ -67,8 +67,13 @@ def test_bad_declarations_are_refused():
         models.ModelSpec("k", run, "radiance", "shortcut", "x", "x")
     with pytest.raises(models.ModelError, match="family"):
         models.ModelSpec("k", run, models.RELATIVE, "magic", "x", "x")
-    with pytest.raises(models.ModelError, match="name"):
-        models.ModelSpec("a,b", run, models.RELATIVE, "shortcut", "x", "x")
+    for bad in ("a,b", "a\nb", "..", "-x", "x" * 65, "a/b", " raw", ""):  # names files and CSV rows
+        with pytest.raises(models.ModelError, match="name"):
+            models.ModelSpec(bad, run, models.RELATIVE, "shortcut", "x", "x")
+    with pytest.raises(models.ModelError, match="sets must be a set of set names"):
+        models.ModelSpec("k", run, models.RELATIVE, "shortcut", "x", "x", sets="validate")  # not 8 letters
+    with pytest.raises(models.ModelError, match=r"unknown default set\(s\) \['validte'\]"):
+        models.ModelSpec("k", run, models.RELATIVE, "shortcut", "x", "x", sets={"validte"})
     with pytest.raises(models.ModelError, match="analysis"):
         models.ModelSpec("k", run, models.NO_IMAGE, "cfd", "x", "x")  # no image, but "mie"
     with pytest.raises(models.ModelError, match="callable"):
