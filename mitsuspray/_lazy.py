@@ -47,7 +47,10 @@ class _LazyModule(types.ModuleType):
     def _load(self) -> types.ModuleType:
         d = self.__dict__
         mod = sys.modules.get(d["_lazy_name"])
-        if mod is None or d["_lazy_before"] is not None:
+        # a module another thread is still importing sits in sys.modules half-initialised: let
+        # importlib wait for it, as an import statement does
+        initializing = mod is not None and getattr(getattr(mod, "__spec__", None), "_initializing", False)
+        if mod is None or initializing or d["_lazy_before"] is not None:
             before = d["_lazy_before"]
             if before is not None:  # once, before the first real import
                 before()

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -45,17 +46,39 @@ class Case:
                  info: dict | None = None):
         self.path = Path(path)
         self.format = fmt
-        self.times = sorted(float(t) for t in times)
+        try:
+            self.times = sorted(float(t) for t in times)
+        except (TypeError, ValueError):
+            raise SnapshotReadError(f"{path}: the {fmt} reader gave snapshot times that are not numbers: "
+                                    f"{times!r}") from None
+        bad = [t for t in self.times if not math.isfinite(t)]
+        if bad:
+            raise SnapshotReadError(f"{path}: the {fmt} reader gave non-finite snapshot times {bad}")
+        twice = [b for a, b in zip(self.times, self.times[1:]) if same_time(a, b)]
+        if twice:
+            raise SnapshotReadError(f"{path}: the {fmt} reader gave the snapshot time {twice[0]:g} s twice")
+        if not callable(loader):
+            raise SnapshotReadError(f"{path}: the {fmt} reader gave no snapshot loader")
         self._loader = loader
         self.info = dict(info or {})
 
     def snapshot(self, time: float | None = None) -> ParcelCloud:
-        """The snapshot at ``time`` (s); the latest when None."""
-        return self._loader(time)
+        """The snapshot at ``time`` (s); when None, the reader's default (the latest, or the time a
+        path names). What the reader gives is checked: a :class:`ParcelCloud` (of that time)."""
+        cloud = self._loader(time)
+        if not isinstance(cloud, ParcelCloud):
+            raise SnapshotReadError(f"{self.path}: the {self.format} reader gave {type(cloud).__name__} for the "
+                                    f"snapshot at {'the latest time' if time is None else f'{time:g} s'}, "
+                                    "not a ParcelCloud")
+        if time is not None and cloud.time is not None and math.isfinite(cloud.time) and \
+                not same_time(cloud.time, float(time)):
+            raise SnapshotReadError(f"{self.path}: the {self.format} reader gave a snapshot of time {cloud.time:g} s "
+                                    f"when asked for {float(time):g} s")
+        return cloud
 
     def __iter__(self) -> Iterator[ParcelCloud]:
         for t in self.times:
-            yield self._loader(t)
+            yield self.snapshot(t)
 
     def __len__(self) -> int:
         return len(self.times)

@@ -51,7 +51,7 @@ def test_batch_rerun_recomputes_a_snapshot_whose_input_changed(tmp_path, capsys)
     assert "'units'" in name and " at 0x" not in name
     # the rule is stated in --help
     rc, text, _ = run(capsys, "batch", "--help")
-    assert rc == 0 and "size and modification time of every input file" in " ".join(text.split())
+    assert rc == 0 and "the same content (SHA-256) of every input file" in " ".join(text.split())
 
 
 def test_sweep_collision_names_the_sweep(tmp_path):

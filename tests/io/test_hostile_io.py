@@ -147,3 +147,30 @@ def test_two_names_for_one_time_or_field_are_refused(tmp_path):
     (cdir / "d.gz").write_bytes(gzip.compress((cdir / "d").read_bytes()))
     with pytest.raises(SnapshotReadError, match=r"both 'd' and 'd.gz' exist"):
         read_snapshot(case2)
+
+
+def test_what_a_reader_gives_is_checked():
+    """A reader (a plugin's, say) that gives bad times, no loader, something else than a
+    ParcelCloud, or a snapshot of another time is one SnapshotReadError naming the path and the
+    reader, not a traceback deep in the pipeline or a snapshot filed under the wrong time."""
+    import numpy as np
+    import pytest
+
+    from mitsuspray.io.common import Case, SnapshotReadError
+    from mitsuspray.parcels import ParcelCloud
+
+    def cloud(t):
+        return ParcelCloud(position=np.zeros((2, 3)), diameter=np.full(2, 1e-5), count=np.ones(2), time=t)
+
+    for times, match in (([float("nan"), 1e-3], "non-finite snapshot times"), ([1e-3, 1e-3], "1e-3|0.001 s twice"),
+                         (["x"], "not numbers")):
+        with pytest.raises(SnapshotReadError, match=rf"run\.spr: the spr reader gave .*({match})"):
+            Case("run.spr", "spr", times, cloud)
+    with pytest.raises(SnapshotReadError, match="gave no snapshot loader"):
+        Case("run.spr", "spr", [1e-3], None)
+    with pytest.raises(SnapshotReadError, match="gave NoneType for the snapshot at 0.001 s, not a ParcelCloud"):
+        Case("run.spr", "spr", [1e-3], lambda t: None).snapshot(1e-3)
+    with pytest.raises(SnapshotReadError, match="gave a snapshot of time 5 s when asked for 0.001 s"):
+        Case("run.spr", "spr", [1e-3, 2e-3], lambda t: cloud(5.0)).snapshot(1e-3)
+    case = Case("run.spr", "spr", [2e-3, 1e-3], cloud)
+    assert case.times == [1e-3, 2e-3] and [c.time for c in case] == [1e-3, 2e-3]
