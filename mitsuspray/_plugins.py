@@ -62,6 +62,8 @@ def load_plugin_file(path: str | os.PathLike, origin: str = "plugin file") -> Mo
     available afterwards. Raises :class:`PluginError` naming the file when it is missing,
     is not a ``.py`` file or raises while it is imported.
     """
+    if not isinstance(path, (str, os.PathLike)) or not str(path).strip():
+        raise PluginError(f"{origin} {path!r}: not a file name")
     raw = Path(path).expanduser()
     key = str(raw.resolve())
     with _lock:
@@ -79,6 +81,8 @@ def load_plugin_file(path: str | os.PathLike, origin: str = "plugin file") -> Mo
 
 def _import(raw: Path, key: str, origin: str) -> ModuleType:
     path = Path(key)
+    if path.is_dir():
+        raise PluginError(f"{origin} {raw}: is a folder, not a Python file")
     if not path.is_file():
         raise PluginError(f"{origin} {raw}: no such file")
     if path.suffix != ".py":
@@ -92,7 +96,7 @@ def _import(raw: Path, key: str, origin: str) -> ModuleType:
     _loaded[key] = module
     try:
         spec.loader.exec_module(module)
-    except Exception as exc:  # any error of a user's file: one line naming the file
+    except (Exception, SystemExit) as exc:  # any error of a user's file (even sys.exit): one line naming it
         del sys.modules[name]
         raise PluginError(f"{origin} {raw}: {type(exc).__name__}: {_one_line(exc)}") from exc
     return module

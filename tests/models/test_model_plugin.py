@@ -161,3 +161,16 @@ def test_what_a_model_returns_is_checked_and_its_errors_name_it(case):
         assert name not in res.images
     finally:
         models.unregister(name)
+
+
+def test_a_plugin_that_exits_or_is_no_file_is_a_plugin_error(tmp_path):
+    quitter = tmp_path / "quitter.py"
+    quitter.write_text("import sys\nsys.exit(5)\n")
+    with pytest.raises(PluginError, match=r"quitter\.py: SystemExit: 5"):
+        models.load_model_file(quitter)
+    (tmp_path / "adir.py").mkdir()
+    with pytest.raises(PluginError, match=r"adir\.py: is a folder"):
+        models.load_model_file(tmp_path / "adir.py")
+    for bad in (None, "", "  "):
+        with pytest.raises(PluginError, match="not a file name"):
+            models.load_model_file(bad)
