@@ -205,6 +205,9 @@ def register(spec: ModelSpec, *, replace: bool = False) -> ModelSpec:
         raise ModelError(f"register: a ModelSpec is needed, got {type(spec).__name__}")
     if spec.name in _REGISTRY and not replace:
         raise ModelError(f"model {spec.name!r} is already registered")
+    if spec.name in _REGISTRY and _REGISTRY[spec.name].reference and not spec.reference:
+        raise ModelError(f"model {spec.name!r}: it is the reference every other model is compared with; "
+                         "a replacement must be the reference too (reference=True)")
     if spec.reference:
         other = [s.name for s in _REGISTRY.values() if s.reference and s.name != spec.name]
         if other:

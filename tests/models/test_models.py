@@ -63,6 +63,9 @@ def test_bad_declarations_are_refused():
     with pytest.raises(models.ModelError, match="already the reference"):
         models.register(models.ModelSpec("ref2", run, models.ABSOLUTE, "render", "x", "x",
                                          reference=True))
+    with pytest.raises(models.ModelError, match="a replacement must be the reference too"):
+        models.register(models.ModelSpec("render", run, models.ABSOLUTE, "render", "x", "x"), replace=True)
+    assert models.reference() == "render" and models.get("render").run is not run
     with pytest.raises(models.ModelError, match="kind"):
         models.ModelSpec("k", run, "radiance", "shortcut", "x", "x")
     with pytest.raises(models.ModelError, match="family"):
