@@ -13,7 +13,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["trace_source", "camera_pass", "n_threads"]
+__all__ = ["trace_source", "camera_pass", "n_threads", "phase_guide"]
 
 _GOLD = np.uint64(0x9E3779B97F4A7C15)
 
@@ -92,104 +92,191 @@ def _traverse_start(x, d, corner, h, n0, n1, n2, idx, step, tmax, tdel):
     return t, t1
 
 
+@njit(cache=True, inline="always")
+def _slab(o, d, lo, hi, t0, t1):
+    """One axis of the ray-box test: the entry and exit parameters narrowed by the slab
+    [lo, hi] (t0 > t1 where the ray runs outside a slab it is parallel to)."""
+    if d != 0.0:
+        inv = 1.0 / d
+        ta = (lo - o) * inv
+        tb = (hi - o) * inv
+        if ta > tb:
+            ta, tb = tb, ta
+        if ta > t0:
+            t0 = ta
+        if tb < t1:
+            t1 = tb
+    elif o < lo or o > hi:
+        return 1.0, 0.0
+    return t0, t1
+
+
+@njit(cache=True, inline="always")
+def _axis_start(x, d, t, c, h, n):
+    """One axis of the traversal's start at parameter t: voxel index, step, parameter of the
+    next face and between faces."""
+    i = int(math.floor((x + t * d - c) / h))
+    i = min(max(i, 0), n - 1)
+    if d > 0:
+        return i, 1, (c + (i + 1) * h - x) / d, h / d
+    if d < 0:
+        return i, -1, (c + i * h - x) / d, -h / d
+    return i, 0, 1e300, 1e300
+
+
+@njit(cache=True, inline="always")
+def _enter(x0, x1, x2, d0, d1, d2, corner, h, n0, n1, n2):
+    """Start of the exact voxel traversal of the ray x + t d (t >= 0): (t at entry, t at exit
+    (entry >= exit: the ray misses the grid), then per axis the voxel, step, next face and
+    face spacing). All scalars: the traversal state stays in registers."""
+    t0, t1 = _slab(x0, d0, corner[0], corner[0] + n0 * h[0], -1e300, 1e300)
+    t0, t1 = _slab(x1, d1, corner[1], corner[1] + n1 * h[1], t0, t1)
+    t0, t1 = _slab(x2, d2, corner[2], corner[2] + n2 * h[2], t0, t1)
+    t = max(t0, 0.0)
+    i0, s0, m0, e0 = _axis_start(x0, d0, t, corner[0], h[0], n0)
+    i1, s1, m1, e1 = _axis_start(x1, d1, t, corner[1], h[1], n1)
+    i2, s2, m2, e2 = _axis_start(x2, d2, t, corner[2], h[2], n2)
+    return t, t1, i0, i1, i2, s0, s1, s2, m0, m1, m2, e0, e1, e2
+
+
 #: Optical depth beyond which a flight's expected track stops being recorded (its remaining
 #: weight e^-TAU_RECORD_MAX = 6e-6 of the flight's).
 TAU_RECORD_MAX = 12.0
 
 
 @njit(cache=True)
-def _fly(x, d, tau_goal, sig, corner, h, n0, n1, n2, out, record, w, tele, cam_vec, theta_lo,
-         dtheta, n_bands, lut, beta, acc, inv_vol):
-    """Free flight from x along d until optical depth ``tau_goal`` (exact voxel traversal):
-    writes the collision point into ``out``. With ``record``, also the expected track length
-    estimate of the fluence along the whole line to the grid's exit: each voxel segment adds
-    ``w integral exp(-tau) ds / V x beta_b`` to ``acc[lut[voxel]]`` (b: the band of d's angle
-    to the camera direction). Returns (1 if it collides, optical depth travelled (to the exit
-    if it does not collide; tau_goal = inf measures the exit depth), segments recorded)."""
-    nn = (n0, n1, n2)
-    idx = np.empty(3, np.int64)
-    step = np.empty(3, np.int64)
-    tmax = np.empty(3)
-    tdel = np.empty(3)
-    t, t1 = _traverse_start(x, d, corner, h, n0, n1, n2, idx, step, tmax, tdel)
+def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, wv, band, tele,
+         cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, acc):
+    """Free flight from x along d until optical depth ``tau_goal`` (exact voxel traversal).
+    With ``record``, also the expected track length estimate of the fluence along the whole
+    line to the grid's exit (or until the optical depth passes TAU_RECORD_MAX beyond the
+    collision): each voxel segment adds ``wv integral exp(-tau) ds x beta_b`` to
+    ``acc[lut[voxel]]`` (wv: weight / voxel volume; b: the band of d's angle to the camera
+    direction, ``band`` for a telecentric camera, per segment otherwise; ``beta_t`` (B, V)).
+    Returns (1 if it collides, the collision point, optical depth travelled (to the exit if it
+    does not collide; tau_goal = inf measures the exit depth), segments recorded)."""
+    t, t1, i0, i1, i2, s0, s1, s2, m0, m1, m2, e0, e1, e2 = _enter(x0, x1, x2, d0, d1, d2,
+                                                                   corner, h, n0, n1, n2)
+    c0 = c1 = c2 = 0.0
     if t1 <= t:
-        return 0, 0.0, 0
-    band = -1
-    if tele:
-        mu_c = min(max(d[0] * cam_vec[0] + d[1] * cam_vec[1] + d[2] * cam_vec[2], -1.0), 1.0)
-        th = math.acos(mu_c)
-        if th >= theta_lo:
-            band = min(int((th - theta_lo) / dtheta), n_bands - 1)
+        return 0, c0, c1, c2, 0.0, 0
+    st1 = n2
+    st0 = n1 * n2
+    v = (i0 * n1 + i1) * n2 + i2
     tau = 0.0
+    trans = 1.0  # exp(-tau), by products along the flight
     hit = 0
     rec = 0
     while True:
-        a = 0
-        if tmax[1] < tmax[a]:
-            a = 1
-        if tmax[2] < tmax[a]:
+        if m1 < m0:
+            if m2 < m1:
+                a = 2
+                tm = m2
+            else:
+                a = 1
+                tm = m1
+        elif m2 < m0:
             a = 2
-        t_next = min(tmax[a], t1)
-        v = (idx[0] * n1 + idx[1]) * n2 + idx[2]
+            tm = m2
+        else:
+            a = 0
+            tm = m0
+        t_next = min(tm, t1)
         s = sig[v]
         seg = t_next - t
         if seg > 0 and s > 0:
             dt = s * seg
             if hit == 0 and tau + dt >= tau_goal:
                 tc = t + (tau_goal - tau) / s
-                for b in range(3):
-                    out[b] = x[b] + tc * d[b]
+                c0 = x0 + tc * d0
+                c1 = x1 + tc * d1
+                c2 = x2 + tc * d2
                 hit = 1
                 if not record:
-                    return 1, tau_goal, 0
-            li = lut[v] if record else -1
-            if li >= 0:
-                bb = band
-                if not tele:
-                    tm = 0.5 * (t + t_next)
-                    cx = cam_vec[0] - (x[0] + tm * d[0])
-                    cy = cam_vec[1] - (x[1] + tm * d[1])
-                    cz = cam_vec[2] - (x[2] + tm * d[2])
-                    cn = math.sqrt(cx * cx + cy * cy + cz * cz)
-                    mu_c = min(max((d[0] * cx + d[1] * cy + d[2] * cz) / cn, -1.0), 1.0)
-                    th = math.acos(mu_c)
-                    bb = min(int((th - theta_lo) / dtheta), n_bands - 1) if th >= theta_lo else -1
-                if bb >= 0:
-                    acc[li] += w * math.exp(-tau) * (-math.expm1(-dt)) / s * inv_vol * beta[li, bb]
-                    rec += 1
+                    return 1, c0, c1, c2, tau_goal, 0
+            if record:
+                li = lut[v]
+                em1 = math.expm1(-dt)
+                if li >= 0:
+                    bb = band
+                    if not tele:
+                        tmid = 0.5 * (t + t_next)
+                        cx = cam_vec[0] - (x0 + tmid * d0)
+                        cy = cam_vec[1] - (x1 + tmid * d1)
+                        cz = cam_vec[2] - (x2 + tmid * d2)
+                        cn = math.sqrt(cx * cx + cy * cy + cz * cz)
+                        mu_c = min(max((d0 * cx + d1 * cy + d2 * cz) / cn, -1.0), 1.0)
+                        th = math.acos(mu_c)
+                        bb = min(int((th - theta_lo) / dtheta), n_bands - 1) if th >= theta_lo else -1
+                    if bb >= 0:
+                        acc[li] += wv * trans * (-em1) / s * beta_t[bb, li]
+                        rec += 1
+                trans *= 1.0 + em1
             tau += dt
             if hit == 1 and tau > TAU_RECORD_MAX:
-                return hit, tau, rec
+                return hit, c0, c1, c2, tau, rec
         if t_next >= t1:
-            return hit, tau, rec
+            return hit, c0, c1, c2, tau, rec
         t = t_next
-        idx[a] += step[a]
-        if idx[a] < 0 or idx[a] >= nn[a]:
-            return hit, tau, rec
-        tmax[a] += tdel[a]
+        if a == 0:
+            i0 += s0
+            if i0 < 0 or i0 >= n0:
+                return hit, c0, c1, c2, tau, rec
+            m0 += e0
+            v += s0 * st0
+        elif a == 1:
+            i1 += s1
+            if i1 < 0 or i1 >= n1:
+                return hit, c0, c1, c2, tau, rec
+            m1 += e1
+            v += s1 * st1
+        else:
+            i2 += s2
+            if i2 < 0 or i2 >= n2:
+                return hit, c0, c1, c2, tau, rec
+            m2 += e2
+            v += s2
 
 
 @njit(cache=True, inline="always")
-def _voxel(x, corner, h, n0, n1, n2):
-    i0 = min(max(int((x[0] - corner[0]) / h[0]), 0), n0 - 1)
-    i1 = min(max(int((x[1] - corner[1]) / h[1]), 0), n1 - 1)
-    i2 = min(max(int((x[2] - corner[2]) / h[2]), 0), n2 - 1)
+def _voxel(x0, x1, x2, corner, h, n0, n1, n2):
+    i0 = min(max(int((x0 - corner[0]) / h[0]), 0), n0 - 1)
+    i1 = min(max(int((x1 - corner[1]) / h[1]), 0), n1 - 1)
+    i2 = min(max(int((x2 - corner[2]) / h[2]), 0), n2 - 1)
     return (i0 * n1 + i1) * n2 + i2
 
 
+#: Cells of the guide table that starts the search of each phase function's node CDF
+#: (:func:`_sample_mu`): ~ nodes / cells + 1 nodes scanned per sample.
+GUIDE_CELLS = 1 << 15
+
+
+def phase_guide(cdf: np.ndarray, cells: int = GUIDE_CELLS) -> np.ndarray:
+    """Guide table (K, cells + 1) int32 of node CDFs ``cdf`` (K, M): entry j of class k is a
+    node i with ``cdf[k, i] <= u cdf[k, M - 1]`` for every u in [j / cells, (j + 1) / cells)
+    (one below the last node under the cell's lower end, so rounding cannot overshoot)."""
+    K, M = cdf.shape
+    g = np.empty((K, cells + 1), np.int32)
+    lo = np.arange(cells + 1) / cells
+    for k in range(K):
+        i = np.searchsorted(cdf[k], lo * cdf[k, M - 1], side="right") - 2
+        g[k] = np.clip(i, 0, M - 2)
+    return g
+
+
 @njit(cache=True)
-def _sample_mu(cdf, pdf, k, mu0, dmu, u):
-    """Invert the piecewise-linear phase function of class k (node values pdf, node CDF cdf)."""
+def _sample_mu(cdf, pdf, guide, k, mu0, dmu, u):
+    """Invert the piecewise-linear phase function of class k (node values pdf, node CDF cdf):
+    the node interval lo with cdf[lo] <= t < cdf[lo + 1] (t = u x the total; lo <= M - 2),
+    found from the guide table's start by a short linear scan (the same lo as a bisection)."""
     M = cdf.shape[1]
     t = u * cdf[k, M - 1]
-    lo = 0
-    hi = M - 1
-    while hi - lo > 1:
-        mid = (lo + hi) >> 1
-        if cdf[k, mid] <= t:
-            lo = mid
-        else:
-            hi = mid
+    G = guide.shape[1] - 1
+    lo = guide[k, min(int(u * G), G)]
+    while lo > 0 and cdf[k, lo] > t:  # never taken unless the guide overshoots by rounding
+        lo -= 1
+    while lo < M - 2 and cdf[k, lo + 1] <= t:
+        lo += 1
     r = t - cdf[k, lo]
     p0 = pdf[k, lo]
     p1 = pdf[k, lo + 1]
@@ -205,84 +292,81 @@ def _sample_mu(cdf, pdf, k, mu0, dmu, u):
 
 
 @njit(cache=True, inline="always")
-def _rotate(d, mu, phi, out):
+def _rotate(d0, d1, d2, mu, phi):
     """The direction at angle acos(mu) from d, azimuth phi."""
     st = math.sqrt(max(0.0, 1.0 - mu * mu))
-    if abs(d[2]) < 0.9:
+    if abs(d2) < 0.9:
         ax, ay, az = 0.0, 0.0, 1.0
     else:
         ax, ay, az = 1.0, 0.0, 0.0
     # u = normalize(a x d), v = d x u
-    ux = ay * d[2] - az * d[1]
-    uy = az * d[0] - ax * d[2]
-    uz = ax * d[1] - ay * d[0]
+    ux = ay * d2 - az * d1
+    uy = az * d0 - ax * d2
+    uz = ax * d1 - ay * d0
     n = math.sqrt(ux * ux + uy * uy + uz * uz)
     ux /= n
     uy /= n
     uz /= n
-    vx = d[1] * uz - d[2] * uy
-    vy = d[2] * ux - d[0] * uz
-    vz = d[0] * uy - d[1] * ux
+    vx = d1 * uz - d2 * uy
+    vy = d2 * ux - d0 * uz
+    vz = d0 * uy - d1 * ux
     c = math.cos(phi) * st
     s = math.sin(phi) * st
-    out[0] = mu * d[0] + c * ux + s * vx
-    out[1] = mu * d[1] + c * uy + s * vy
-    out[2] = mu * d[2] + c * uz + s * vz
-    m = math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2)
-    out[0] /= m
-    out[1] /= m
-    out[2] /= m
+    o0 = mu * d0 + c * ux + s * vx
+    o1 = mu * d1 + c * uy + s * vy
+    o2 = mu * d2 + c * uz + s * vz
+    m = math.sqrt(o0 ** 2 + o1 ** 2 + o2 ** 2)
+    return o0 / m, o1 / m, o2 / m
 
 
 @njit(cache=True, parallel=True)
-def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_k, cdf, pdf, mu0, dmu, corner, h, shape,
-                 tele, cam_vec, theta_lo, dtheta, n_bands, lut, beta, max_order, rr_weight,
+def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_vk, cdf, pdf, guide, mu0, dmu, corner, h,
+                 shape, tele, cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight,
                  n_chunks, out):
     """Trace photons from ``starts`` (N, 3) with weights ``w0`` (before the forced first
-    collision) along ``d0``; add each later collision's ``w / sigma_t / V x beta_b`` to
-    ``out[chunk, lut[voxel]]`` (chunks of photons in a fixed order: deterministic sums).
-    Returns the collisions recorded per chunk."""
+    collision) along ``d0``; every flight after a scattering adds its expected track's
+    ``w integral exp(-tau) ds / V x beta_b`` to ``out[chunk, lut[voxel]]`` (chunks of photons
+    in a fixed order: deterministic sums). ``sig_s_vk`` (voxels, K): the classes' sigma_s per
+    voxel; ``beta_t`` (B, V): the band coefficients band-major; ``guide``: :func:`phase_guide`
+    of ``cdf``. Returns the segments recorded per chunk."""
     n0, n1, n2 = shape[0], shape[1], shape[2]
-    nvox = n0 * n1 * n2
-    K = sig_s_k.shape[0] // nvox
+    K = sig_s_vk.shape[1]
     inv_vol = 1.0 / (h[0] * h[1] * h[2])
     N = starts.shape[0]
     counts = np.zeros(n_chunks, np.int64)
     per = (N + n_chunks - 1) // n_chunks
+    e0, e1, e2 = d0[0], d0[1], d0[2]
     for c in prange(n_chunks):
-        x = np.empty(3)
-        d = np.empty(3)
-        nd = np.empty(3)
-        xc = np.empty(3)
+        acc_c = out[c]
+        nrec = 0
         for p in range(c * per, min(N, (c + 1) * per)):
             st = np.uint64(seed) * np.uint64(0x2545F4914F6CDD1D) + np.uint64(p) * _GOLD
             st, _ = _splitmix(st)
-            for b in range(3):
-                x[b] = starts[p, b]
-                d[b] = d0[b]
+            x0, x1, x2 = starts[p, 0], starts[p, 1], starts[p, 2]
             # forced first collision
-            hit, tau_row, _ = _fly(x, d, math.inf, sig_t, corner, h, n0, n1, n2, xc, False, 0.0, tele,
-                                   cam_vec, theta_lo, dtheta, n_bands, lut, beta, out[c], inv_vol)
+            hit, _, _, _, tau_row, _ = _fly(x0, x1, x2, e0, e1, e2, math.inf, sig_t, corner, h, n0, n1,
+                                            n2, False, 0.0, -1, tele, cam_vec, theta_lo, dtheta,
+                                            n_bands, lut, beta_t, acc_c)
             if tau_row <= 0:
                 continue
             goal = -math.log1p(-u_first[p] * (-math.expm1(-tau_row)))
-            hit, _, _ = _fly(x, d, goal, sig_t, corner, h, n0, n1, n2, xc, False, 0.0, tele, cam_vec,
-                             theta_lo, dtheta, n_bands, lut, beta, out[c], inv_vol)
+            hit, x0, x1, x2, _, _ = _fly(x0, x1, x2, e0, e1, e2, goal, sig_t, corner, h, n0, n1, n2,
+                                         False, 0.0, -1, tele, cam_vec, theta_lo, dtheta, n_bands, lut,
+                                         beta_t, acc_c)
             if hit == 0:
                 continue
-            for b in range(3):
-                x[b] = xc[b]
+            dx, dy, dz = e0, e1, e2
             w = w0[p] * (-math.expm1(-tau_row))
             w_rr = rr_weight * w
             order = 1
             while True:
-                v = _voxel(x, corner, h, n0, n1, n2)
+                v = _voxel(x0, x1, x2, corner, h, n0, n1, n2)
                 s_t = sig_t[v]
                 if s_t <= 0:
                     break
                 s_s = 0.0
                 for k in range(K):
-                    s_s += sig_s_k[k * nvox + v]
+                    s_s += sig_s_vk[v, k]
                 w *= s_s / s_t
                 if w < w_rr:  # roulette: survivors carry w_rr
                     st, u = _uniform(st)
@@ -295,28 +379,33 @@ def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_k, cdf, pdf, mu0, d
                 st, u = _uniform(st)
                 t = u * s_s
                 kk = K - 1
-                acc = 0.0
+                cum = 0.0
                 for k in range(K):
-                    acc += sig_s_k[k * nvox + v]
-                    if t < acc:
+                    cum += sig_s_vk[v, k]
+                    if t < cum:
                         kk = k
                         break
                 st, u = _uniform(st)
-                mu = _sample_mu(cdf, pdf, kk, mu0, dmu, u)
+                mu = _sample_mu(cdf, pdf, guide, kk, mu0, dmu, u)
                 st, u = _uniform(st)
-                _rotate(d, mu, 2.0 * math.pi * u, nd)
-                for b in range(3):
-                    d[b] = nd[b]
+                dx, dy, dz = _rotate(dx, dy, dz, mu, 2.0 * math.pi * u)
                 st, u = _uniform(st)
                 goal = -math.log(1.0 - u)
-                hit, _, rec = _fly(x, d, goal, sig_t, corner, h, n0, n1, n2, xc, True, w, tele, cam_vec,
-                                   theta_lo, dtheta, n_bands, lut, beta, out[c], inv_vol)
-                counts[c] += rec
+                band = -1
+                if tele:
+                    mu_c = min(max(dx * cam_vec[0] + dy * cam_vec[1] + dz * cam_vec[2], -1.0), 1.0)
+                    th = math.acos(mu_c)
+                    if th >= theta_lo:
+                        band = min(int((th - theta_lo) / dtheta), n_bands - 1)
+                # a telecentric flight inside the forward cone records nothing: it stops at its collision
+                hit, x0, x1, x2, _, rec = _fly(x0, x1, x2, dx, dy, dz, goal, sig_t, corner, h, n0, n1, n2,
+                                               band >= 0 or not tele, w * inv_vol, band, tele, cam_vec,
+                                               theta_lo, dtheta, n_bands, lut, beta_t, acc_c)
+                nrec += rec
                 if hit == 0:
                     break
-                for b in range(3):
-                    x[b] = xc[b]
                 order += 1
+        counts[c] = nrec
     return counts
 
 

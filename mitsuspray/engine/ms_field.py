@@ -390,13 +390,16 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
     acc = np.zeros((nt, occ_r.size))
     n_coll = 0
     if pts.shape[0]:
+        # the kernel's layouts: each voxel's class coefficients together, the bands band-major
+        sig_s_vk = np.ascontiguousarray(np.asarray(med.sigma_s_k, np.float64).reshape(-1, n0 * n1 * n2).T)
         counts = fk.trace_source(np.ascontiguousarray(pts, float), np.ascontiguousarray(w0, float), u_first,
                                  np.asarray(sheet.e_sheet, float), int(settings.seed) % (1 << 63),
-                                 sig_t, np.ascontiguousarray(med.sigma_s_k.ravel(), np.float64),
-                                 cdf, pdf, mu0, dmu, np.asarray(med.corner, float), np.asarray(med.voxel, float),
+                                 sig_t, sig_s_vk, cdf, pdf, fk.phase_guide(cdf), mu0, dmu,
+                                 np.asarray(med.corner, float), np.asarray(med.voxel, float),
                                  np.array(med.shape, np.int64), tele, cam_vec, float(edges[0]),
-                                 float(edges[1] - edges[0]), int(edges.size - 1), lut, beta_r,
-                                 int(settings.max_order), float(settings.rr_weight), nt, acc)
+                                 float(edges[1] - edges[0]), int(edges.size - 1), lut,
+                                 np.ascontiguousarray(beta_r.T), int(settings.max_order),
+                                 float(settings.rr_weight), nt, acc)
         n_coll = int(counts.sum())
     j_ms = np.zeros(n0 * n1 * n2)
     j_ms[occ_r] = acc.sum(axis=0)
