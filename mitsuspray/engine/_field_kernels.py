@@ -319,6 +319,46 @@ def _rotate(d0, d1, d2, mu, phi):
     return o0 / m, o1 / m, o2 / m
 
 
+@njit(cache=True)
+def _sheet_rows(x0, sig, corner, h, n0, n1, n2):
+    """The first flights of photons that all start on the plane x_0 = ``x0`` and fly along
+    axis 0: their traversal depends on the row (i1, i2) alone. Returns (segment start and end
+    parameters (L,), (L,), voxel along axis 0 per segment (L,), optical depth after each
+    segment per row (n1 n2, L)), by the arithmetic of :func:`_fly` along (1, 0, 0), so the
+    forced first collision is the one the traversal finds."""
+    t, t1, i0, _, _, s0, _, _, m0, _, _, e0, _, _ = _enter(x0, 0.5 * (2 * corner[1] + n1 * h[1]),
+                                                            0.5 * (2 * corner[2] + n2 * h[2]), 1.0, 0.0,
+                                                            0.0, corner, h, n0, n1, n2)
+    ta = np.zeros(n0)
+    tb = np.zeros(n0)
+    iv = np.zeros(n0, np.int64)
+    L = 0
+    if t1 > t:
+        while True:
+            t_next = min(m0, t1)
+            ta[L] = t
+            tb[L] = t_next
+            iv[L] = i0
+            L += 1
+            if t_next >= t1:
+                break
+            t = t_next
+            i0 += s0
+            if i0 < 0 or i0 >= n0:
+                break
+            m0 += e0
+    cum = np.zeros((n1 * n2, L))
+    for r in range(n1 * n2):
+        tau = 0.0
+        for k in range(L):
+            s = sig[iv[k] * n1 * n2 + r]
+            seg = tb[k] - ta[k]
+            if seg > 0 and s > 0:
+                tau += s * seg
+            cum[r, k] = tau
+    return ta[:L], tb[:L], iv[:L], cum
+
+
 @njit(cache=True, parallel=True)
 def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_vk, cdf, pdf, guide, mu0, dmu, corner, h,
                  shape, tele, cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight,
@@ -336,6 +376,20 @@ def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_vk, cdf, pdf, guide
     counts = np.zeros(n_chunks, np.int64)
     per = (N + n_chunks - 1) // n_chunks
     e0, e1, e2 = d0[0], d0[1], d0[2]
+    # photons that start on one plane across axis 0 and fly along it (the sheet, the render
+    # frame's axis 0): their first flights from a table per row
+    rows = N > 0 and e0 == 1.0 and e1 == 0.0 and e2 == 0.0
+    for p in range(N):
+        if not rows:
+            break
+        rows = starts[p, 0] == starts[0, 0]
+    if rows:
+        ta, _, iv, cum = _sheet_rows(starts[0, 0], sig_t, corner, h, n0, n1, n2)
+    else:
+        ta = np.zeros(0)
+        iv = np.zeros(0, np.int64)
+        cum = np.zeros((0, 0))
+    L = ta.size
     for c in prange(n_chunks):
         acc_c = out[c]
         nrec = 0
@@ -344,17 +398,44 @@ def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_vk, cdf, pdf, guide
             st, _ = _splitmix(st)
             x0, x1, x2 = starts[p, 0], starts[p, 1], starts[p, 2]
             # forced first collision
-            hit, _, _, _, tau_row, _ = _fly(x0, x1, x2, e0, e1, e2, math.inf, sig_t, corner, h, n0, n1,
-                                            n2, False, 0.0, -1, tele, cam_vec, theta_lo, dtheta,
-                                            n_bands, lut, beta_t, acc_c)
-            if tau_row <= 0:
-                continue
-            goal = -math.log1p(-u_first[p] * (-math.expm1(-tau_row)))
-            hit, x0, x1, x2, _, _ = _fly(x0, x1, x2, e0, e1, e2, goal, sig_t, corner, h, n0, n1, n2,
-                                         False, 0.0, -1, tele, cam_vec, theta_lo, dtheta, n_bands, lut,
-                                         beta_t, acc_c)
-            if hit == 0:
-                continue
+            if rows:
+                if (L == 0 or x1 < corner[1] or x1 > corner[1] + n1 * h[1] or x2 < corner[2]
+                        or x2 > corner[2] + n2 * h[2]):
+                    continue
+                i1 = min(max(int(math.floor((x1 - corner[1]) / h[1])), 0), n1 - 1)
+                i2 = min(max(int(math.floor((x2 - corner[2]) / h[2])), 0), n2 - 1)
+                r = i1 * n2 + i2
+                tau_row = cum[r, L - 1]
+                if tau_row <= 0:
+                    continue
+                goal = -math.log1p(-u_first[p] * (-math.expm1(-tau_row)))
+                if not cum[r, L - 1] >= goal:
+                    continue
+                lo = -1  # first segment whose depth after it reaches the goal: (lo, hi]
+                hi = L - 1
+                while hi - lo > 1:
+                    mid = (lo + hi) >> 1
+                    if cum[r, mid] >= goal:
+                        hi = mid
+                    else:
+                        lo = mid
+                before = cum[r, hi - 1] if hi > 0 else 0.0
+                tc = ta[hi] + (goal - before) / sig_t[iv[hi] * n1 * n2 + r]
+                x0 = x0 + tc * e0
+                x1 = x1 + tc * e1
+                x2 = x2 + tc * e2
+            else:
+                hit, _, _, _, tau_row, _ = _fly(x0, x1, x2, e0, e1, e2, math.inf, sig_t, corner, h, n0,
+                                                n1, n2, False, 0.0, -1, tele, cam_vec, theta_lo, dtheta,
+                                                n_bands, lut, beta_t, acc_c)
+                if tau_row <= 0:
+                    continue
+                goal = -math.log1p(-u_first[p] * (-math.expm1(-tau_row)))
+                hit, x0, x1, x2, _, _ = _fly(x0, x1, x2, e0, e1, e2, goal, sig_t, corner, h, n0, n1, n2,
+                                             False, 0.0, -1, tele, cam_vec, theta_lo, dtheta, n_bands,
+                                             lut, beta_t, acc_c)
+                if hit == 0:
+                    continue
             dx, dy, dz = e0, e1, e2
             w = w0[p] * (-math.expm1(-tau_row))
             w_rr = rr_weight * w
@@ -379,10 +460,10 @@ def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_vk, cdf, pdf, guide
                 st, u = _uniform(st)
                 t = u * s_s
                 kk = K - 1
-                cum = 0.0
+                csum = 0.0
                 for k in range(K):
-                    cum += sig_s_vk[v, k]
-                    if t < cum:
+                    csum += sig_s_vk[v, k]
+                    if t < csum:
                         kk = k
                         break
                 st, u = _uniform(st)
