@@ -13,9 +13,16 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["trace_source", "camera_pass", "n_threads", "phase_guide"]
+__all__ = ["trace_source", "camera_pass", "n_threads", "phase_guide", "emit_photons"]
 
 _GOLD = np.uint64(0x9E3779B97F4A7C15)
+
+#: Additive recurrence constants of the R3 low-discrepancy sequence (Roberts 2018: powers of
+#: the inverse of the plastic-like constant phi_3 = 1.2207440846), used to stratify photons
+#: within each face cell over (across the sheet, along the axis, first-collision depth).
+_R3_0 = 1.0 / 1.2207440846057596
+_R3_1 = 1.0 / 1.2207440846057596 ** 2
+_R3_2 = 1.0 / 1.2207440846057596 ** 3
 
 
 def n_threads() -> int:
@@ -36,60 +43,6 @@ def _splitmix(state):
 def _uniform(state):
     s, z = _splitmix(state)
     return s, (z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-
-
-@njit(cache=True)
-def _box_hit(o, d, lo, hi):
-    """Entry and exit parameters of the ray o + t d through the box [lo, hi] (t0 > t1: miss)."""
-    t0 = -1e300
-    t1 = 1e300
-    for a in range(3):
-        if d[a] != 0.0:
-            inv = 1.0 / d[a]
-            ta = (lo[a] - o[a]) * inv
-            tb = (hi[a] - o[a]) * inv
-            if ta > tb:
-                ta, tb = tb, ta
-            if ta > t0:
-                t0 = ta
-            if tb < t1:
-                t1 = tb
-        elif o[a] < lo[a] or o[a] > hi[a]:
-            return 1.0, 0.0
-    return t0, t1
-
-
-@njit(cache=True)
-def _traverse_start(x, d, corner, h, n0, n1, n2, idx, step, tmax, tdel):
-    """Set up the exact voxel traversal of the ray x + t d (t >= 0): the first voxel ``idx``,
-    the steps and the parameters ``tmax`` of the next face per axis and ``tdel`` between
-    faces. Returns (t at entry, t at exit); entry >= exit: the ray misses the grid."""
-    hi = np.empty(3)
-    hi[0] = corner[0] + n0 * h[0]
-    hi[1] = corner[1] + n1 * h[1]
-    hi[2] = corner[2] + n2 * h[2]
-    t0, t1 = _box_hit(x, d, corner, hi)
-    t = max(t0, 0.0)
-    if t1 <= t:
-        return 1.0, 0.0
-    nn = (n0, n1, n2)
-    for a in range(3):
-        i = int(math.floor((x[a] + t * d[a] - corner[a]) / h[a]))
-        i = min(max(i, 0), nn[a] - 1)
-        idx[a] = i
-        if d[a] > 0:
-            step[a] = 1
-            tmax[a] = (corner[a] + (i + 1) * h[a] - x[a]) / d[a]
-            tdel[a] = h[a] / d[a]
-        elif d[a] < 0:
-            step[a] = -1
-            tmax[a] = (corner[a] + i * h[a] - x[a]) / d[a]
-            tdel[a] = -h[a] / d[a]
-        else:
-            step[a] = 0
-            tmax[a] = 1e300
-            tdel[a] = 1e300
-    return t, t1
 
 
 @njit(cache=True, inline="always")
@@ -319,6 +272,90 @@ def _rotate(d0, d1, d2, mu, phi):
     return o0 / m, o1 / m, o2 / m
 
 
+#: sqrt(2) and sqrt(2 pi)
+_SQRT2 = math.sqrt(2.0)
+_SQRT2PI = math.sqrt(2.0 * math.pi)
+
+
+@njit(cache=True)
+def _gauss_inverse(q, lo, hi, q_lo, q_hi, sg):
+    """The s in [lo, hi] with Phi(s / sg) = q (Phi: the normal CDF; q_lo, q_hi = Phi at lo,
+    hi), by Newton's method from the linear interpolant, kept inside the bracket (to ~1e-15)."""
+    if not q_hi > q_lo:
+        return 0.5 * (lo + hi)
+    s = lo + (q - q_lo) / (q_hi - q_lo) * (hi - lo)
+    a, b = lo, hi
+    for _ in range(40):
+        f = 0.5 * math.erfc(-s / (sg * _SQRT2)) - q
+        if f > 0:
+            b = s
+        else:
+            a = s
+        dens = math.exp(-0.5 * (s / sg) ** 2) / (sg * _SQRT2PI)
+        s_new = s - f / dens if dens > 0 else 0.5 * (a + b)
+        if not a <= s_new <= b:
+            s_new = 0.5 * (a + b)
+        if abs(s_new - s) <= 1e-15 * (abs(s) + sg) or b - a <= 1e-15 * (abs(s) + sg):
+            return s_new
+        s = s_new
+    return s
+
+
+@njit(cache=True, inline="always")
+def _emit(p, n, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, e_par, corner, n2):
+    """Photon p of n from the stratified emission tables (see
+    :func:`mitsuspray.engine.ms_field._emission_tables`): its start on the entry face, weight
+    before the forced flight's 1 - T and first-collision uniform."""
+    C = e_cdf.size
+    x = (p + e_par[0]) / n
+    lo = 0  # cells: #{cdf <= x}, at most C - 1
+    hi = C
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if e_cdf[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    cell = min(lo, C - 1)
+    rank = p - e_start[cell]
+    u0 = (e_shift[cell, 0] + rank * _R3_0) % 1.0
+    u1 = (e_shift[cell, 1] + rank * _R3_1) % 1.0
+    u2 = (e_shift[cell, 2] + rank * _R3_2) % 1.0
+    j = cell // n2
+    k = cell - j * n2
+    a = e_axis[0, j] + u1 * e_axis[1, j]
+    if e_par[5] > 0:  # Gaussian profile
+        q = e_across[2, k] + u0 * (e_across[3, k] - e_across[2, k])
+        sn = _gauss_inverse(q, e_across[0, k], e_across[1, k], e_across[2, k], e_across[3, k], e_par[5])
+    else:
+        sn = e_across[0, k] + u0 * (e_across[1, k] - e_across[0, k])
+    ca = (a - e_par[1]) / e_par[2]
+    cs = (sn - e_par[3]) / e_par[4]
+    x0 = corner[0] + ca * e_frame[1, 0] + cs * e_frame[2, 0]
+    x1 = corner[1] + ca * e_frame[1, 1] + cs * e_frame[2, 1]
+    x2 = corner[2] + ca * e_frame[1, 2] + cs * e_frame[2, 2]
+    return x0, x1, x2, e_w[cell], u2
+
+
+@njit(cache=True, parallel=True)
+def emit_photons(lo, hi, n, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, e_par, corner, n2):
+    """Photons lo..hi - 1 of :func:`_emit`: (starts (m, 3), weights (m,), first-collision
+    uniforms (m,)) (for tests; :func:`trace_source` makes them as it goes)."""
+    m = hi - lo
+    pts = np.empty((m, 3))
+    w = np.empty(m)
+    uf = np.empty(m)
+    for i in prange(m):
+        x0, x1, x2, wi, ui = _emit(lo + i, n, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame,
+                                   e_par, corner, n2)
+        pts[i, 0] = x0
+        pts[i, 1] = x1
+        pts[i, 2] = x2
+        w[i] = wi
+        uf[i] = ui
+    return pts, w, uf
+
+
 @njit(cache=True)
 def _sheet_rows(x0, sig, corner, h, n0, n1, n2):
     """The first flights of photons that all start on the plane x_0 = ``x0`` and fly along
@@ -360,31 +397,28 @@ def _sheet_rows(x0, sig, corner, h, n0, n1, n2):
 
 
 @njit(cache=True, parallel=True)
-def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_vk, cdf, pdf, guide, mu0, dmu, corner, h,
-                 shape, tele, cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight,
-                 n_chunks, out):
-    """Trace photons from ``starts`` (N, 3) with weights ``w0`` (before the forced first
-    collision) along ``d0``; every flight after a scattering adds its expected track's
-    ``w integral exp(-tau) ds / V x beta_b`` to ``out[chunk, lut[voxel]]`` (chunks of photons
-    in a fixed order: deterministic sums). ``sig_s_vk`` (voxels, K): the classes' sigma_s per
-    voxel; ``beta_t`` (B, V): the band coefficients band-major; ``guide``: :func:`phase_guide`
-    of ``cdf``. Returns the segments recorded per chunk."""
+def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, e_par, d0, seed,
+                 sig_t, sig_s_vk, cdf, pdf, guide, mu0, dmu, corner, h, shape, tele, cam_vec,
+                 theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight, n_chunks, out):
+    """Trace ``n_ph`` photons from the sheet, made by :func:`_emit` from the emission tables
+    ``e_*`` (start on the entry face, weight before the forced first collision), along ``d0``;
+    every flight after a scattering adds its expected track's ``w integral exp(-tau) ds / V x
+    beta_b`` to ``out[chunk, lut[voxel]]`` (chunks of photons in a fixed order: deterministic
+    sums). ``sig_s_vk`` (voxels, K): the classes' sigma_s per voxel; ``beta_t`` (B, V): the band
+    coefficients band-major; ``guide``: :func:`phase_guide` of ``cdf``. Returns the segments
+    recorded per chunk."""
     n0, n1, n2 = shape[0], shape[1], shape[2]
     K = sig_s_vk.shape[1]
     inv_vol = 1.0 / (h[0] * h[1] * h[2])
-    N = starts.shape[0]
+    N = n_ph
     counts = np.zeros(n_chunks, np.int64)
     per = (N + n_chunks - 1) // n_chunks
     e0, e1, e2 = d0[0], d0[1], d0[2]
     # photons that start on one plane across axis 0 and fly along it (the sheet, the render
     # frame's axis 0): their first flights from a table per row
-    rows = N > 0 and e0 == 1.0 and e1 == 0.0 and e2 == 0.0
-    for p in range(N):
-        if not rows:
-            break
-        rows = starts[p, 0] == starts[0, 0]
+    rows = N > 0 and e0 == 1.0 and e1 == 0.0 and e2 == 0.0 and e_frame[1, 0] == 0.0 and e_frame[2, 0] == 0.0
     if rows:
-        ta, _, iv, cum = _sheet_rows(starts[0, 0], sig_t, corner, h, n0, n1, n2)
+        ta, _, iv, cum = _sheet_rows(corner[0], sig_t, corner, h, n0, n1, n2)
     else:
         ta = np.zeros(0)
         iv = np.zeros(0, np.int64)
@@ -396,7 +430,8 @@ def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_vk, cdf, pdf, guide
         for p in range(c * per, min(N, (c + 1) * per)):
             st = np.uint64(seed) * np.uint64(0x2545F4914F6CDD1D) + np.uint64(p) * _GOLD
             st, _ = _splitmix(st)
-            x0, x1, x2 = starts[p, 0], starts[p, 1], starts[p, 2]
+            x0, x1, x2, w0p, u_first = _emit(p, N, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame,
+                                             e_par, corner, n2)
             # forced first collision
             if rows:
                 if (L == 0 or x1 < corner[1] or x1 > corner[1] + n1 * h[1] or x2 < corner[2]
@@ -408,7 +443,7 @@ def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_vk, cdf, pdf, guide
                 tau_row = cum[r, L - 1]
                 if tau_row <= 0:
                     continue
-                goal = -math.log1p(-u_first[p] * (-math.expm1(-tau_row)))
+                goal = -math.log1p(-u_first * (-math.expm1(-tau_row)))
                 if not cum[r, L - 1] >= goal:
                     continue
                 lo = -1  # first segment whose depth after it reaches the goal: (lo, hi]
@@ -430,14 +465,14 @@ def trace_source(starts, w0, u_first, d0, seed, sig_t, sig_s_vk, cdf, pdf, guide
                                                 n_bands, lut, beta_t, acc_c)
                 if tau_row <= 0:
                     continue
-                goal = -math.log1p(-u_first[p] * (-math.expm1(-tau_row)))
+                goal = -math.log1p(-u_first * (-math.expm1(-tau_row)))
                 hit, x0, x1, x2, _, _ = _fly(x0, x1, x2, e0, e1, e2, goal, sig_t, corner, h, n0, n1, n2,
                                              False, 0.0, -1, tele, cam_vec, theta_lo, dtheta, n_bands,
                                              lut, beta_t, acc_c)
                 if hit == 0:
                     continue
             dx, dy, dz = e0, e1, e2
-            w = w0[p] * (-math.expm1(-tau_row))
+            w = w0p * (-math.expm1(-tau_row))
             w_rr = rr_weight * w
             order = 1
             while True:
@@ -523,48 +558,53 @@ def _trilinear(f, x, corner, h, n0, n1, n2):
 
 
 @njit(cache=True)
-def _march(o, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2, smooth):
+def _march(o0, o1, o2, d0, d1, d2, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2, smooth):
     """Along the line o + t d (d toward the camera): (P[j_ms, T_eff], P[j_ss, T_eff],
     P[j_ss, T]) with T the transmittance to the camera, by the exact voxel traversal from the
     camera side (emission per voxel like the medium, or with ``smooth`` trilinear between
     voxel centres at each segment's midpoint)."""
     # march from the camera side: along -d, from a start beyond the grid on the camera side
-    md = np.empty(3)
-    os_ = np.empty(3)
-    reach = 0.0
-    for a in range(3):
-        md[a] = -d[a]
-        reach += abs(o[a] - corner[a]) + (n0, n1, n2)[a] * h[a]
-    for a in range(3):
-        os_[a] = o[a] - reach * md[a]
-    nn = (n0, n1, n2)
-    idx = np.empty(3, np.int64)
-    step = np.empty(3, np.int64)
-    tmax = np.empty(3)
-    tdel = np.empty(3)
-    t, t1 = _traverse_start(os_, md, corner, h, n0, n1, n2, idx, step, tmax, tdel)
+    md0, md1, md2 = -d0, -d1, -d2
+    reach = (abs(o0 - corner[0]) + n0 * h[0]) + (abs(o1 - corner[1]) + n1 * h[1]) + \
+        (abs(o2 - corner[2]) + n2 * h[2])
+    q0 = o0 - reach * md0
+    q1 = o1 - reach * md1
+    q2 = o2 - reach * md2
+    t, t1, i0, i1, i2, s0, s1, s2, m0, m1, m2, e0, e1, e2 = _enter(q0, q1, q2, md0, md1, md2,
+                                                                   corner, h, n0, n1, n2)
     if t1 <= t:
         return 0.0, 0.0, 0.0
-    tau = 0.0
-    tau_e = 0.0
+    st1 = n2
+    st0 = n1 * n2
+    v = (i0 * n1 + i1) * n2 + i2
+    trans = 1.0  # exp(-tau) to the camera
+    trans_e = 1.0  # the same with sigma_eff
     a_ms = 0.0
     a_se = 0.0
     a_st = 0.0
-    xm = np.empty(3)
+    xm = np.empty(3) if smooth else np.empty(0)
     while True:
-        a = 0
-        if tmax[1] < tmax[a]:
-            a = 1
-        if tmax[2] < tmax[a]:
+        if m1 < m0:
+            if m2 < m1:
+                a = 2
+                tm = m2
+            else:
+                a = 1
+                tm = m1
+        elif m2 < m0:
             a = 2
-        t_next = min(tmax[a], t1)
+            tm = m2
+        else:
+            a = 0
+            tm = m0
+        t_next = min(tm, t1)
         seg = t_next - t
         if seg > 0:
-            v = (idx[0] * n1 + idx[1]) * n2 + idx[2]
-            tm = 0.5 * (t + t_next)
-            for b in range(3):
-                xm[b] = os_[b] + tm * md[b]
             if smooth:
+                tmid = 0.5 * (t + t_next)
+                xm[0] = q0 + tmid * md0
+                xm[1] = q1 + tmid * md1
+                xm[2] = q2 + tmid * md2
                 ems = _trilinear(j_ms, xm, corner, h, n0, n1, n2)
                 ess = _trilinear(j_ss, xm, corner, h, n0, n1, n2)
             else:
@@ -572,22 +612,37 @@ def _march(o, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2, smooth):
                 ess = j_ss[v]
             s = sig_t[v]
             se = sig_eff[v]
-            # integral of exp(-sigma s') over the segment
-            g = seg if s * seg < 1e-6 else -math.expm1(-s * seg) / s
-            ge = seg if se * seg < 1e-6 else -math.expm1(-se * seg) / se
-            te = math.exp(-tau_e)
-            a_ms += ems * te * ge
-            a_se += ess * te * ge
-            a_st += ess * math.exp(-tau) * g
-            tau += s * seg
-            tau_e += se * seg
+            # integral of exp(-sigma s') over the segment; the transmittances by products
+            em = math.expm1(-s * seg)
+            eme = math.expm1(-se * seg)
+            g = seg if s * seg < 1e-6 else -em / s
+            ge = seg if se * seg < 1e-6 else -eme / se
+            a_ms += ems * trans_e * ge
+            a_se += ess * trans_e * ge
+            a_st += ess * trans * g
+            trans *= 1.0 + em
+            trans_e *= 1.0 + eme
         if t_next >= t1:
             break
         t = t_next
-        idx[a] += step[a]
-        if idx[a] < 0 or idx[a] >= nn[a]:
-            break
-        tmax[a] += tdel[a]
+        if a == 0:
+            i0 += s0
+            if i0 < 0 or i0 >= n0:
+                break
+            m0 += e0
+            v += s0 * st0
+        elif a == 1:
+            i1 += s1
+            if i1 < 0 or i1 >= n1:
+                break
+            m1 += e1
+            v += s1 * st1
+        else:
+            i2 += s2
+            if i2 < 0 or i2 >= n2:
+                break
+            m2 += e2
+            v += s2
     return a_ms, a_se, a_st
 
 
@@ -642,7 +697,8 @@ def camera_pass(rows, cols, origin, e_col, e_row, px, tele, cam_vec, lens_tan, l
                     dn = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
                     for b in range(3):
                         d[b] /= dn
-                    a0, a1, a2 = _march(f, d, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1, n2, smooth)
+                    a0, a1, a2 = _march(f[0], f[1], f[2], d[0], d[1], d[2], sig_t, sig_eff, j_ms, j_ss, corner,
+                                         h, n0, n1, n2, smooth)
                     s0 += a0
                     s1 += a1
                     s2 += a2

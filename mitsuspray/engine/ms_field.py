@@ -252,37 +252,48 @@ def _footprint_points(n: int) -> np.ndarray:
     return np.stack([a.ravel(), b.ravel()], axis=1)
 
 
-#: Additive recurrence constants of the R3 low-discrepancy sequence (Roberts 2018: powers of
-#: the inverse of the plastic-like constant phi_3 = 1.2207440846), used to stratify photons
-#: within each face cell over (across the sheet, along the axis, first-collision depth).
-_R3 = (1.0 / 1.2207440846057596, 1.0 / 1.2207440846057596 ** 2, 1.0 / 1.2207440846057596 ** 3)
-
-
-def _emission_stratified(sheet, medium, n: int, rng):
+def _emission_tables(sheet, medium, n: int, rng):
     """Photon starts on the grid face where the sheet enters, as
     :func:`mitsuspray.engine.plugins.light_tracer._emission` (cells by power x (1 - T) of their row,
     the sheet's profile across the cell, uniform along the axis; equal weights after the forced
     first flight), but stratified: cells get their expected share of photons (systematic
-    sampling), and within a cell the photons follow a randomly shifted R3 sequence over the
-    two face coordinates and the depth of the first collision. Unbiased (each coordinate is
-    uniform); a pixel's noise from where photons start and first scatter mostly cancels.
-    Returns (points (n, 3), weights before the forced flight's 1 - T (n,), first-collision
-    uniforms (n,))."""
+    sampling: photon i of n lies in the cell where the power's CDF passes (i + r) / n), and
+    within a cell the photons follow a randomly shifted R3 sequence over the two face
+    coordinates and the depth of the first collision. Unbiased (each coordinate is uniform); a
+    pixel's noise from where photons start and first scatter mostly cancels.
+
+    Returns the per-cell tables the kernel makes each photon from
+    (:func:`mitsuspray.engine._field_kernels._emit`; ``emit_photons`` materialises them), or
+    None when the sheet puts no power into the grid."""
     fc = face_cells(sheet, medium)
     Wc = (fc.power * -np.expm1(-fc.tau_row)).ravel()
     total = float(Wc.sum())
     if not total > 0 or n < 1:
-        return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+        return None
     cdf = np.cumsum(Wc) / total
-    cell = np.minimum(np.searchsorted(cdf, (np.arange(n) + rng.random()) / n, side="right"), Wc.size - 1)
-    start = np.searchsorted(cell, cell, side="left")  # cell is ascending
-    rank = np.arange(n) - start
+    r0 = rng.random()
     shift = rng.random((Wc.size, 3))
-    u = np.mod(shift[cell] + rank[:, None] * np.asarray(_R3)[None, :], 1.0)
-    j, k = np.divmod(cell, medium.shape[2])
-    pts = fc.points(j, k, u[:, 0], u[:, 1])
-    w = total / n / -np.expm1(-fc.tau_row[j, k])
-    return pts, w, u[:, 2]
+    # the first photon of each cell c >= 1: the first i with (i + r0) / n >= cdf[c - 1]
+    i = np.clip(np.ceil(cdf[:-1] * n - r0), 0, n).astype(np.int64)
+    for _ in range(2):  # the exact comparison the kernel's search makes
+        i = np.where((i > 0) & ((i - 1 + r0) / n >= cdf[:-1]), i - 1, i)
+        i = np.where((i < n) & ((i + r0) / n < cdf[:-1]), i + 1, i)
+    start = np.concatenate([[0], i]).astype(np.int64)
+    with np.errstate(divide="ignore"):  # rows without extinction get no photons
+        w = total / n / -np.expm1(-fc.tau_row.ravel())
+    if sheet.profile == "gaussian":
+        from scipy.special import ndtr  # noqa: PLC0415  (heavy optional dependency)
+
+        sg = float(sheet.sigma)
+        q_lo, q_hi = ndtr(fc.s_lo / sg), ndtr(fc.s_hi / sg)
+    else:
+        sg = 0.0
+        q_lo = q_hi = np.zeros_like(fc.s_lo)
+    return dict(e_cdf=cdf, e_start=start, e_shift=shift, e_w=np.ascontiguousarray(w),
+                e_axis=np.ascontiguousarray(np.stack([fc.a_lo, fc.len_a]), float),
+                e_across=np.ascontiguousarray(np.stack([fc.s_lo, fc.s_hi, q_lo, q_hi]), float),
+                e_frame=np.ascontiguousarray(medium.frame, float),
+                e_par=np.array([r0, fc.a0, fc.sgn_a, fc.s0, fc.sgn_n, sg], float))
 
 
 def _phase_cdf(medium):
@@ -384,15 +395,16 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
     cam_vec = np.asarray(cam.camera_dir if tele else cam.camera_position, float)
     rng = np.random.default_rng([int(settings.seed), 0xF1E1D])
     n_ph = int(settings.photons)
-    pts, w0, u_first = _emission_stratified(sheet, med, n_ph, rng)
+    em = _emission_tables(sheet, med, n_ph, rng)
     pdf, cdf, mu0, dmu = _phase_cdf(med)
     nt = max(1, fk.n_threads())
     acc = np.zeros((nt, occ_r.size))
     n_coll = 0
-    if pts.shape[0]:
+    if em is not None:
         # the kernel's layouts: each voxel's class coefficients together, the bands band-major
         sig_s_vk = np.ascontiguousarray(np.asarray(med.sigma_s_k, np.float64).reshape(-1, n0 * n1 * n2).T)
-        counts = fk.trace_source(np.ascontiguousarray(pts, float), np.ascontiguousarray(w0, float), u_first,
+        counts = fk.trace_source(n_ph, em["e_cdf"], em["e_start"], em["e_shift"], em["e_w"], em["e_axis"],
+                                 em["e_across"], em["e_frame"], em["e_par"],
                                  np.asarray(sheet.e_sheet, float), int(settings.seed) % (1 << 63),
                                  sig_t, sig_s_vk, cdf, pdf, fk.phase_guide(cdf), mu0, dmu,
                                  np.asarray(med.corner, float), np.asarray(med.voxel, float),

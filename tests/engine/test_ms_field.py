@@ -12,10 +12,13 @@ import math
 
 import numpy as np
 import pytest
+from scipy.special import ndtr, ndtri
 
 from mitsuspray import io, scene
 from mitsuspray import engine as render
+from mitsuspray.engine import _field_kernels as fk
 from mitsuspray.engine import ms_field
+from mitsuspray.engine.plugins._data import face_cells
 
 from test_light_tracer import _inputs, _volpath, _z_chi2
 
@@ -151,3 +154,44 @@ def test_lens_widened_bands_keep_their_mean():
     mid = slice(5, -5)  # away from the cone's edge and the backward end
     np.testing.assert_allclose((b1[:, mid] @ om[mid]), (b0[:, mid] @ om[mid]), rtol=3e-3)
     assert not np.allclose(b1, b0, rtol=1e-3)  # the smear did move light between bands
+
+
+@pytest.mark.parametrize("profile", ["tophat", "gaussian"])
+def test_kernel_emission_is_the_stratified_emission(profile):
+    """The photons the kernel makes from the per-cell tables are those of the plain array
+    formulation of the stratified emission (systematic sampling of the cells by power x (1 - T),
+    a shifted R3 sequence within each cell): the same points, weights and first-collision
+    uniforms (a Gaussian profile's inverse CDF by Newton's method, to 1e-9 of a voxel)."""
+    inp = _inputs("telecentric")
+    sheet, med = inp.sheet, inp.medium
+    if profile == "tophat":
+        sheet = type(sheet)(**{**sheet.__dict__, "profile": "tophat"})
+    n = 50_000
+    fc = face_cells(sheet, med)
+    rng = np.random.default_rng(7)
+    Wc = (fc.power * -np.expm1(-fc.tau_row)).ravel()
+    cdf = np.cumsum(Wc) / Wc.sum()
+    cell = np.minimum(np.searchsorted(cdf, (np.arange(n) + rng.random()) / n, side="right"), Wc.size - 1)
+    rank = np.arange(n) - np.searchsorted(cell, cell, side="left")
+    r3 = 1.0 / 1.2207440846057596 ** np.arange(1, 4)
+    u = np.mod(rng.random((Wc.size, 3))[cell] + rank[:, None] * r3[None, :], 1.0)
+    j, k = np.divmod(cell, med.shape[2])
+    if profile == "gaussian":
+        sg = float(sheet.sigma)
+        p_lo, p_hi = ndtr(fc.s_lo[k] / sg), ndtr(fc.s_hi[k] / sg)
+        s = sg * ndtri(p_lo + u[:, 0] * (p_hi - p_lo))
+    else:
+        s = fc.s_lo[k] + u[:, 0] * (fc.s_hi[k] - fc.s_lo[k])
+    a = fc.a_lo[j] + u[:, 1] * fc.len_a[j]
+    pts = (med.corner[None] + ((a - fc.a0) / fc.sgn_a)[:, None] * med.frame[1][None]
+           + ((s - fc.s0) / fc.sgn_n)[:, None] * med.frame[2][None])
+    w = Wc.sum() / n / -np.expm1(-fc.tau_row[j, k])
+    em = ms_field._emission_tables(sheet, med, n, np.random.default_rng(7))
+    P, W, U = fk.emit_photons(0, n, n, em["e_cdf"], em["e_start"], em["e_shift"], em["e_w"], em["e_axis"],
+                              em["e_across"], em["e_frame"], em["e_par"], np.asarray(med.corner, float),
+                              med.shape[2])
+    assert np.array_equal(W, w) and np.array_equal(U, u[:, 2])
+    if profile == "tophat":
+        assert np.array_equal(P, pts)
+    else:
+        assert np.abs(P - pts).max() < 1e-9 * float(med.voxel.min())
