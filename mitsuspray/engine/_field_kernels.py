@@ -403,7 +403,7 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
     """Trace ``n_ph`` photons from the sheet, made by :func:`_emit` from the emission tables
     ``e_*`` (start on the entry face, weight before the forced first collision), along ``d0``;
     every flight after a scattering adds its expected track's ``w integral exp(-tau) ds / V x
-    beta_b`` to ``out[chunk, lut[voxel]]`` (chunks of photons in a fixed order: deterministic
+    beta_b`` to ``out[chunk, lut[voxel]]`` (chunk c: photons c, c + n_chunks, ...: deterministic
     sums). ``sig_s_vk`` (voxels, K): the classes' sigma_s per voxel; ``beta_t`` (B, V): the band
     coefficients band-major; ``guide``: :func:`phase_guide` of ``cdf``. Returns the segments
     recorded per chunk."""
@@ -412,7 +412,6 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
     inv_vol = 1.0 / (h[0] * h[1] * h[2])
     N = n_ph
     counts = np.zeros(n_chunks, np.int64)
-    per = (N + n_chunks - 1) // n_chunks
     e0, e1, e2 = d0[0], d0[1], d0[2]
     # photons that start on one plane across axis 0 and fly along it (the sheet, the render
     # frame's axis 0): their first flights from a table per row
@@ -427,7 +426,7 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
     for c in prange(n_chunks):
         acc_c = out[c]
         nrec = 0
-        for p in range(c * per, min(N, (c + 1) * per)):
+        for p in range(c, N, n_chunks):  # interleaved: every chunk sweeps the face in step
             st = np.uint64(seed) * np.uint64(0x2545F4914F6CDD1D) + np.uint64(p) * _GOLD
             st, _ = _splitmix(st)
             x0, x1, x2, w0p, u_first = _emit(p, N, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame,

@@ -160,6 +160,8 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     -------
     (occupied (V,), beta (V, B) float32 per m per sr, sigma_fwd (V,) float64 per m)
     """
+    from scipy.sparse import csr_matrix  # noqa: PLC0415  (heavy optional dependency)
+
     nz, ny, nx = grid.shape
     h = float(grid.voxel_size_m)
     if occupied is None:
@@ -211,7 +213,9 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
         rows = np.nonzero(okt)
         vi = li[touch][okt]
         ww = w[okt]
-        np.add.at(acc, vi, ww[:, None] * band[rows[0]])
+        # sum over the chunk's (voxel, parcel) pairs as a sparse product (np.add.at is slow)
+        vu, vk = np.unique(vi, return_inverse=True)
+        acc[vu] += csr_matrix((ww, (vk, rows[0])), shape=(vu.size, band.shape[0])) @ band
         acc_fwd += np.bincount(vi, weights=ww * fwd[rows[0]], minlength=V)
     inv_v = 1.0 / h**3
     return occupied, (acc * inv_v).astype(np.float32), np.clip(acc_fwd * inv_v, 0.0, None)
