@@ -218,21 +218,21 @@ def phase_guide(cdf: np.ndarray, cells: int = GUIDE_CELLS) -> np.ndarray:
 
 
 @njit(cache=True)
-def _sample_mu(cdf, pdf, guide, k, mu0, dmu, u):
-    """Invert the piecewise-linear phase function of class k (node values pdf, node CDF cdf):
+def _sample_mu(cp, guide, k, mu0, dmu, u):
+    """Invert the piecewise-linear phase function of class k (``cp[k, i]``: node CDF and value):
     the node interval lo with cdf[lo] <= t < cdf[lo + 1] (t = u x the total; lo <= M - 2),
     found from the guide table's start by a short linear scan (the same lo as a bisection)."""
-    M = cdf.shape[1]
-    t = u * cdf[k, M - 1]
+    M = cp.shape[1]
+    t = u * cp[k, M - 1, 0]
     G = guide.shape[1] - 1
     lo = guide[k, min(int(u * G), G)]
-    while lo > 0 and cdf[k, lo] > t:  # never taken unless the guide overshoots by rounding
+    while lo > 0 and cp[k, lo, 0] > t:  # never taken unless the guide overshoots by rounding
         lo -= 1
-    while lo < M - 2 and cdf[k, lo + 1] <= t:
+    while lo < M - 2 and cp[k, lo + 1, 0] <= t:
         lo += 1
-    r = t - cdf[k, lo]
-    p0 = pdf[k, lo]
-    p1 = pdf[k, lo + 1]
+    r = t - cp[k, lo, 0]
+    p0 = cp[k, lo, 1]
+    p1 = cp[k, lo + 1, 1]
     slope = (p1 - p0) / dmu
     # p0 s + slope s^2 / 2 = r
     if abs(slope) < 1e-12 * max(p0, 1e-300):
@@ -398,15 +398,17 @@ def _sheet_rows(x0, sig, corner, h, n0, n1, n2):
 
 @njit(cache=True, parallel=True)
 def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, e_par, d0, seed,
-                 sig_t, sig_s_vk, cdf, pdf, guide, mu0, dmu, corner, h, shape, tele, cam_vec,
+                 sig_t, sig_s_vk, cp, guide, mu0, dmu, corner, h, shape, tele, cam_vec,
                  theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight, n_chunks, out):
     """Trace ``n_ph`` photons from the sheet, made by :func:`_emit` from the emission tables
     ``e_*`` (start on the entry face, weight before the forced first collision), along ``d0``;
     every flight after a scattering adds its expected track's ``w integral exp(-tau) ds / V x
     beta_b`` to ``out[chunk, lut[voxel]]`` (chunk c: photons c, c + n_chunks, ...: deterministic
-    sums). ``sig_s_vk`` (voxels, K): the classes' sigma_s per voxel; ``beta_t`` (B, V): the band
-    coefficients band-major; ``guide``: :func:`phase_guide` of ``cdf``. Returns the segments
-    recorded per chunk."""
+    sums). ``sig_t`` (voxels,): float32 where it holds the values exactly (half the cache);
+    ``sig_s_vk`` (voxels, K): the classes' sigma_s per voxel; ``cp`` (K, M, 2): each phase
+    function's node CDF and node values side by side; ``guide``: :func:`phase_guide` of the
+    CDFs; ``beta_t`` (B, V): the band coefficients band-major. Returns the segments recorded
+    per chunk."""
     n0, n1, n2 = shape[0], shape[1], shape[2]
     K = sig_s_vk.shape[1]
     inv_vol = 1.0 / (h[0] * h[1] * h[2])
@@ -501,7 +503,7 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
                         kk = k
                         break
                 st, u = _uniform(st)
-                mu = _sample_mu(cdf, pdf, guide, kk, mu0, dmu, u)
+                mu = _sample_mu(cp, guide, kk, mu0, dmu, u)
                 st, u = _uniform(st)
                 dx, dy, dz = _rotate(dx, dy, dz, mu, 2.0 * math.pi * u)
                 st, u = _uniform(st)

@@ -405,12 +405,16 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
     acc = np.zeros((nt, occ_r.size))
     n_coll = 0
     if em is not None:
-        # the kernel's layouts: each voxel's class coefficients together, the bands band-major
+        # the kernel's layouts: each voxel's class coefficients together, the bands band-major,
+        # sigma_t as float32 where that holds it exactly (the medium's float32 grid)
+        sig_k = sig_t.astype(np.float32)
+        sig_k = sig_k if np.array_equal(sig_k, sig_t) else sig_t
         sig_s_vk = np.ascontiguousarray(np.asarray(med.sigma_s_k, np.float64).reshape(-1, n0 * n1 * n2).T)
         counts = fk.trace_source(n_ph, em["e_cdf"], em["e_start"], em["e_shift"], em["e_w"], em["e_axis"],
                                  em["e_across"], em["e_frame"], em["e_par"],
                                  np.asarray(sheet.e_sheet, float), int(settings.seed) % (1 << 63),
-                                 sig_t, sig_s_vk, cdf, pdf, fk.phase_guide(cdf), mu0, dmu,
+                                 sig_k, sig_s_vk, np.ascontiguousarray(np.stack([cdf, pdf], -1)),
+                                 fk.phase_guide(cdf), mu0, dmu,
                                  np.asarray(med.corner, float), np.asarray(med.voxel, float),
                                  np.array(med.shape, np.int64), tele, cam_vec, float(edges[0]),
                                  float(edges[1] - edges[0]), int(edges.size - 1), lut,
