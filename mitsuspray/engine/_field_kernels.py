@@ -102,8 +102,8 @@ def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, w
          cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, acc):
     """Free flight from x along d until optical depth ``tau_goal`` (exact voxel traversal).
     With ``record``, also the expected track length estimate of the fluence along the whole
-    line to the grid's exit (or until the optical depth passes TAU_RECORD_MAX beyond the
-    collision): each voxel segment adds ``wv integral exp(-tau) ds x beta_b`` to
+    line to the grid's exit (or, once past the collision, until its optical depth from x
+    exceeds TAU_RECORD_MAX): each voxel segment adds ``wv integral exp(-tau) ds x beta_b`` to
     ``acc[lut[voxel]]`` (wv: weight / voxel volume; b: the band of d's angle to the camera
     direction, ``band`` for a telecentric camera, per segment otherwise; ``beta_t`` (B, V)).
     Returns (1 if it collides, the collision point, optical depth travelled (to the exit if it
