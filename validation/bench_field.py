@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -51,6 +52,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer configurations (a smoke run)")
     args = ap.parse_args()
+    load_start = os.getloadavg()
     cloud = io.read_snapshot(io.sample_case_path(), time=1e-3)
     spec = scene.default_scene()
     run(cloud, spec, (64, 64), 0, spp=4, light_photons=10_000)  # compile the kernels
@@ -98,11 +100,16 @@ def main():
             "penetration_dev": pen[0] / pen[1] - 1, "hybrid_spp": 1024 if not args.quick else 256}
     print(bias, flush=True)
     OUT.mkdir(exist_ok=True)
-    (OUT / "field_estimator.json").write_text(json.dumps({"rows": rows, "bias": bias}, indent=1))
+    load = {"start": load_start, "end": os.getloadavg(), "cores": os.cpu_count()}
+    (OUT / "field_estimator.json").write_text(json.dumps({"rows": rows, "bias": bias, "load_average": load},
+                                                         indent=1))
     lines = ["# The field estimator (default render) against the unbiased hybrid",
              "", "Bundled sample, 1 ms, the scene's thin lens; `python validation/bench_field.py`. "
              "Noise: RMS per-pixel relative noise of one render over the spray (two seeds). "
-             "Times warm, one run, this machine (2 cores).", "",
+             f"Times warm, one run, this machine ({load['cores']} cores, shared with other jobs: "
+             f"1-min load average {load['start'][0]:.1f} at the start, {load['end'][0]:.1f} at the end; "
+             "photons/s is the photon pass's wall-clock rate under that load; the old-vs-new ratio "
+             "of the kernels is in field_speed.md).", "",
              "| estimator | pixels | photons / spp | noise per px | s per render | photons/s (tracer) |",
              "|---|---|---:|---:|---:|---:|"]
     for r in rows:

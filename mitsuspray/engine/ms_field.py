@@ -10,13 +10,14 @@ estimator of :func:`mitsuspray.engine.render_snapshot`):
    (:func:`mitsuspray.optics.droplet_scattering`, unpolarised) and the render's deposition
    kernel; each band also averaged over the lens's cone of ray directions. The rest of the
    scattering, inside the forward cone, is ``sigma_fwd = sigma_s - sum_b beta_b dOmega_b``.
-2. **The source toward the camera, by light tracing** (compiled, :func:`_trace`): photons
-   leave the sheet as in :func:`mitsuspray.engine.plugins.light_tracer.light_trace` (forced first
-   collision, exact free flight through the voxels, the size classes' tabulated phase
-   functions for transport, albedo weighting, Russian roulette on weight). Every collision
-   of a photon that has scattered before (weight w, direction d, in voxel v) adds the
-   collision estimate of the fluence ``w / sigma_t(v) / V`` times ``beta_b(v)`` of the band
-   of d to the voxel's emission ``j(v)`` toward the camera, W m^-2 per unit length and sr.
+2. **The source toward the camera, by light tracing** (compiled,
+   :func:`mitsuspray.engine._field_kernels.trace_source`): photons leave the sheet as in
+   :func:`mitsuspray.engine.plugins.light_tracer.light_trace` (forced first collision, exact
+   free flight through the voxels, the size classes' tabulated phase functions for
+   transport, albedo weighting, Russian roulette on weight). Every flight after a scattering
+   (weight w, direction d) adds, in each voxel v it crosses, the expected track length
+   estimate of the fluence ``w integral exp(-tau) ds / V`` times ``beta_b(v)`` of the band of
+   d to the voxel's emission ``j(v)`` toward the camera, W m^-2 per unit length and sr.
    Consistent: as photons grow, ``j`` tends to the voxel average of
    ``integral beta(theta) L_d dOmega`` over the bands (L_d: light scattered at least once).
 3. **A deterministic camera pass** (:func:`mitsuspray.engine._field_kernels.camera_pass`):
