@@ -1,5 +1,9 @@
 """Compiled kernels of the field estimator (numba): photon tracing and the camera pass.
 
+One file: the photon pass and the camera pass share the grid layout, the voxel traversal and
+the sampling helpers (numba functions compiled and cached together); each kernel is one
+function, tested against stock Mitsuba volpath in tests/engine/test_ms_field.py.
+
 Grid layout: the render frame, axis 0 along e_sheet, 1 along e_axis, 2 toward the camera;
 flat index ``(i0 * n1 + i1) * n2 + i2``; quantities piecewise constant per voxel. See
 :mod:`mitsuspray.engine.ms_field` for the estimator.

@@ -58,6 +58,8 @@ from mitsuspray.engine.camera import camera_data
 from mitsuspray.engine.inputs import SCENE_UNIT_M
 
 ndimage = _lazy.load("scipy.ndimage")
+sparse = _lazy.load("scipy.sparse")
+special = _lazy.load("scipy.special")
 #: the numba kernels (compiled on first use)
 fk = _lazy.load("mitsuspray.engine._field_kernels")
 
@@ -166,8 +168,6 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     -------
     (occupied (V,), beta (V, B) float32 per m per sr, sigma_fwd (V,) float64 per m)
     """
-    from scipy.sparse import csr_matrix  # noqa: PLC0415  (heavy optional dependency)
-
     nz, ny, nx = grid.shape
     h = float(grid.voxel_size_m)
     if occupied is None:
@@ -221,7 +221,7 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
         ww = w[okt]
         # sum over the chunk's (voxel, parcel) pairs as a sparse product (np.add.at is slow)
         vu, vk = np.unique(vi, return_inverse=True)
-        acc[vu] += csr_matrix((ww, (vk, rows[0])), shape=(vu.size, band.shape[0])) @ band
+        acc[vu] += sparse.csr_matrix((ww, (vk, rows[0])), shape=(vu.size, band.shape[0])) @ band
         acc_fwd += np.bincount(vi, weights=ww * fwd[rows[0]], minlength=V)
     inv_v = 1.0 / h**3
     return occupied, (acc * inv_v).astype(np.float32), np.clip(acc_fwd * inv_v, 0.0, None)
@@ -292,10 +292,8 @@ def _emission_tables(sheet, medium, n: int, rng):
     with np.errstate(divide="ignore"):  # rows without extinction get no photons
         w = total / n / -np.expm1(-fc.tau_row.ravel())
     if sheet.profile == "gaussian":
-        from scipy.special import ndtr  # noqa: PLC0415  (heavy optional dependency)
-
         sg = float(sheet.sigma)
-        q_lo, q_hi = ndtr(fc.s_lo / sg), ndtr(fc.s_hi / sg)
+        q_lo, q_hi = special.ndtr(fc.s_lo / sg), special.ndtr(fc.s_hi / sg)
     else:
         sg = 0.0
         q_lo = q_hi = np.zeros_like(fc.s_lo)
