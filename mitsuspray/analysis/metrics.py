@@ -60,6 +60,29 @@ def image_errors(image, reference, *, normalise: str = "max") -> dict:
     nb = float(np.linalg.norm(b))
     nrmse = float(np.linalg.norm(a - b) / nb) if nb > 0 else float("nan")
     win = min(7, min(a.shape) - (1 - min(a.shape) % 2))
-    ssim = (float(skimage_metrics.structural_similarity(a, b, data_range=rng, win_size=max(win, 3)))
-            if min(a.shape) >= 3 else float("nan"))
+    ssim = _ssim(a, b, rng, max(win, 3)) if min(a.shape) >= 3 else float("nan")
     return {"nrmse": nrmse, "ssim": ssim}
+
+
+#: Rows of the SSIM map computed at a time: scikit-image holds about a dozen float64 arrays of
+#: the image's size while it computes one; in strips (with the window's halo) they stay small.
+SSIM_STRIP_ROWS = 256
+
+
+def _ssim(a: np.ndarray, b: np.ndarray, data_range: float, win: int) -> float:
+    """scikit-image's mean SSIM (the map cropped by half a window on each side, then averaged),
+    computed over strips of rows: each strip carries the window's halo, so every value of the
+    cropped map comes from the same neighbourhood as in one call on the whole image."""
+    pad = (win - 1) // 2
+    rows = a.shape[0]
+    if rows <= SSIM_STRIP_ROWS + 2 * pad:
+        return float(skimage_metrics.structural_similarity(a, b, data_range=data_range, win_size=win))
+    total, count = 0.0, 0
+    for r0 in range(pad, rows - pad, SSIM_STRIP_ROWS):
+        r1 = min(r0 + SSIM_STRIP_ROWS, rows - pad)
+        _, smap = skimage_metrics.structural_similarity(a[r0 - pad:r1 + pad], b[r0 - pad:r1 + pad],
+                                                        data_range=data_range, win_size=win, full=True)
+        block = smap[pad:pad + (r1 - r0), pad:smap.shape[1] - pad]
+        total += float(block.sum(dtype=np.float64))
+        count += block.size
+    return total / count

@@ -139,9 +139,17 @@ def to_measurement_grid(image, cal: Calibration, gm: GridMap, shape) -> np.ndarr
     if img.shape != (gm.rows, gm.cols):
         raise CompareError(f"model image shape {img.shape} differs from the scene camera's {(gm.rows, gm.cols)}")
     rows, cols = shape
-    rr, cc = np.meshgrid(np.arange(rows) + 0.5, np.arange(cols) + 0.5, indexing="ij")
-    d_r, d_c = rr - cal.injector_px[0], cc - cal.injector_px[1]
     a, lat = cal.axis_px, cal.lateral_px
-    R = gm.r0 + d_r * a[0] + d_c * a[1]
-    C = gm.c0 + d_r * lat[0] + d_c * lat[1]
-    return ndimage.map_coordinates(img, [R - 0.5, C - 0.5], order=1, mode="constant", cval=0.0)
+    out = np.empty((rows, cols))
+    d_c = (np.arange(cols) + 0.5)[None, :] - cal.injector_px[1]
+    for r0 in range(0, rows, _ROWS_AT_A_TIME):  # in strips: a few arrays of a strip, not of the frame
+        d_r = (np.arange(r0, min(r0 + _ROWS_AT_A_TIME, rows)) + 0.5)[:, None] - cal.injector_px[0]
+        R = gm.r0 + d_r * a[0] + d_c * a[1]
+        C = gm.c0 + d_r * lat[0] + d_c * lat[1]
+        out[r0:r0 + len(d_r)] = ndimage.map_coordinates(img, [R - 0.5, C - 0.5], order=1, mode="constant",
+                                                        cval=0.0)
+    return out
+
+
+#: Measurement rows re-gridded at a time by :func:`to_measurement_grid`.
+_ROWS_AT_A_TIME = 256

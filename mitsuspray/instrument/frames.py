@@ -263,12 +263,17 @@ def read_shot_set(files: str | os.PathLike | Sequence, *, bit_depth: int | None 
     paths = expand_pattern(files) if isinstance(files, (str, os.PathLike)) else [Path(f) for f in files]
     if not paths:
         raise FrameError("no image files given")
-    shots, sources = [], []
+    declared = [declared_shape(p) for p in paths]
+    # one float64 stack, filled file by file (a list of frames and its np.stack held both)
+    n_decl = sum(d[0] for d in declared) if all(d is not None for d in declared) else None
+    arr, shots, sources, sat = None, [], [], []
     first = None
     for path in paths:
         st = read_frames(path, bit_depth=bit_depth)
         if first is None:
             first = st
+            if n_decl is not None and declared[0][1:] == st.frames.shape[1:]:
+                arr = np.empty((n_decl,) + st.frames.shape[1:])
         if st.frames.shape[1:] != first.frames.shape[1:]:
             raise FrameError(f"{path}: frame size {st.frames.shape[2]}x{st.frames.shape[1]} px (cols x rows) "
                              f"differs from {first.source}'s {first.frames.shape[2]}x{first.frames.shape[1]}")
@@ -280,14 +285,19 @@ def read_shot_set(files: str | os.PathLike | Sequence, *, bit_depth: int | None 
             if float(fr.max()) == float(fr.min()):
                 raise FrameError(f"{name}: every pixel holds {fr.max():g}: an all-dark (or constant) "
                                  "frame carries no image (missed trigger?); remove it")
-            shots.append(fr)
+            i = len(sources)
+            if arr is not None and i < len(arr):
+                arr[i] = fr
+            else:  # a header that did not tell (or told less): keep the frames and stack them at the end
+                shots.append(fr)
             sources.append(name)
-    arr = np.stack(shots)
-    if first.saturation is not None:
-        sat = (arr >= first.saturation).reshape(len(arr), -1).sum(axis=1)
-    else:
-        sat = np.zeros(len(arr), dtype=np.int64)
-    return ShotSet(shots=arr, sources=sources, bit_depth=first.bit_depth,
+            sat.append(int((fr >= first.saturation).sum()) if first.saturation is not None else 0)
+        del st
+    if arr is None:
+        arr = np.stack(shots)
+    elif len(sources) != len(arr):
+        arr = np.concatenate([arr[:min(len(arr), len(sources))], np.asarray(shots).reshape((-1,) + arr.shape[1:])])
+    return ShotSet(shots=np.asarray(arr, dtype=np.float64), sources=sources, bit_depth=first.bit_depth,
                    saturation=first.saturation, saturated_px=np.asarray(sat, dtype=np.int64))
 
 

@@ -276,3 +276,23 @@ def test_a_blur_wider_than_the_image_is_refused():
                                                    r"\(128x160 px\): at most 40 px"):
         A.analyse_image(img, frame(), smooth_px=1e9)
     assert A.analyse_image(img, frame(), smooth_px=40.0).found
+
+
+@pytest.mark.parametrize("shape, win", [((600, 300), 7), ((1024, 257), 7), ((263, 97), 7), ((2000, 9), 5),
+                                        ((300, 3), 3)])
+def test_ssim_in_strips_is_scikit_images_ssim(shape, win):
+    """image_errors computes SSIM over strips of rows (bounded memory); its value is
+    scikit-image's on the whole image (the peer library, one call) to rounding."""
+    from skimage.metrics import structural_similarity
+
+    from mitsuspray.analysis import metrics
+
+    rng = np.random.default_rng(sum(shape))
+    a = rng.random(shape)
+    b = np.clip(a + 0.1 * rng.standard_normal(shape), 0, None)
+    a, b = a / a.max(), b / b.max()
+    want = structural_similarity(a, b, data_range=1.0, win_size=win)
+    assert metrics._ssim(a, b, 1.0, win) == pytest.approx(want, rel=1e-13, abs=1e-15)
+    if shape[0] > metrics.SSIM_STRIP_ROWS + 7 and min(shape) >= 7:  # the strips were used, 7x7 window
+        assert metrics.image_errors(a, b, normalise=None)["ssim"] == pytest.approx(
+            structural_similarity(a, b, data_range=float(b.max() - b.min()), win_size=7), rel=1e-13)

@@ -132,3 +132,23 @@ def test_bit_depth_argument_does_not_override_what_the_file_says(tmp_path):
     assert F.read_frames(tmp_path / "a8.png", bit_depth=12).saturation == 255
     assert F.read_frames(tmp_path / "d16.tif", bit_depth=12).bit_depth == 16
     assert F.read_frames(tmp_path / "plain.tif", bit_depth=12).bit_depth == 12  # says nothing
+
+
+@pytest.mark.parametrize("header", ["true", "too few", "too many", "unknown"])
+def test_a_shot_set_is_every_frame_in_file_order_whatever_the_headers_declare(tmp_path, monkeypatch, header):
+    """read_shot_set fills one stack from the frame counts the headers declare (no list of
+    frames plus a stacked copy); the stack is the frames of each file, in order, also when a
+    header tells fewer, more or nothing (the frames written here are the expectation)."""
+    rng = np.random.default_rng(4)
+    pages = rng.integers(1, 4000, (3, 6, 5)).astype(np.uint16)
+    single = rng.integers(1, 4000, (6, 5)).astype(np.uint16)
+    F.write_tiff_frames(tmp_path / "a.tif", pages, bit_depth=12)
+    F.write_tiff_frames(tmp_path / "b.tif", single, bit_depth=12)
+    true = F.declared_shape
+    fake = {"true": true, "too few": lambda p: (1, 6, 5), "too many": lambda p: (5, 6, 5),
+            "unknown": lambda p: None}[header]
+    monkeypatch.setattr(F, "declared_shape", fake)
+    got = F.read_shot_set([tmp_path / "a.tif", tmp_path / "b.tif"])
+    np.testing.assert_array_equal(got.shots, np.concatenate([pages, single[None]]).astype(np.float64))
+    assert got.sources == [f"{tmp_path / 'a.tif'}#{k}" for k in range(3)] + [str(tmp_path / "b.tif")]
+    assert got.shots.dtype == np.float64 and list(got.saturated_px) == [0, 0, 0, 0]
