@@ -102,7 +102,19 @@ def _import(raw: Path, key: str, origin: str) -> ModuleType:
     return module
 
 
+#: The ``MITSUSPRAY_PLUGINS`` value whose files all loaded, and their modules: the registries
+#: call :func:`load_plugins` on every look-up, which then costs one comparison.
+_done: tuple[str, list[ModuleType]] | None = None
+
+
 def load_plugins() -> list[ModuleType]:
     """Import every file listed in ``MITSUSPRAY_PLUGINS`` that is not imported yet (cheap
     when all are); return their modules, in the listed order."""
-    return [load_plugin_file(p, origin=f"{ENV_VAR} file") for p in plugin_paths()]
+    global _done
+    value = os.environ.get(ENV_VAR, "")
+    done = _done
+    if done is not None and done[0] == value:
+        return list(done[1])
+    modules = [load_plugin_file(p, origin=f"{ENV_VAR} file") for p in plugin_paths(value)]
+    _done = (value, modules)
+    return list(modules)
