@@ -14,9 +14,13 @@ image of one snapshot share their voxels and optics.
 
 Products (:class:`DBIResult`), all (rows, cols) images in the camera's pixel layout
 ---------------------------------------------------------------------------------
-``transmission``     I/I0 of the Monte Carlo render (``plugins/dbi_integrator.py``): ballistic
-                     light plus light scattered (any number of times, up to the scene's
-                     ``max_scattering_order``) into the collection cone.
+``transmission``     I/I0 of the render: ballistic light plus light scattered (any number of
+                     times, up to the scene's ``max_scattering_order``) into the collection
+                     cone; the Monte Carlo paths (``plugins/dbi_integrator.py``) alone with
+                     ``[backlight] estimator = "monte_carlo"``, else (``"residual"``, the
+                     default) ``tau_corrected``'s image plus the paths' departure from it
+                     smoothed over ``residual_smoothing_voxels``
+                     (:mod:`mitsuspray.scene.backlight`, :func:`residual_estimate`).
 ``tau``              -ln(I/I0), I/I0 clipped at ``min_transmission`` (finite everywhere).
 ``tau_beer_lambert`` -ln<exp(-tau_ext)> with the full extinction coefficient (all scattered
                      light lost): the naive model; ``<>`` is the same pixel-footprint and
@@ -66,7 +70,7 @@ from mitsuspray.engine.settings import DBISettings
 ndimage = _lazy.load("scipy.ndimage")
 
 __all__ = ["DBIResult", "DBIError", "render_dbi", "forward_fraction", "acceptance",
-           "collected_fraction", "plv_coefficient",
+           "collected_fraction", "plv_coefficient", "residual_estimate", "stratified_count",
            "liquid_length", "frame_limited", "dbi_metrics", "LIQUID_LENGTH_SMOOTH_PX"]
 
 
@@ -371,7 +375,36 @@ def _backlight_data(inputs, bl, rows, cols):
                          max_order=int(bl.max_scattering_order))
 
 
+def stratified_count(n: int) -> int:
+    """The smallest sample count >= ``n`` that Mitsuba's ``multijitter`` sampler takes as it is.
+
+    Parameters
+    ----------
+    n : int
+        Samples per pixel asked for (values below 1 count as 1).
+
+    Returns
+    -------
+    int
+        ``m >= n`` with ``m = r * ceil(m / r)``, ``r = floor(sqrt(m))`` (its strata); the
+        sampler rounds any other count up itself, with a warning (32 -> 35).
+    """
+    m = max(int(n), 1)
+    while True:
+        r = math.isqrt(m)
+        if r * (-(-m // r)) == m:
+            return m
+        m += 1
+
+
 def _render_pass(mi, inputs, medium, bdata, spp, seed, mode_ballistic: bool):
+    """One pass of the DBI integrator with ``stratified_count(spp)`` samples per pixel;
+    returns (image, that count).
+
+    The sampler is stratified (``multijitter``: the footprint and the lens cone in strata; at
+    512 x 512 on the bundled sample the per-pixel noise of tau at 32 paths is 10 % against
+    19 % with independent samples, validation/results/dbi_noise.md)."""
+    spp = stratified_count(spp)
     rows, cols = inputs.geometry.image_shape
     mkey = register_data(medium)
     bkey = register_data(replace(bdata, max_order=0) if mode_ballistic else bdata)
@@ -379,12 +412,35 @@ def _render_pass(mi, inputs, medium, bdata, spp, seed, mode_ballistic: bool):
         scene = mi.load_dict({
             "type": "scene",
             "integrator": {"type": "dbi_integrator", "medium_key": mkey, "backlight_key": bkey},
-            "sensor": sensor_dict(mi, inputs, spp, rows, cols, "independent")})
+            "sensor": sensor_dict(mi, inputs, spp, rows, cols, "multijitter")})
         img = mi.render(scene, seed=int(seed), spp=int(spp))
-        return np.array(img, dtype=np.float64)[..., 0]
+        return np.array(img, dtype=np.float64)[..., 0], spp
     finally:
         release_data(mkey)
         release_data(bkey)
+
+
+def residual_estimate(t_mc: np.ndarray, t_det: np.ndarray, sigma_px: float) -> np.ndarray:
+    """``T_det + G_sigma * (T_mc - T_det)``: the deterministic image with the Monte Carlo's
+    departure from it smoothed by a Gaussian of ``sigma_px`` pixels (0: ``t_mc`` itself).
+
+    Parameters
+    ----------
+    t_mc, t_det : numpy.ndarray
+        I/I0 of the Monte Carlo paths and of the deterministic model, same shape.
+        [dimensionless]
+    sigma_px : float
+        Gaussian sigma, pixels (``nearest`` at the frame's border).
+
+    Returns
+    -------
+    numpy.ndarray
+        I/I0. [dimensionless]
+    """
+    if sigma_px <= 0:
+        return np.array(t_mc, dtype=np.float64)
+    r = np.asarray(t_mc, np.float64) - np.asarray(t_det, np.float64)
+    return t_det + ndimage.gaussian_filter(r, float(sigma_px), mode="nearest")
 
 
 def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = None,
@@ -480,13 +536,24 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
     # two independent halves of the paths (their mean is the render): their liquid lengths'
     # difference estimates the liquid length's Monte Carlo noise
     halves = [spp // 2, spp - spp // 2] if spp >= 2 else [spp]
-    parts = [_render_pass(mi, inputs, med, bdata, n, (seed + k * 2**31) % 2**32, False)
-             for k, n in enumerate(halves)]
-    trans = sum(n * p for n, p in zip(halves, parts)) / spp
+    runs = [_render_pass(mi, inputs, med, bdata, n, (seed + k * 2**31) % 2**32, False)
+            for k, n in enumerate(halves)]
+    used = [u for _, u in runs]
+    mc_parts = [img for img, _ in runs]
+    mc = sum(u * p for u, p in zip(used, mc_parts)) / sum(used)
     t1 = time.perf_counter()
-    n_det = max(4, min(spp, 16))
-    bl_full = _render_pass(mi, inputs, replace(med, sigma_t=sig_t_full), bdata, n_det, seed, True)
-    bl_corr = _render_pass(mi, inputs, replace(med, sigma_t=sig_t_corr), bdata, n_det, seed, True)
+    n_det = int(bl.deterministic_spp)
+    bl_full, n_det_used = _render_pass(mi, inputs, replace(med, sigma_t=sig_t_full), bdata, n_det,
+                                       (seed + 1) % 2**32, True)
+    bl_corr, _ = _render_pass(mi, inputs, replace(med, sigma_t=sig_t_corr), bdata, n_det,
+                              (seed + 1) % 2**32, True)  # the same rays as bl_full
+    t2 = time.perf_counter()
+    pixel_mm = inputs.geometry.pixel_size_m / SCENE_UNIT_M
+    sigma_px = 0.0
+    if bl.estimator == "residual":
+        sigma_px = float(bl.residual_smoothing_voxels) * float(np.mean(med.voxel)) / pixel_mm
+    trans = residual_estimate(mc, bl_corr, sigma_px)
+    parts = [residual_estimate(p, bl_corr, sigma_px) for p in mc_parts]
     if not np.isfinite(trans).all():
         raise DBIError(f"{inputs.cloud.source}: the DBI render produced non-finite pixels")
     floor = bl.min_transmission
@@ -521,11 +588,14 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
         metrics["liquid_length_m"]["dbi_render_full_cext"] = liquid_length(tau_mc / k_naive, geom)
         metrics["liquid_length_m"]["beer_lambert_full"] = liquid_length(tau(bl_full) / k_naive,
                                                                         geom)
-    meta = {"kind": "dbi", "spp": spp, "seed": seed, "settings": settings.to_dict(),
-            "seconds_render": t1 - t0,
+    meta = {"kind": "dbi", "spp": spp, "spp_used": int(sum(used)), "seed": seed,
+            "settings": settings.to_dict(), "estimator": bl.estimator,
+            "residual_smoothing_px": sigma_px, "seconds_render": t1 - t0,
+            "seconds_deterministic": t2 - t1,
             "backlight": bl.describe(), "forward_fraction": [float(v) for v in F],
             "plv_coefficient_per_mm": k_plv, "tau_max": bl.tau_max,
-            "deterministic_spp": n_det, "grid": inputs.grid_info}
+            "deterministic_spp": n_det, "deterministic_spp_used": n_det_used,
+            "grid": inputs.grid_info}
     return DBIResult(transmission=trans, tau=tau_mc, tau_beer_lambert=tau(bl_full),
                      tau_corrected=tau(bl_corr), plv=plv, collection_half_angle_rad=theta_c,
                      forward_fraction=F, plv_coefficient_per_mm=k_plv, metrics=metrics,

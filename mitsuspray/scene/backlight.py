@@ -29,6 +29,26 @@ Geometry (scene keys, file units)
                             tau is reported up to ``-ln(min_transmission)``.
 ``max_scattering_order``    scattering events followed per path (default 64).
 ``spp``                     camera paths per pixel (default: ``[integrator] spp``).
+``estimator``               ``"residual"`` (default) or ``"monte_carlo"``: how the image is
+                            formed from the Monte Carlo paths (below).
+``deterministic_spp``       rays per pixel of the two deterministic Beer-Lambert passes
+                            (footprint x lens cone, stratified; default 256).
+``residual_smoothing_voxels`` width (Gaussian sigma, in voxels of the medium, default 0.75)
+                            over which the ``"residual"`` estimator averages the Monte Carlo
+                            residual; 0 keeps the plain Monte Carlo image.
+
+The image estimator
+-------------------
+``"monte_carlo"``: I/I0 of the paths alone (``plugins/dbi_integrator.py``), whose per-pixel
+noise is that of the scattered light each path finds or misses. ``"residual"``: the
+deterministic corrected Beer-Lambert image ``T_c`` (every ray's exact transmittance with
+``sigma_t - sum_k F_k sigma_s_k``, :func:`mitsuspray.engine.dbi.collected_fraction`) plus the
+Monte Carlo's departure from it smoothed over ``residual_smoothing_voxels``:
+``T = T_c + G * (T_mc - T_c)``. The smoothing acts only on what the cheap model misses
+(multiple scattering, the lateral path of the scattered light), which varies no faster
+than the medium's voxels; the sharp structure (voxel edges, depth of field) is that of
+``T_c``, exact per ray. Consistent: ``G`` tends to the identity as the smoothing goes to 0;
+its bias and noise are measured in ``validation/results/dbi_noise.md``.
 
 Which forward-scattered light counts
 ------------------------------------
@@ -91,6 +111,12 @@ class BacklightSpec:
         Scattering events followed per path.
     spp : int or None
         Paths per pixel, or ``None`` (the scene's ``[integrator] spp``).
+    estimator : {"residual", "monte_carlo"}, default "residual"
+        Image estimator (module docstring).
+    deterministic_spp : int, default 256
+        Rays per pixel of the deterministic Beer-Lambert passes.
+    residual_smoothing_voxels : float, default 0.75
+        Gaussian sigma of the residual's smoothing, in voxel widths. [voxel]
     """
 
     source_radius_m: float
@@ -100,6 +126,9 @@ class BacklightSpec:
     min_transmission: float = 1e-4
     max_scattering_order: int = 64
     spp: int | None = None
+    estimator: str = "residual"
+    deterministic_spp: int = 256
+    residual_smoothing_voxels: float = 0.75
 
     @property
     def source_half_angle_rad(self) -> float:
@@ -124,7 +153,9 @@ class BacklightSpec:
                 "lens_half_angle_deg": math.degrees(self.lens_half_angle_rad),
                 "collection_half_angle_deg": math.degrees(self.collection_half_angle_rad),
                 "min_transmission": self.min_transmission,
-                "max_scattering_order": self.max_scattering_order, "spp": self.spp}
+                "max_scattering_order": self.max_scattering_order, "spp": self.spp,
+                "estimator": self.estimator, "deterministic_spp": self.deterministic_spp,
+                "residual_smoothing_voxels": self.residual_smoothing_voxels}
 
 
 def parse_backlight(sec, camera) -> BacklightSpec:
@@ -193,6 +224,9 @@ def parse_backlight(sec, camera) -> BacklightSpec:
     floor = sec.number("min_transmission", 1e-4, gt=0, lt=1)
     order = sec.number("max_scattering_order", 64, ge=1, le=10000, integer=True)
     spp = sec.number("spp", None, ge=1, le=MAX_SPP, integer=True, allow_none=True)
+    estimator = sec.choice("estimator", "residual", ("residual", "monte_carlo"))
+    n_det = sec.number("deterministic_spp", 256, ge=1, le=MAX_SPP, integer=True)
+    smooth = sec.number("residual_smoothing_voxels", 0.75, ge=0, le=16)
     sec.done()
     # The diffuser must fill every pixel's lens cone where the rays reach it.
     w, h = camera.field_of_view_m
@@ -206,4 +240,6 @@ def parse_backlight(sec, camera) -> BacklightSpec:
                       f"across at the diffuser ({1e3 * z:g} mm behind the object plane)")
     return BacklightSpec(source_radius_m=R, source_distance_m=z, emission_half_angle_rad=theta_e,
                          lens_half_angle_rad=theta_l, min_transmission=float(floor),
-                         max_scattering_order=int(order), spp=None if spp is None else int(spp))
+                         max_scattering_order=int(order), spp=None if spp is None else int(spp),
+                         estimator=estimator, deterministic_spp=int(n_det),
+                         residual_smoothing_voxels=float(smooth))

@@ -19,6 +19,7 @@ import miepython
 
 from mitsuspray.engine import dbi
 from mitsuspray import engine as render
+from mitsuspray import io as io_mod, scene as scene_mod
 from mitsuspray.scene import SceneError, place, scene_from_dict
 
 from test_render_physics import MieOptics, _cloud, _lattice  # noqa: E402
@@ -171,6 +172,10 @@ def test_side_scatter_and_dbi_share_voxels_and_optics():
     ("emission_half_angle_deg", "wide", "backlight.emission_half_angle_deg"),
     ("min_transmission", 0.0, "backlight.min_transmission"),
     ("colour", 1, "backlight.colour"),
+    ("estimator", "fast", "backlight.estimator"),
+    ("deterministic_spp", 0, "backlight.deterministic_spp"),
+    ("deterministic_spp", 2.5, "backlight.deterministic_spp"),
+    ("residual_smoothing_voxels", -0.5, "backlight.residual_smoothing_voxels"),
 ])
 def test_bad_backlight_names_the_key(key, value, msg):
     with pytest.raises(SceneError) as exc:
@@ -551,3 +556,52 @@ def test_dbi_render_reports_the_liquid_length_noise():
         assert 0 < noise[t] < 1.2e-3, noise
     assert dbi.dbi_metrics(res)["liquid_length_noise_mm"]["dbi_render"]["0.0002"] == \
         pytest.approx(noise[0.2e-3] * 1e3)
+
+
+def _sample_near_nozzle(estimator, spp, seed, inputs=None):
+    """The bundled 0.5 ms snapshot under the bundled DBI scene, 0.1 mm pixels over the dense
+    first 12.8 mm (where the scattered light and its lateral paths matter most)."""
+    if inputs is None:
+        sc = scene_mod.load_scene(scene_mod.scenes_dir() / "dbi_isooctane_460nm.toml", overrides={
+            "camera.resolution": [128, 128], "camera.field_of_view_mm": 12.8,
+            "camera.injector_in_frame": [0.5, 0.02], "backlight.estimator": estimator})
+        cloud = io_mod.read_snapshot(io_mod.sample_case_path(), time=5e-4)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # most of the spray lies outside this close-up
+            inputs = render.prepare(cloud, sc)
+    else:
+        sc = scene_mod.with_overrides(inputs.scene, {"backlight.estimator": estimator})
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            inputs = render.prepare(inputs.cloud, sc, optics=inputs.optics)
+    return dbi.render_dbi(inputs.cloud, inputs=inputs, spp=spp, seed=seed, cfd_plv=False), inputs
+
+
+def test_residual_estimator_cuts_the_noise_without_moving_the_image():
+    # The default ("residual") against the plain Monte Carlo paths it is built on, near the
+    # nozzle at 0.5 ms (tau up to ~4.5): at the same 16 paths per pixel its per-pixel noise
+    # in I/I0 (two seeds) is several times lower, and its absorbance 1 - I/I0 (linear in the
+    # paths, so unbiased to compare) agrees with a long Monte Carlo run in total and in 1.5-mm
+    # axial strips, where the deterministic corrected Beer-Lambert image alone is ~1 % high
+    # (the multiply scattered light it leaves out: the check sees a missing residual).
+    mc_long, inp = _sample_near_nozzle("monte_carlo", 256, 11)
+    res = [_sample_near_nozzle("residual", 16, s, inp)[0] for s in (1, 2)]
+    mc = [_sample_near_nozzle("monte_carlo", 16, s, inp)[0] for s in (1, 2)]
+
+    def noise(pair):
+        return float(np.sqrt(np.mean((pair[0].transmission - pair[1].transmission) ** 2) / 2))
+
+    assert noise(res) < 0.3 * noise(mc)
+    assert res[0].metadata["residual_smoothing_px"] == pytest.approx(
+        0.75 * float(np.mean(inp.medium.voxel)) / 0.1, rel=1e-6)
+
+    def strips(absorbance):
+        return absorbance.sum(axis=1)[:120].reshape(8, 15).sum(axis=1)
+
+    ref = strips(1.0 - mc_long.transmission)
+    got = strips(1.0 - 0.5 * (res[0].transmission + res[1].transmission))
+    corr = strips(1.0 - np.exp(-res[0].tau_corrected))
+    # long run's own noise: ~0.1 % in total, <= 0.5 % per strip (two seeds measured)
+    assert got.sum() / ref.sum() == pytest.approx(1.0, abs=0.004)
+    np.testing.assert_allclose(got, ref, rtol=0.012)
+    assert corr.sum() / ref.sum() - 1 > 0.006

@@ -136,6 +136,8 @@ def integrator_class(mi):
             tau = dr.select(crosses, med.optical_depth(p0, dv, lo, hi, crosses), 0.0)
             T = dr.exp(-tau)
             L = T * self._source_hit(o, d, active)
+            if self.max_order == 0:  # ballistic only (the deterministic passes): no walk
+                return mi.Spectrum(dr.select(dr.isfinite(L), L, 0.0)), mi.Bool(active), []
             # scattered part: forced first collision, then an analog random walk
             thr = -dr.expm1(-tau) if hasattr(dr, "expm1") else 1.0 - T
             u1 = sampler.next_1d(active)
