@@ -397,9 +397,11 @@ def stratified_count(n: int) -> int:
         m += 1
 
 
-def _render_pass(mi, inputs, medium, bdata, spp, seed, mode_ballistic: bool):
+def _render_pass(mi, inputs, medium, bdata, spp, seed, mode_ballistic: bool, second_sigma_t=None):
     """One pass of the DBI integrator with ``stratified_count(spp)`` samples per pixel;
-    returns (image, that count).
+    returns (image, that count), the image of shape (rows, cols), or (rows, cols, 2) with
+    ``second_sigma_t`` (ballistic passes only): channel 1 the transmittance through that
+    extinction grid along the same rays.
 
     The sampler is stratified (``multijitter``: the footprint and the lens cone in strata; at
     512 x 512 on the bundled sample the per-pixel noise of tau at 32 paths is 10 % against
@@ -408,16 +410,22 @@ def _render_pass(mi, inputs, medium, bdata, spp, seed, mode_ballistic: bool):
     rows, cols = inputs.geometry.image_shape
     mkey = register_data(medium)
     bkey = register_data(replace(bdata, max_order=0) if mode_ballistic else bdata)
+    integ = {"type": "dbi_integrator", "medium_key": mkey, "backlight_key": bkey}
+    skey = None
+    if second_sigma_t is not None:
+        skey = register_data(second_sigma_t)
+        integ["second_sigma_t_key"] = skey
     try:
         scene = mi.load_dict({
-            "type": "scene",
-            "integrator": {"type": "dbi_integrator", "medium_key": mkey, "backlight_key": bkey},
+            "type": "scene", "integrator": integ,
             "sensor": sensor_dict(mi, inputs, spp, rows, cols, "multijitter")})
-        img = mi.render(scene, seed=int(seed), spp=int(spp))
-        return np.array(img, dtype=np.float64)[..., 0], spp
+        img = np.array(mi.render(scene, seed=int(seed), spp=int(spp)), dtype=np.float64)
+        return (img[..., 0] if skey is None else img[..., :2]), spp
     finally:
         release_data(mkey)
         release_data(bkey)
+        if skey is not None:
+            release_data(skey)
 
 
 def residual_estimate(t_mc: np.ndarray, t_det: np.ndarray, sigma_px: float) -> np.ndarray:
@@ -543,10 +551,10 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
     mc = sum(u * p for u, p in zip(used, mc_parts)) / sum(used)
     t1 = time.perf_counter()
     n_det = int(bl.deterministic_spp)
-    bl_full, n_det_used = _render_pass(mi, inputs, replace(med, sigma_t=sig_t_full), bdata, n_det,
-                                       (seed + 1) % 2**32, True)
-    bl_corr, _ = _render_pass(mi, inputs, replace(med, sigma_t=sig_t_corr), bdata, n_det,
-                              (seed + 1) % 2**32, True)  # the same rays as bl_full
+    # Beer-Lambert with the full and with the corrected extinction along the same rays
+    both, n_det_used = _render_pass(mi, inputs, replace(med, sigma_t=sig_t_full), bdata, n_det,
+                                    (seed + 1) % 2**32, True, second_sigma_t=sig_t_corr)
+    bl_full, bl_corr = both[..., 0], both[..., 1]
     t2 = time.perf_counter()
     pixel_mm = inputs.geometry.pixel_size_m / SCENE_UNIT_M
     sigma_px = 0.0

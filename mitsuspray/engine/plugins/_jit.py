@@ -175,8 +175,10 @@ class JitMedium:
         n0, n1, n2 = self._n_i
         return mi.UInt32((idx[0] * n1 + idx[1]) * n2 + idx[2])
 
-    def optical_depth(self, p0, dv, t0, t1, active):
-        """Exact optical depth of the grid along p0 + t dv, t in [t0, t1] (t in metres)."""
+    def optical_depth(self, p0, dv, t0, t1, active, second=None):
+        """Exact optical depth of the grid along p0 + t dv, t in [t0, t1] (t in metres); with
+        ``second`` (a Float grid of the same layout) also that grid's, from the same traversal:
+        returns (tau, tau_second)."""
         mi, dr = self.mi, self.dr
         lo, hi = self.box_interval(p0, dv)
         ta = dr.maximum(t0, lo)
@@ -185,24 +187,28 @@ class JitMedium:
         idx, t_next, t_delta, step = self.dda_start(p0, dv, dr.select(act, ta, 0.0))
         t = mi.Float(ta)
         tau = mi.Float(0.0)
+        tau2 = mi.Float(0.0)
         i0, i1, i2 = idx
         n0, n1, n2 = t_next
 
-        def cond(t, tau, i0, i1, i2, n0, n1, n2, act):
+        def cond(t, tau, tau2, i0, i1, i2, n0, n1, n2, act):
             return act
 
-        def body(t, tau, i0, i1, i2, n0, n1, n2, act):
+        def body(t, tau, tau2, i0, i1, i2, n0, n1, n2, act):
             idx = [i0, i1, i2]
             t_cross, new_idx, new_next, inside = self.dda_advance(idx, [n0, n1, n2], t_delta, step)
             te = dr.minimum(t_cross, tb)
-            sig = dr.gather(mi.Float, self.sigma_t, self.flat_of(idx), act)
-            tau = tau + sig * dr.maximum(te - t, 0.0)
+            flat = self.flat_of(idx)
+            ds = dr.maximum(te - t, 0.0)
+            tau = tau + dr.gather(mi.Float, self.sigma_t, flat, act) * ds
+            if second is not None:
+                tau2 = tau2 + dr.gather(mi.Float, second, flat, act) * ds
             act = act & inside & (t_cross < tb)
-            return (te, tau, *new_idx, *new_next, act)
+            return (te, tau, tau2, *new_idx, *new_next, act)
 
-        out = dr.while_loop((t, tau, i0, i1, i2, n0, n1, n2, act), cond, body,
-                            labels=("t", "tau", "i0", "i1", "i2", "n0", "n1", "n2", "act"))
-        return out[1]
+        out = dr.while_loop((t, tau, tau2, i0, i1, i2, n0, n1, n2, act), cond, body,
+                            labels=("t", "tau", "tau2", "i0", "i1", "i2", "n0", "n1", "n2", "act"))
+        return (out[1], out[2]) if second is not None else out[1]
 
     def free_flight(self, o, d, u, active=True):
         """Exact free-flight sampling through the voxel traversal.

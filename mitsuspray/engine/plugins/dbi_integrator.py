@@ -94,6 +94,17 @@ def integrator_class(mi):
             self.omc_lens = float(b.one_minus_cos_lens)  # 1 - cos(theta_L), double precision
             self.far = opaque_float(mi, b.far)
             self.max_order = int(b.max_order)
+            # ballistic passes only: a second extinction grid whose transmittance along the
+            # same rays is the AOV "second" (the two deterministic models in one traversal)
+            self.second = None
+            if props.has_property("second_sigma_t_key"):
+                g = np.ascontiguousarray(get_data(props["second_sigma_t_key"]), np.float32).ravel()
+                if g.size != dr.width(self.med.sigma_t):
+                    raise ValueError(f"second extinction grid has {g.size} voxels, the medium "
+                                     f"{dr.width(self.med.sigma_t)}")
+                if self.max_order != 0:
+                    raise ValueError("a second extinction grid needs a ballistic pass (max_order 0)")
+                self.second = mi.Float(g)
             pp = mi.Properties("size_phase")
             pp["data_key"] = props["medium_key"]
             self.phase = phase_class(mi)(pp)
@@ -133,11 +144,18 @@ def integrator_class(mi):
             lo, hi = med.box_interval(p0, dv)
             lo = dr.maximum(lo, 0.0)
             crosses = mi.Bool(active) & (lo < hi)
-            tau = dr.select(crosses, med.optical_depth(p0, dv, lo, hi, crosses), 0.0)
+            hit_src = self._source_hit(o, d, active)
+            if self.second is not None:
+                tau, tau2 = med.optical_depth(p0, dv, lo, hi, crosses, self.second)
+                tau2 = dr.select(crosses, tau2, 0.0)
+            else:
+                tau = med.optical_depth(p0, dv, lo, hi, crosses)
+            tau = dr.select(crosses, tau, 0.0)
             T = dr.exp(-tau)
-            L = T * self._source_hit(o, d, active)
+            L = T * hit_src
             if self.max_order == 0:  # ballistic only (the deterministic passes): no walk
-                return mi.Spectrum(dr.select(dr.isfinite(L), L, 0.0)), mi.Bool(active), []
+                aovs = [] if self.second is None else [dr.exp(-tau2) * hit_src]
+                return mi.Spectrum(dr.select(dr.isfinite(L), L, 0.0)), mi.Bool(active), aovs
             # scattered part: forced first collision, then an analog random walk
             thr = -dr.expm1(-tau) if hasattr(dr, "expm1") else 1.0 - T
             u1 = sampler.next_1d(active)
@@ -172,7 +190,7 @@ def integrator_class(mi):
             return mi.Spectrum(L), mi.Bool(active), []
 
         def aov_names(self):
-            return []
+            return ["second"] if self.second is not None else []
 
         def to_string(self):
             return f"DBIIntegrator[max_order={self.max_order}]"
