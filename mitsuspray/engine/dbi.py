@@ -462,7 +462,8 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
         warnings.warn(f"{scene.source}: the collection cone ({math.degrees(theta_c):.3g} deg) "
                       f"spans only {cells:.2g} cells of the phase table; the forward fraction "
                       "of the corrected Beer-Lambert model (and the render's forward peak) is "
-                      f"unresolved: raise [optics] n_mu above {int(8 / (1 - math.cos(theta_c)))}",
+                      f"unresolved: raise [optics] n_mu above {int(8 / (1 - math.cos(theta_c)))} "
+                      "(or set it to 'auto')",
                       stacklevel=2)
     spp, seed = settings.spp, settings.seed
     rows, cols = inputs.geometry.image_shape
@@ -525,7 +526,9 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
             "seconds_render": t1 - t0,
             "backlight": bl.describe(), "forward_fraction": [float(v) for v in F],
             "plv_coefficient_per_mm": k_plv, "tau_max": bl.tau_max,
-            "deterministic_spp": n_det, "grid": inputs.grid_info}
+            "deterministic_spp": n_det, "grid": inputs.grid_info,
+            "optics": {"n_mu": int(len(med.mu)),
+                       "n_mu_rule": dict(getattr(opt, "info", {}).get("n_mu_rule", {}))}}
     return DBIResult(transmission=trans, tau=tau_mc, tau_beer_lambert=tau(bl_full),
                      tau_corrected=tau(bl_corr), plv=plv, collection_half_angle_rad=theta_c,
                      forward_fraction=F, plv_coefficient_per_mm=k_plv, metrics=metrics,

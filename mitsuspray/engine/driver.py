@@ -299,6 +299,7 @@ def _metadata(inputs, mi, **kw) -> dict:
         "geometry": inputs.geometry.describe(),
         "grid": inputs.grid_info,
         "optics": {"n_bins": int(inputs.optics.n_bins), "n_mu": int(len(inputs.optics.mu)),
+                   "n_mu_rule": dict(getattr(inputs.optics, "info", {}).get("n_mu_rule", {})),
                    "truncation_deg": float(inputs.optics.truncation_deg)},
         "seconds": {"render": kw["seconds"], "light_tracing": kw["light_seconds"],
                     "load_scene": kw["load_seconds"],

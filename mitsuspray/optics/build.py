@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+import warnings
+
 import numpy as np
 
 from mitsuspray.optics import cache as _cache
@@ -12,7 +15,82 @@ from mitsuspray.optics.per_droplet import distinct_optics
 from mitsuspray.optics.phase import cell_average_table, mixture_phase, trapz, truncate
 from mitsuspray.optics.table import OpticsTable
 
-__all__ = ["build_optics", "light_edges", "build_from_snapshot"]
+__all__ = ["build_optics", "light_edges", "build_from_snapshot", "auto_n_mu", "N_MU_MIN", "N_MU_MAX"]
+
+#: bounds of ``[optics] n_mu``; ``"auto"`` never goes below the floor (the former fixed default)
+N_MU_MIN, N_MU_MAX, N_MU_FLOOR = 101, 2_000_001, 100_001
+#: first zero of J1: the first diffraction minimum of size parameter x lies at 3.8317 / x rad
+J1_ZERO = 3.8317
+#: mu cells across the first diffraction lobe when a recorded angle lies inside two lobes
+#: (validation/results/dbi_forward_peak.md: 4.4 cells +1.9 % in DBI tau, 17 cells +0.2 %)
+PEAK_CELLS = 16
+#: cells inside a DBI collection cone or a truncation angle (the DBI render's own check)
+CONE_CELLS = 4
+#: auto counts are rounded up to multiples of this (+1), so nearby snapshots share tables
+N_MU_STEP = 50_000
+
+
+def _one_minus_cos(theta_rad: float) -> float:
+    return 2.0 * math.sin(0.5 * theta_rad) ** 2  # no cancellation at small angles
+
+
+def auto_n_mu(x_max: float, *, collection_half_angle_rad: float | None = None,
+              lens_half_angle_rad: float = 0.0, truncation_rad: float = 0.0) -> tuple[int, dict]:
+    """Phase-table cosines for ``[optics] n_mu = "auto"``.
+
+    Parameters
+    ----------
+    x_max : float
+        Size parameter of the largest droplet. [dimensionless]
+    collection_half_angle_rad : float, optional
+        DBI source cone ``theta_src`` seen from a droplet (None: no DBI). [rad]
+    lens_half_angle_rad : float
+        DBI lens acceptance half-angle ``theta_L``. [rad]
+    truncation_rad : float
+        Forward truncation angle (0: none). [rad]
+
+    Returns
+    -------
+    (int, dict)
+        The count (odd, in ``N_MU_FLOOR .. N_MU_MAX``) and why (JSON-friendly).
+
+    Notes
+    -----
+    The uniform cells (``2 / (n_mu - 1)`` in mu) must resolve the forward peak only where a
+    recorded quantity depends on its shape: when the innermost angle at which the DBI
+    acceptance changes (``|theta_src - theta_L|``) or the truncation angle lies within two
+    first diffraction minima (``3.83 / x_max``) of forward, the first lobe gets
+    :data:`PEAK_CELLS` cells. The collection cone and the truncation angle get
+    :data:`CONE_CELLS` cells each. Otherwise (side scatter, wide DBI cones) the floor
+    ``N_MU_FLOOR``: the cell averages keep the peak's integral exact.
+    """
+    theta_d = min(J1_ZERO / float(x_max), math.pi)
+    h = 2.0 / (N_MU_FLOOR - 1)
+    why = {"setting": "auto", "x_max": float(x_max), "first_minimum_deg": math.degrees(theta_d),
+           "limited_by": "floor"}
+    inner = []
+    if collection_half_angle_rad is not None:
+        inner.append(abs(collection_half_angle_rad - lens_half_angle_rad))
+        hc = _one_minus_cos(collection_half_angle_rad) / CONE_CELLS
+        if hc < h:
+            h, why["limited_by"] = hc, "collection cone"
+    if truncation_rad > 0:
+        inner.append(truncation_rad)
+        ht = _one_minus_cos(truncation_rad) / CONE_CELLS
+        if ht < h:
+            h, why["limited_by"] = ht, "truncation angle"
+    if inner and min(inner) < 2.0 * theta_d:
+        hp = _one_minus_cos(theta_d) / PEAK_CELLS
+        if hp < h:
+            h, why["limited_by"] = hp, "diffraction peak"
+    need = math.ceil(2.0 / h / N_MU_STEP) * N_MU_STEP + 1
+    why["needed"] = int(need)
+    if need > N_MU_MAX:
+        warnings.warn(f"[optics] n_mu = 'auto': the {why['limited_by']} (x_max = {x_max:.4g}) "
+                      f"needs {need} phase-table cosines, above the most, {N_MU_MAX}; using "
+                      f"{N_MU_MAX}: the forward peak is under-resolved (DBI optical depth "
+                      "biased high, validation/results/dbi_forward_peak.md)", stacklevel=3)
+    return int(max(N_MU_FLOOR, min(need, N_MU_MAX))), why
 
 
 def light_edges(snap: dict, K: int, d_lo: float, d_hi: float) -> np.ndarray:
@@ -134,8 +212,10 @@ def build_optics(source, diameters, n_bins: int | None = None, *, counts=None,
         (``d_max / d_min < 1.0001``) gets one narrow class.
     counts : array_like, optional
         (N,) droplets per diameter for the within-class weights; None: uniform in log d.
-    n_mu : int, optional
-        Phase-table cosines (odd; default ``scene.optics.n_mu`` or 100001).
+    n_mu : int or "auto", optional
+        Phase-table cosines (odd, 101..2000001) or ``"auto"`` (:func:`auto_n_mu` from the
+        largest diameter and the scene's DBI angles and truncation); default
+        ``scene.optics.n_mu`` or ``"auto"``.
     sub_diameters : int, optional
         Averaging diameters per class (default ``scene.optics.sub_diameters`` or 512).
     truncation_deg : float, optional
@@ -186,18 +266,30 @@ def build_optics(source, diameters, n_bins: int | None = None, *, counts=None,
         if not np.isfinite(counts).all() or (counts < 0).any():
             raise OpticsError("counts must be finite and >= 0")
     K = int(n_bins if n_bins is not None else (gsp.n_size_bins if gsp is not None else 8))
-    M = int(n_mu if n_mu is not None else (osp.n_mu if osp is not None else 100_001))
+    n_mu = n_mu if n_mu is not None else (osp.n_mu if osp is not None else "auto")
     J = int(sub_diameters if sub_diameters is not None else (osp.sub_diameters if osp is not None else 512))
     tr = float(truncation_deg if truncation_deg is not None else
                (osp.forward_truncation_deg if osp is not None else 0.0))
     if K < 1 or K > 255:
         raise OpticsError(f"n_bins must be in 1..255, got {K}")
-    if M < 101 or M > 2_000_001:
-        raise OpticsError(f"n_mu must be in 101..2000001, got {M}")
     if J < 1 or J > 1024:
         raise OpticsError(f"sub_diameters must be in 1..1024, got {J}")
     if not (0.0 <= tr < 90.0):
         raise OpticsError(f"truncation_deg must be in [0, 90), got {tr}")
+    if isinstance(n_mu, str) and n_mu.strip().lower() == "auto":
+        bl = getattr(source, "backlight", None)
+        M, n_mu_why = auto_n_mu(
+            float(mie.size_parameter(float(d.max()), wl, nmed)),
+            collection_half_angle_rad=None if bl is None else bl.collection_half_angle_rad,
+            lens_half_angle_rad=0.0 if bl is None else bl.lens_half_angle_rad,
+            truncation_rad=math.radians(tr))
+    elif isinstance(n_mu, bool) or not isinstance(n_mu, (int, float, np.integer)) \
+            or not float(n_mu).is_integer():
+        raise OpticsError(f"n_mu must be an integer in {N_MU_MIN}..{N_MU_MAX} or 'auto', got {n_mu!r}")
+    else:
+        M, n_mu_why = int(n_mu), {"setting": int(n_mu)}
+    if M < N_MU_MIN or M > N_MU_MAX:
+        raise OpticsError(f"n_mu must be in {N_MU_MIN}..{N_MU_MAX} or 'auto', got {M}")
 
     ce_mode = str(class_edges if class_edges is not None else
                   (getattr(gsp, "size_class_edges", "log") if gsp is not None else "log"))
@@ -230,6 +322,7 @@ def build_optics(source, diameters, n_bins: int | None = None, *, counts=None,
             edges = np.geomspace(d_lo * (1 - 1e-9), d_hi * (1 + 1e-9), K + 1)
     if snap is not None:
         table = build_from_snapshot(m, wl, nmed, snap, edges, J, M, ce_mode)
+        table.info["n_mu_rule"] = n_mu_why
         return truncate(table, tr) if tr > 0 else table
     log_e = np.log(edges)
     # Sub-diameters: midpoints (in log d) of J equal sub-intervals of each bin.
@@ -303,5 +396,5 @@ def build_optics(source, diameters, n_bins: int | None = None, *, counts=None,
         sub_diameter_m=sub_d, sub_weight=w, sub_c_sca=node_csca, c_ext=c_ext, c_sca=c_sca, g=g,
         mu=mu, phase=phase, phase_full=phase, truncation_deg=0.0, trunc_fraction=zeros,
         c_ext_eff=c_ext, c_sca_eff=c_sca, g_table=g_table, norm_error=norm_err,
-        weighting=weighting, xs=xs, info={"d_min_m": d_lo, "d_max_m": d_hi})
+        weighting=weighting, xs=xs, info={"d_min_m": d_lo, "d_max_m": d_hi, "n_mu_rule": n_mu_why})
     return truncate(table, tr) if tr > 0 else table

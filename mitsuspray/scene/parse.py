@@ -382,7 +382,13 @@ def _parse_grid(sec: Section) -> GridSpec:
 
 def _parse_optics(sec: Section) -> OpticsSpec:
     d = OpticsSpec()
-    n_mu = sec.number("n_mu", d.n_mu, ge=101, le=2_000_001, integer=True)
+    n_mu = sec.get("n_mu", d.n_mu)
+    if isinstance(n_mu, str):
+        if n_mu.strip().lower() != "auto":
+            raise sec.err("n_mu", f"must be an integer in 101..2000001 or 'auto', got {n_mu!r}")
+        n_mu = "auto"
+    else:
+        n_mu = int(sec.number("n_mu", d.n_mu, ge=101, le=2_000_001, integer=True))
     sub = sec.number("sub_diameters", d.sub_diameters, ge=1, le=1024, integer=True)
     tr = sec.get("forward_truncation_deg", 0.0)
     if isinstance(tr, str) and tr.lower() == "none":
@@ -391,14 +397,16 @@ def _parse_optics(sec: Section) -> OpticsSpec:
         raise sec.err("forward_truncation_deg", f"must be an angle in degrees or 'none', got {tr!r}")
     else:
         tr = sec.number("forward_truncation_deg", 0.0, ge=0, lt=90)
-    if tr > 0:  # the table's cosines are uniform on [-1, 1]: its last cell ends at 1 - 2/(n-1)
+    # the table's cosines are uniform on [-1, 1]: its last cell ends at 1 - 2/(n-1) ("auto"
+    # gives the truncation angle cells of its own)
+    if tr > 0 and n_mu != "auto":
         smallest = math.degrees(math.acos(1.0 - 2.0 / (int(n_mu) - 1)))
         if tr <= smallest:
             raise sec.err("forward_truncation_deg", f"= {tr:g} lies inside the last cell of the "
                           f"optics.n_mu = {int(n_mu)} table, whose smallest angle is "
                           f"{smallest:.3g} deg; use a larger angle, 0 for none, or more points")
     sec.done()
-    return OpticsSpec(n_mu=int(n_mu), sub_diameters=int(sub), forward_truncation_deg=float(tr))
+    return OpticsSpec(n_mu=n_mu, sub_diameters=int(sub), forward_truncation_deg=float(tr))
 
 
 def _parse_integrator(sec: Section) -> IntegratorSpec:

@@ -228,14 +228,21 @@ class GridSpec:
 class OpticsSpec:
     """Mie optics tabulation options (see :mod:`mitsuspray.optics`).
 
-    n_mu : points of the uniform mu = cos(theta) grid of the phase tables (odd, >= 101).
+    n_mu : points of the uniform mu = cos(theta) grid of the phase tables: an odd integer in
+        101..2000001, or ``"auto"`` (the default): 100001, raised where a recorded quantity
+        depends on the forward peak's shape, to 16 cells across the first diffraction lobe
+        (``3.83 / x`` rad) of the snapshot's largest droplet when the DBI acceptance's inner
+        edge ``|theta_src - theta_L|`` or the truncation angle lies within two lobes, and to
+        4 cells inside the DBI collection cone and the truncation angle; capped at 2000001
+        with a warning (:func:`mitsuspray.optics.build.auto_n_mu`). The count used is in the
+        render metadata (``optics.n_mu``).
     sub_diameters : most distinct diameters per size class whose mixture is evaluated exactly
         at the snapshot's own diameters (a class with more gets this many equal-light groups;
         without droplet counts: midpoints averaged per bin), see :mod:`mitsuspray.optics`.
     forward_truncation_deg : delta-M style forward-peak truncation angle, deg (0 = off).
     """
 
-    n_mu: int = 100_001
+    n_mu: int | str = "auto"
     sub_diameters: int = 512
     forward_truncation_deg: float = 0.0
 
