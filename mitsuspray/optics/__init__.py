@@ -51,10 +51,16 @@ fine grid (8 angles per 1/x_max, ~30 across the lobe of width ~3.8/x), blended l
 pass 1 over ``[theta_e, 1.5 theta_e]``. Piecewise-linear interpolation of the nodes (tabphase)
 integrates to exactly 1 (the oversampled quadrature's own error, ``norm_error``, is <= 2e-3),
 and the energy of a forward peak narrower than one cell stays in the last cell instead of
-being lost or aliased. With the default ``M = 100001`` (``h = 2e-5``) the diffraction lobe
-(first zero at ``theta = 1.22 lambda / d``, ``1 - cos = 0.74 (lambda/d)^2``) spans >= 2 cells
-for ``d <= 100 um``; larger droplets' lobes fall within ``theta < 6.3 mrad``. Most of the
-cost of building the tables is pass 1 of the largest bins.
+being lost or aliased. With ``M = 100001`` (``h = 2e-5``) the diffraction lobe (first zero
+at ``theta = 3.83 / x = 1.22 lambda / d``, ``1 - cos = 0.74 (lambda/d)^2``) spans >= 2 cells
+for ``d <= 100 um``; larger droplets' lobes fall within ``theta < 6.3 mrad``. That keeps the
+peak's integral but not its shape, which a DBI render records when its acceptance edges lie
+inside the lobe (60 um droplets, 0.5 deg source and 0.25 deg lens cones: tau +1.9 %,
+``validation/results/dbi_forward_peak.md``). ``M = "auto"`` (the default,
+:func:`~mitsuspray.optics.build.auto_n_mu`) therefore takes 100001 and raises it to 16 cells
+across the lobe of the largest droplet when the DBI acceptance's inner edge or the truncation
+angle lies within two lobes (and to 4 cells inside the collection cone and the truncation
+angle). Most of the cost of building the tables is pass 1 of the largest bins.
 
 Forward-peak truncation (optional, ``truncation_deg > 0``)
 ----------------------------------------------------------
