@@ -62,6 +62,9 @@ from mitsuspray.engine.plugins import register_data, release_data
 from mitsuspray.engine.plugins.dbi_integrator import BacklightData
 from mitsuspray.engine import SCENE_UNIT_M, sensor_dict
 from mitsuspray.engine.settings import DBISettings
+from mitsuspray.optics import mie
+from mitsuspray.optics.build import required_n_mu
+from mitsuspray.optics.inputs import optics_inputs
 
 ndimage = _lazy.load("scipy.ndimage")
 
@@ -347,6 +350,23 @@ def frame_limited(plv: np.ndarray, thresholds=ECN_PLV_THRESHOLDS,
     return {float(t): bool(last >= float(t)) for t in thresholds}
 
 
+def _check_forward_peak(scene, inputs, theta_c, theta_l, truncation_deg):
+    """Warn when the phase table is coarser than the forward peak the acceptance records."""
+    _, wl, nmed = optics_inputs(scene)
+    x = float(mie.size_parameter(float(np.max(inputs.cloud.diameter)), wl, nmed))
+    need, why = required_n_mu(x, collection_half_angle_rad=theta_c, lens_half_angle_rad=theta_l,
+                              truncation_rad=math.radians(truncation_deg))
+    have = len(inputs.medium.mu)
+    if have < need:
+        warnings.warn(f"{scene.source}: the phase table's {have} cosines do not resolve the "
+                      f"forward peak this DBI set-up records ({why['limited_by']}: largest "
+                      f"droplet x = {x:.4g}, first diffraction minimum "
+                      f"{why['first_minimum_deg']:.3g} deg; source {math.degrees(theta_c):.3g}"
+                      f" / lens {math.degrees(theta_l):.3g} deg); tau reads high (+1.8 % for "
+                      "4 cells across the lobe): set [optics] n_mu = 'auto' or >= "
+                      f"{need}", stacklevel=3)
+
+
 def _backlight_data(inputs, bl, rows, cols):
     g = inputs.geometry
     u = SCENE_UNIT_M
@@ -456,15 +476,8 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
         raise DBIError(f"{scene.source}: optics.forward_truncation_deg = {tr:g} is not below the "
                        f"collection half-angle {math.degrees(theta_c):.3g} deg: truncated light "
                        "would count as transmitted; set it to 0 (or below the collection angle)")
-    dmu = 2.0 / (len(inputs.medium.mu) - 1)
-    cells = (1.0 - math.cos(theta_c)) / dmu
-    if cells < 4:
-        warnings.warn(f"{scene.source}: the collection cone ({math.degrees(theta_c):.3g} deg) "
-                      f"spans only {cells:.2g} cells of the phase table; the forward fraction "
-                      "of the corrected Beer-Lambert model (and the render's forward peak) is "
-                      f"unresolved: raise [optics] n_mu above {int(8 / (1 - math.cos(theta_c)))} "
-                      "(or set it to 'auto')",
-                      stacklevel=2)
+    if len(inputs.cloud):
+        _check_forward_peak(scene, inputs, theta_c, bl.lens_half_angle_rad, tr)
     spp, seed = settings.spp, settings.seed
     rows, cols = inputs.geometry.image_shape
     bdata = _backlight_data(inputs, bl, rows, cols)

@@ -59,8 +59,9 @@ inside the lobe (60 um droplets, 0.5 deg source and 0.25 deg lens cones: tau +1.
 ``validation/results/dbi_forward_peak.md``). ``M = "auto"`` (the default,
 :func:`~mitsuspray.optics.build.auto_n_mu`) therefore takes 100001 and raises it to 16 cells
 across the lobe of the largest droplet when the DBI acceptance's inner edge or the truncation
-angle lies within two lobes (and to 4 cells inside the collection cone and the truncation
-angle). Most of the cost of building the tables is pass 1 of the largest bins.
+angle lies within two lobes (and to 4 cells inside the truncation angle); a DBI render warns
+when its table has fewer (:func:`~mitsuspray.optics.build.required_n_mu`). Most of the cost
+of building the tables is pass 1 of the largest bins.
 
 Forward-peak truncation (optional, ``truncation_deg > 0``)
 ----------------------------------------------------------

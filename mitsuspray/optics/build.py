@@ -15,16 +15,17 @@ from mitsuspray.optics.per_droplet import distinct_optics
 from mitsuspray.optics.phase import cell_average_table, mixture_phase, trapz, truncate
 from mitsuspray.optics.table import OpticsTable
 
-__all__ = ["build_optics", "light_edges", "build_from_snapshot", "auto_n_mu", "N_MU_MIN", "N_MU_MAX"]
+__all__ = ["build_optics", "light_edges", "build_from_snapshot", "auto_n_mu", "required_n_mu",
+           "N_MU_MIN", "N_MU_MAX"]
 
 #: bounds of ``[optics] n_mu``; ``"auto"`` never goes below the floor (the former fixed default)
 N_MU_MIN, N_MU_MAX, N_MU_FLOOR = 101, 2_000_001, 100_001
 #: first zero of J1: the first diffraction minimum of size parameter x lies at 3.8317 / x rad
 J1_ZERO = 3.8317
 #: mu cells across the first diffraction lobe when a recorded angle lies inside two lobes
-#: (validation/results/dbi_forward_peak.md: 4.4 cells +1.9 % in DBI tau, 17 cells +0.2 %)
+#: (validation/results/dbi_forward_peak.md: 4.4 cells +1.8 % in DBI tau, 17 cells +0.2 %)
 PEAK_CELLS = 16
-#: cells inside a DBI collection cone or a truncation angle (the DBI render's own check)
+#: cells inside a truncation angle (the truncated top must not fall inside the last cell)
 CONE_CELLS = 4
 #: auto counts are rounded up to multiples of this (+1), so nearby snapshots share tables
 N_MU_STEP = 50_000
@@ -34,9 +35,9 @@ def _one_minus_cos(theta_rad: float) -> float:
     return 2.0 * math.sin(0.5 * theta_rad) ** 2  # no cancellation at small angles
 
 
-def auto_n_mu(x_max: float, *, collection_half_angle_rad: float | None = None,
-              lens_half_angle_rad: float = 0.0, truncation_rad: float = 0.0) -> tuple[int, dict]:
-    """Phase-table cosines for ``[optics] n_mu = "auto"``.
+def required_n_mu(x_max: float, *, collection_half_angle_rad: float | None = None,
+                  lens_half_angle_rad: float = 0.0, truncation_rad: float = 0.0) -> tuple[int, dict]:
+    """Fewest phase-table cosines that resolve the forward peak where it is recorded.
 
     Parameters
     ----------
@@ -52,45 +53,56 @@ def auto_n_mu(x_max: float, *, collection_half_angle_rad: float | None = None,
     Returns
     -------
     (int, dict)
-        The count (odd, in ``N_MU_FLOOR .. N_MU_MAX``) and why (JSON-friendly).
+        The count (no floor, cap or rounding; :data:`N_MU_MIN` when nothing needs more) and
+        why (JSON-friendly).
 
     Notes
     -----
-    The uniform cells (``2 / (n_mu - 1)`` in mu) must resolve the forward peak only where a
-    recorded quantity depends on its shape: when the innermost angle at which the DBI
+    The uniform cells (``2 / (n_mu - 1)`` in mu) must resolve the forward peak's shape only
+    where a recorded quantity depends on it: when the innermost angle at which the DBI
     acceptance changes (``|theta_src - theta_L|``) or the truncation angle lies within two
     first diffraction minima (``3.83 / x_max``) of forward, the first lobe gets
-    :data:`PEAK_CELLS` cells. The collection cone and the truncation angle get
-    :data:`CONE_CELLS` cells each. Otherwise (side scatter, wide DBI cones) the floor
-    ``N_MU_FLOOR``: the cell averages keep the peak's integral exact.
+    :data:`PEAK_CELLS` cells; a truncation angle gets :data:`CONE_CELLS`. Elsewhere (side
+    scatter, acceptance edges past the lobes, droplets whose peak is flat across the cone)
+    the cell averages keep the peak's integral exact and the shape is not seen
+    (validation/results/dbi_forward_peak.md).
     """
     theta_d = min(J1_ZERO / float(x_max), math.pi)
-    h = 2.0 / (N_MU_FLOOR - 1)
-    why = {"setting": "auto", "x_max": float(x_max), "first_minimum_deg": math.degrees(theta_d),
-           "limited_by": "floor"}
+    need, why = N_MU_MIN, {"x_max": float(x_max), "first_minimum_deg": math.degrees(theta_d),
+                           "limited_by": "nothing"}
     inner = []
     if collection_half_angle_rad is not None:
         inner.append(abs(collection_half_angle_rad - lens_half_angle_rad))
-        hc = _one_minus_cos(collection_half_angle_rad) / CONE_CELLS
-        if hc < h:
-            h, why["limited_by"] = hc, "collection cone"
     if truncation_rad > 0:
         inner.append(truncation_rad)
-        ht = _one_minus_cos(truncation_rad) / CONE_CELLS
-        if ht < h:
-            h, why["limited_by"] = ht, "truncation angle"
+        n = math.ceil(2.0 * CONE_CELLS / _one_minus_cos(truncation_rad)) + 1
+        if n > need:
+            need, why["limited_by"] = n, "truncation angle"
     if inner and min(inner) < 2.0 * theta_d:
-        hp = _one_minus_cos(theta_d) / PEAK_CELLS
-        if hp < h:
-            h, why["limited_by"] = hp, "diffraction peak"
-    need = math.ceil(2.0 / h / N_MU_STEP) * N_MU_STEP + 1
+        n = math.ceil(2.0 * PEAK_CELLS / _one_minus_cos(theta_d)) + 1
+        if n > need:
+            need, why["limited_by"] = n, "diffraction peak"
     why["needed"] = int(need)
-    if need > N_MU_MAX:
+    return int(need), why
+
+
+def auto_n_mu(x_max: float, **angles) -> tuple[int, dict]:
+    """Phase-table cosines for ``[optics] n_mu = "auto"``: :func:`required_n_mu` rounded up
+    to ``k N_MU_STEP + 1``, at least ``N_MU_FLOOR`` (the former fixed default), at most
+    ``N_MU_MAX`` (a warning past it). Keywords as :func:`required_n_mu`; returns (count, why).
+    """
+    need, why = required_n_mu(x_max, **angles)
+    why["setting"] = "auto"
+    n = math.ceil((need - 1) / N_MU_STEP) * N_MU_STEP + 1
+    if n <= N_MU_FLOOR:
+        n, why["limited_by"] = N_MU_FLOOR, "floor"
+    if n > N_MU_MAX:
         warnings.warn(f"[optics] n_mu = 'auto': the {why['limited_by']} (x_max = {x_max:.4g}) "
                       f"needs {need} phase-table cosines, above the most, {N_MU_MAX}; using "
                       f"{N_MU_MAX}: the forward peak is under-resolved (DBI optical depth "
                       "biased high, validation/results/dbi_forward_peak.md)", stacklevel=3)
-    return int(max(N_MU_FLOOR, min(need, N_MU_MAX))), why
+        n = N_MU_MAX
+    return int(n), why
 
 
 def light_edges(snap: dict, K: int, d_lo: float, d_hi: float) -> np.ndarray:

@@ -233,9 +233,9 @@ class OpticsSpec:
         depends on the forward peak's shape, to 16 cells across the first diffraction lobe
         (``3.83 / x`` rad) of the snapshot's largest droplet when the DBI acceptance's inner
         edge ``|theta_src - theta_L|`` or the truncation angle lies within two lobes, and to
-        4 cells inside the DBI collection cone and the truncation angle; capped at 2000001
+        4 cells inside the truncation angle; rounded up to k * 50000 + 1, capped at 2000001
         with a warning (:func:`mitsuspray.optics.build.auto_n_mu`). The count used is in the
-        render metadata (``optics.n_mu``).
+        render metadata (``optics.n_mu``, with ``optics.n_mu_rule``: what limited it).
     sub_diameters : most distinct diameters per size class whose mixture is evaluated exactly
         at the snapshot's own diameters (a class with more gets this many equal-light groups;
         without droplet counts: midpoints averaged per bin), see :mod:`mitsuspray.optics`.

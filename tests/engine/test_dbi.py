@@ -551,3 +551,20 @@ def test_dbi_render_reports_the_liquid_length_noise():
         assert 0 < noise[t] < 1.2e-3, noise
     assert dbi.dbi_metrics(res)["liquid_length_noise_mm"]["dbi_render"]["0.0002"] == \
         pytest.approx(noise[0.2e-3] * 1e3)
+
+
+@pytest.mark.parametrize("n_mu, warns", [(100001, True), ("auto", False)])
+def test_a_table_coarser_than_the_recorded_forward_peak_warns(n_mu, warns):
+    # 60 um droplets (first diffraction minimum 0.76 deg), 0.5 deg source, 0.25 deg lens:
+    # 100001 cosines read tau 1.8 % high (validation/results/dbi_forward_peak.md)
+    sc = _scene(0.5, lens_half_angle_deg=0.25)
+    sc = scene_from_dict({**sc.raw, "optics": {"n_mu": n_mu, "sub_diameters": 1}}, "dbi_test.toml")
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        res = dbi.render_dbi(_slab(60e-6, 0.02), sc, spp=2, cfd_plv=False)
+    hit = [str(w.message) for w in rec if "do not resolve the forward peak" in str(w.message)]
+    assert bool(hit) is warns
+    if warns:
+        need = int(hit[0].rsplit(">= ", 1)[1])
+        assert 3.5e5 < need < 4e5  # 16 cells across 1 - cos(0.76 deg) = 8.7e-5
+    assert res.metadata["optics"]["n_mu"] == (100001 if warns else 400001)

@@ -16,7 +16,8 @@ import pytest
 import miepython
 
 from mitsuspray.optics import OpticsError, build_optics
-from mitsuspray.optics.build import CONE_CELLS, N_MU_FLOOR, N_MU_MAX, N_MU_STEP, PEAK_CELLS, auto_n_mu
+from mitsuspray.optics.build import (CONE_CELLS, N_MU_FLOOR, N_MU_MAX, N_MU_STEP, PEAK_CELLS, auto_n_mu,
+                                     required_n_mu)
 from mitsuspray.scene import SceneError, scene_from_dict
 
 M_REL = 1.389  # isooctane / air at 650 nm
@@ -45,7 +46,7 @@ def test_auto_puts_the_cells_across_mieythons_first_lobe_when_a_dbi_edge_is_insi
     # miepython's minimum is within 1 % of 3.83 / x for these x, so the rule's 16 cells hold
     assert _cells(n, th_min) >= 0.98 * PEAK_CELLS
     assert _cells(n - N_MU_STEP, th_min) < 1.02 * PEAK_CELLS  # the smallest such count
-    assert _cells(n, ts) >= CONE_CELLS
+    assert required_n_mu(x, collection_half_angle_rad=ts, lens_half_angle_rad=tl)[0] <= n
 
 
 def test_auto_keeps_the_floor_where_the_peak_shape_is_not_recorded():
@@ -57,9 +58,10 @@ def test_auto_keeps_the_floor_where_the_peak_shape_is_not_recorded():
     assert (n, why["limited_by"]) == (N_MU_FLOOR, "floor")
 
 
-def test_auto_gives_a_narrow_cone_or_truncation_its_cells_and_warns_past_the_cap():
-    n, why = auto_n_mu(20.0, collection_half_angle_rad=math.radians(0.3))
-    assert why["limited_by"] == "collection cone" and _cells(n, math.radians(0.3)) >= CONE_CELLS
+def test_auto_gives_a_truncation_angle_its_cells_and_warns_past_the_cap():
+    # a narrow cone over a flat peak (x = 20: first minimum 11 deg) needs nothing (measured)
+    assert auto_n_mu(20.0, collection_half_angle_rad=math.radians(0.18),
+                     lens_half_angle_rad=math.radians(0.18))[0] == N_MU_FLOOR
     n, why = auto_n_mu(20.0, truncation_rad=math.radians(0.2))
     assert why["limited_by"] == "truncation angle" and _cells(n, math.radians(0.2)) >= CONE_CELLS
     with pytest.warns(UserWarning, match=r"\[optics\] n_mu = 'auto'.*above the most, 2000001"):
@@ -89,7 +91,7 @@ def test_build_optics_takes_the_count_from_the_diameters_and_the_backlight():
                      lens_half_angle_rad=math.radians(0.25))[0]
     assert len(t.mu) == want == 400_001
     assert t.info["n_mu_rule"]["limited_by"] == "diffraction peak"
-    assert len(build_optics(sc, np.full(4, 5e-6), n_bins=1).mu) == 250_001  # the 0.5 deg cone
+    assert len(build_optics(sc, np.full(4, 5e-6), n_bins=1).mu) == N_MU_FLOOR  # a flat peak
     assert len(build_optics(_scene(backlight=False), d, n_bins=1).mu) == N_MU_FLOOR
     t = build_optics(_scene(4001), d, n_bins=1)  # an explicit count is kept
     assert len(t.mu) == 4001 and t.info["n_mu_rule"] == {"setting": 4001}
