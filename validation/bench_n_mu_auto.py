@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 os.environ["MITSUSPRAY_NO_CACHE"] = "1"  # time the builds, not the cache
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -47,6 +49,7 @@ def sample_rows(times=(0.25e-3, 0.5e-3, 1e-3)) -> list[dict]:
         cloud = case.snapshot(tt)
         for label, (name, over) in SETUPS.items():
             row = {"time_s": tt, "setup": label, "d_max_um": float(cloud.diameter.max() * 1e6)}
+            tables = {}
             for setting in (100001, "auto"):
                 sc = load_scene(scenes_dir() / name, {**over, "optics.n_mu": setting})
                 t0 = time.perf_counter()
@@ -55,8 +58,11 @@ def sample_rows(times=(0.25e-3, 0.5e-3, 1e-3)) -> list[dict]:
                 row[f"{key}_build_s"] = time.perf_counter() - t0
                 row[f"{key}_n_mu"] = int(len(opt.mu))
                 row[f"{key}_table_mib"] = opt.phase.nbytes / 2**20
+                tables[key] = opt.phase
                 if key == "auto":
                     row["rule"] = opt.info["n_mu_rule"]
+            row["same_table"] = bool(tables["fixed"].shape == tables["auto"].shape
+                                     and np.array_equal(tables["fixed"], tables["auto"]))
             rows.append(row)
             print(row, flush=True)
     return rows
@@ -102,14 +108,15 @@ def markdown(sample: list[dict], peak: dict) -> str:
         "float32 copies of it and of its CDF besides).",
         "",
         "| t (ms) | set-up | d_max (um) | auto n_mu | limited by | build 100001 (s) | "
-        "build auto (s) | table 100001 / auto (MiB) |",
-        "|---|---|---|---|---|---|---|---|",
+        "build auto (s) | table 100001 / auto (MiB) | auto table = 100001 table |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in sample:
         lines.append(
             f"| {r['time_s'] * 1e3:.2f} | {r['setup']} | {r['d_max_um']:.1f} | {r['auto_n_mu']} | "
             f"{r['rule']['limited_by']} | {r['fixed_build_s']:.2f} | {r['auto_build_s']:.2f} | "
-            f"{r['fixed_table_mib']:.1f} / {r['auto_table_mib']:.1f} |")
+            f"{r['fixed_table_mib']:.1f} / {r['auto_table_mib']:.1f} | "
+            f"{'bitwise' if r['same_table'] else 'no'} |")
     return "\n".join(lines) + "\n"
 
 

@@ -165,6 +165,8 @@ CASES = [  # (diameter m, droplets per parcel, source half-angle deg, lens half-
     (D, COUNT, THETA_SRC_DEG, THETA_LENS_DEG),  # the case
     (D, COUNT, 2.0, 0.25),  # acceptance edges at 2.3 and 3 first diffraction minima
     (20e-6, 1.5, THETA_SRC_DEG, THETA_LENS_DEG),  # x = 97: peak 3 x wider than the cone
+    (50e-6, 0.245, 0.18, 0.18),  # light only into an f/16 lens cone (x = 242)
+    (5e-6, 24.5, 0.18, 0.18),  # the same with a flat peak (x = 24)
 ]
 
 
