@@ -9,7 +9,8 @@ against independent optical depths at fixed counts and at ``"auto"``).
 
 Run: ``.venv/bin/python validation/bench_n_mu_auto.py`` (~5 min on 2 cores); writes
 ``validation/results/n_mu_auto.json`` and ``dbi_forward_peak.json``; the markdown summary
-``validation/results/dbi_forward_peak.md`` is written from both.
+``validation/results/dbi_forward_peak.md`` is written from both (``--markdown``: only that,
+from the stored JSON).
 """
 
 from __future__ import annotations
@@ -100,6 +101,44 @@ def markdown(sample: list[dict], peak: dict) -> str:
                 f"{row['n_mu']}{' (' + str(row['n_mu_used']) + ')' if row['n_mu'] == 'auto' else ''} | "
                 f"{row['tau']:.4f} | {100 * row['error']:+.2f} % | {100 * row['error_se']:.2f} % | "
                 f"{row['render_s']:.1f} |")
+    main_case = {r["n_mu"]: r for r in peak["cases"][0]["renders"]}
+    lo, hi, au = main_case[100001], main_case[1600001], main_case["auto"]
+    worst = max(sample, key=lambda r: r["auto_n_mu"])
+    lines += [
+        "",
+        "Residual at the finest counts (+0.05 to +0.1 %, a few standard errors): not resolved "
+        "here; candidates are the reference's small-angle approximations and the float32 "
+        "cosines of the Dr.Jit kernels (1 - mu is quantised at 6e-8, 1/80 of a 0.18 deg cone).",
+        "",
+        "## Decision: uniform-mu tables with an automatic count (not a non-uniform grid)",
+        "",
+        f"- The issue's case (60 um, 0.5 / 0.25 deg): {100 * lo['error']:+.2f} % at 100001, "
+        f"{100 * au['error']:+.2f} % at auto ({au['n_mu_used']}), target 0.5 %.",
+        f"- Cost of the finer uniform table, same case: build {lo['build_s']:.2f} s -> "
+        f"{hi['build_s']:.2f} s at 1600001, render {lo['render_s']:.1f} s -> {hi['render_s']:.1f} s "
+        "(noise of the timing on 2 shared cores ~ 1 s; phase evaluation is an index, sampling "
+        "a binary search: log2 of the count), table "
+        f"{lo['table_mib']:.1f} -> {hi['table_mib']:.1f} MiB per class (float64; the render "
+        "adds float32 phase + CDF, the field estimator float64 pdf + CDF: ~32 B per cosine per "
+        "class in all).",
+        f"- On the bundled sample the largest count auto picks is {worst['auto_n_mu']} "
+        f"({worst['setup']}, {worst['time_s'] * 1e3:g} ms: {worst['auto_table_mib']:.1f} MiB "
+        "table, build "
+        f"{worst['auto_build_s']:.2f} s vs {worst['fixed_build_s']:.2f} s). Side scatter keeps "
+        "100001 (the same table, bitwise): its renders are unchanged by design. For the bundled "
+        "DBI scene auto would pick 100001; its file keeps its explicit 200001.",
+        "- A non-uniform grid (uniform in theta near forward) would need fewer cosines for the "
+        "same forward cells (not measured here) but changes every consumer of the uniform "
+        "spacing (Dr.Jit "
+        "phase evaluation and sampling, the numba field kernels, the field estimator's CDF, "
+        "truncation, the cell averages, the cache key); for tens of MiB saved in the few "
+        "set-ups that need the refinement it is not worth that risk now.",
+        "- Where the count matters (measured above): only when an acceptance edge lies inside "
+        "the first lobes. Edges at 2.3-3 first minima (60 um, 2 / 0.25 deg) and droplets whose "
+        "peak is wide against the cone (20 um at 0.5 deg, 5 um at 0.18 deg) are within 0.05 % "
+        "at 100001, so the rule refines only for an edge within two first minima "
+        "(16 cells across the lobe: +0.15 to +0.17 % in both cases that need it).",
+    ]
     lines += [
         "",
         "## Chosen counts and build cost on the bundled sample",
@@ -120,6 +159,13 @@ def markdown(sample: list[dict], peak: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def rewrite_markdown() -> None:
+    """The summary again from the stored JSON (no runs)."""
+    sample = json.loads((OUT / "n_mu_auto.json").read_text())["sample"]
+    peak = json.loads((OUT / "dbi_forward_peak.json").read_text())
+    (OUT / "dbi_forward_peak.md").write_text(markdown(sample, peak))
+
+
 def main(spp: int = 65536) -> None:
     sample = sample_rows()
     (OUT / "n_mu_auto.json").write_text(json.dumps({"sample": sample}, indent=1, default=str))
@@ -128,4 +174,7 @@ def main(spp: int = 65536) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 65536)
+    if sys.argv[1:] == ["--markdown"]:
+        rewrite_markdown()
+    else:
+        main(int(sys.argv[1]) if len(sys.argv) > 1 else 65536)
