@@ -362,8 +362,8 @@ def _check_forward_peak(scene, inputs, theta_c, theta_l, truncation_deg):
                       f"forward peak this DBI set-up records ({why['limited_by']}: largest "
                       f"droplet x = {x:.4g}, first diffraction minimum "
                       f"{why['first_minimum_deg']:.3g} deg; source {math.degrees(theta_c):.3g}"
-                      f" / lens {math.degrees(theta_l):.3g} deg); tau reads high (+1.8 % for "
-                      "4 cells across the lobe): set [optics] n_mu = 'auto' or >= "
+                      f" / lens {math.degrees(theta_l):.3g} deg); tau reads high "
+                      "(validation/results/dbi_forward_peak.md): set [optics] n_mu = 'auto' or >= "
                       f"{need}", stacklevel=3)
 
 

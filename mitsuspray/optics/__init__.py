@@ -55,9 +55,9 @@ being lost or aliased. With ``M = 100001`` (``h = 2e-5``) the diffraction lobe (
 at ``theta = 3.83 / x = 1.22 lambda / d``, ``1 - cos = 0.74 (lambda/d)^2``) spans >= 2 cells
 for ``d <= 100 um``; larger droplets' lobes fall within ``theta < 6.3 mrad``. That keeps the
 peak's integral but not its shape, which a DBI render records when its acceptance edges lie
-inside the lobe (60 um droplets, 0.5 deg source and 0.25 deg lens cones: tau +1.9 %,
+inside the lobe (60 um droplets seen through 0.5 deg source and 0.25 deg lens cones:
 ``validation/results/dbi_forward_peak.md``). ``M = "auto"`` (the default,
-:func:`~mitsuspray.optics.build.auto_n_mu`) therefore takes 100001 and raises it to 16 cells
+:func:`~mitsuspray.optics.build.auto_n_mu`) therefore starts from M = 100001, raised to 16 cells
 across the lobe of the largest droplet when the DBI acceptance's inner edge or the truncation
 angle lies within two lobes (and to 4 cells inside the truncation angle); a DBI render warns
 when its table has fewer (:func:`~mitsuspray.optics.build.required_n_mu`). Most of the cost

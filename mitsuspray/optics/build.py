@@ -23,7 +23,7 @@ N_MU_MIN, N_MU_MAX, N_MU_FLOOR = 101, 2_000_001, 100_001
 #: first zero of J1: the first diffraction minimum of size parameter x lies at 3.8317 / x rad
 J1_ZERO = 3.8317
 #: mu cells across the first diffraction lobe when a recorded angle lies inside two lobes
-#: (validation/results/dbi_forward_peak.md: 4.4 cells +1.8 % in DBI tau, 17 cells +0.2 %)
+#: (the count against DBI optical depth: validation/results/dbi_forward_peak.md)
 PEAK_CELLS = 16
 #: cells inside a truncation angle (the truncated top must not fall inside the last cell)
 CONE_CELLS = 4
