@@ -164,8 +164,12 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
         auto = False
     else:
         s_nn = median_spacing(geometry.to_scene(pos), exclude_coincident=True)
+        # the smooth kernel resolved where the pixels resolve it (else voxel squares show)
+        resolve = (float(np.median(width)) / math.sqrt(12.0)
+                   if kernel == "gaussian" and width is not None and width.size else 0.0)
         h, info = voxel_size_for(ext, s_nn, geometry.pixel_size_m, K, max_voxels=max_voxels,
-                                  memory_limit_bytes=mem_limit, width_max_m=reach_m)
+                                  memory_limit_bytes=mem_limit, width_max_m=reach_m,
+                                  resolve_m=resolve)
         auto = True
     pad = pad_voxels(reach_m, h)
     dims = grid_dims(ext, h, pad)  # with a given resolution, dims <= resolution by the choice of h

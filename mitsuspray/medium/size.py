@@ -71,7 +71,7 @@ def smoothing_lengths(q_scene: np.ndarray, mode="auto", *, k: int = SMOOTHING_NE
 
 def choose_voxel_size(q_scene: np.ndarray, pixel_size_m: float, n_classes: int, *,
                       max_voxels: int, memory_limit_bytes: int,
-                      width_max_m: float = 0.0) -> tuple[float, dict]:
+                      width_max_m: float = 0.0, resolve_m: float = 0.0) -> tuple[float, dict]:
     """Automatic voxel size for parcels at scene coordinates ``q_scene``.
 
     Parameters
@@ -88,12 +88,14 @@ def choose_voxel_size(q_scene: np.ndarray, pixel_size_m: float, n_classes: int, 
         Most bytes of the grid (:func:`grid_bytes_per_voxel` per voxel). [bytes]
     width_max_m : float, default 0.0
         Widest deposition box (:func:`smoothing_lengths`): the grid is padded by half of it. [m]
+    resolve_m : float, default 0.0
+        A kernel length to resolve where the pixels do (:func:`voxel_size_for`). [m]
 
     Returns
     -------
     h : float
-        Voxel edge, ``clip(s_nn, pixel, 4 pixel)``, coarsened until the grid respects the
-        limits. [m]
+        Voxel edge, ``clip(s_nn, pixel, 4 pixel)`` (at most ``max(2 pixel, resolve_m)``),
+        coarsened until the grid respects the limits. [m]
     info : dict
         ``median_parcel_spacing_m`` [m], ``voxel_size_unlimited_m`` [m] and
         ``coarsened_by_limits``.
@@ -101,13 +103,45 @@ def choose_voxel_size(q_scene: np.ndarray, pixel_size_m: float, n_classes: int, 
     ext = q_scene.max(0) - q_scene.min(0)
     return voxel_size_for(ext, median_spacing(q_scene, exclude_coincident=True), pixel_size_m, n_classes,
                            max_voxels=max_voxels, memory_limit_bytes=memory_limit_bytes,
-                           width_max_m=width_max_m)
+                           width_max_m=width_max_m, resolve_m=resolve_m)
 
 
 def voxel_size_for(ext: np.ndarray, s_nn: float, pixel_size_m: float, n_classes: int, *,
                     max_voxels: int, memory_limit_bytes: int,
-                    width_max_m: float = 0.0) -> tuple[float, dict]:
+                    width_max_m: float = 0.0, resolve_m: float = 0.0) -> tuple[float, dict]:
+    """The automatic voxel edge (:func:`choose_voxel_size`, whose parameters these are, with
+    the cloud's extent ``ext`` (3,) [m] and median spacing ``s_nn`` [m] given).
+
+    Parameters
+    ----------
+    ext : numpy.ndarray
+        Extent of the parcels, (3,). [m]
+    s_nn : float
+        Median nearest-neighbour parcel spacing (NaN: none). [m]
+    pixel_size_m : float
+        Object-plane pixel size. [m]
+    n_classes : int
+        Number of size classes.
+    max_voxels, memory_limit_bytes : int
+        Grid limits (voxels, bytes).
+    width_max_m : float, default 0.0
+        Widest deposition box (padding). [m]
+    resolve_m : float, default 0.0
+        A length the grid should resolve where the pixels do (the ``"gaussian"`` kernel's
+        sigma): the edge is at most ``max(2 pixel, resolve_m)``, so a smooth kernel is imaged
+        smooth once pixels are finer than the parcel spacing (a box of ``s_nn`` voxels would
+        show as squares). [m]
+
+    Returns
+    -------
+    h : float
+        Voxel edge. [m]
+    info : dict
+        ``median_parcel_spacing_m``, ``voxel_size_unlimited_m`` [m], ``coarsened_by_limits``.
+    """
     h = pixel_size_m if not np.isfinite(s_nn) else float(np.clip(s_nn, pixel_size_m, 4 * pixel_size_m))
+    if resolve_m > 0:
+        h = min(h, max(2.0 * pixel_size_m, float(resolve_m)))
     h0 = h
     per = grid_bytes_per_voxel(n_classes)
     for _ in range(200):
