@@ -17,7 +17,7 @@ Deposition kernel (per unit volume)
 A parcel of ``n`` droplets of extinction cross section ``C_ext`` contributes
 ``n C_ext W(x - x_p)`` to ``sigma_t`` (1/m), where ``W`` integrates to 1:
 
-* ``"cic"`` (default): ``W`` is a uniform cube of edge ``w = max(l, h)`` centred on the
+* ``"cic"``: ``W`` is a uniform cube of edge ``w = max(l, h)`` centred on the
   parcel, deposited exactly: each voxel gets the cube's volume fraction inside it (per axis
   the overlap of ``[u - w/2, u + w/2]`` with the voxel, so ``sum(sigma_t) * h^3 ==
   sum(n C_ext)`` to float32 round-off). ``l`` is a physical smoothing length
@@ -25,10 +25,12 @@ A parcel of ``n`` droplets of extinction cross section ``C_ext`` contributes
   for ``w = h`` (``l <= h`` or ``"voxel"``) this is the classic cloud-in-cell deposit, the
   trilinear weights ``prod (1 - |u - u_c|)`` to the 8 voxels whose centres surround the
   parcel.
-* ``"gaussian"``: an isotropic Gaussian of the same variance as that cube (sigma = w / sqrt(12)
-  per axis), truncated at 3 sigma, integrated exactly over the voxels
-  (:func:`mitsuspray.medium.weights.gaussian_weights`): smooth, where the cube's faces show
-  as squares once pixels are finer than w (validation/results/kernel_gaussian.md).
+* ``"gaussian"`` (default): an isotropic Gaussian of the same variance as that cube (sigma =
+  w / sqrt(12) per axis), truncated at 3 sigma, integrated exactly over the voxels
+  (:func:`mitsuspray.medium.weights.gaussian_weights`): a parcel is imaged round, where the
+  cube's faces show as squares once pixels are finer than w; on the same voxels the two
+  agree in total and per 5-mm bin within the render's noise
+  (validation/results/kernel_smooth.md).
 * ``"ngp"`` (nearest grid point): all of it to the voxel containing the parcel.
 
 Why a physical width: a CFD parcel is a point standing for droplets spread over its
@@ -70,7 +72,9 @@ From the scene's ``[grid]`` (``voxel_size_mm``, or ``resolution = [nx, ny, nz]``
 voxels per axis) or automatic: ``h = clip(s_nn, pixel, 4 pixel)`` with ``s_nn`` the median
 nearest-neighbour parcel spacing (the ``"auto"`` box, 1.82 s_nn, then spans ~1.8 voxels: on
 the sample the single-scattered total is within ~2 % of its fine-voxel limit; coarser than 4
-pixels blurs the image), then coarsened until the grid respects ``max_voxels`` and
+pixels blurs the image); with the ``"gaussian"`` kernel at most ``max(2 pixel, sigma)`` (the
+kernel's sigma from the median width), so once pixels are finer than the parcel spacing the
+voxels resolve the smooth kernel instead of showing as squares; then coarsened until the grid respects ``max_voxels`` and
 ``memory_limit`` (a box narrower than the coarsened voxel is one voxel wide). An explicit size above
 the limits raises :class:`GridTooLargeError` before anything is allocated.
 

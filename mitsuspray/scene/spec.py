@@ -200,15 +200,16 @@ class GridSpec:
     resolution : (nx, ny, nz) along (e_sheet, e_axis, e_normal); None = from voxel_size_m.
     max_voxels, memory_limit_bytes : refuse (explicit size) or coarsen (automatic size) grids
         above these limits, checked before anything is allocated.
-    kernel : ``"cic"`` (cloud-in-cell, trilinear weights to the 8 nearest voxel centres; a box
-        of the smoothing length), ``"gaussian"`` (an isotropic truncated Gaussian of the box's
-        variance) or ``"ngp"`` (nearest grid point).
+    kernel : ``"gaussian"`` (default: an isotropic truncated Gaussian of the variance of a box
+        of the smoothing length; a camera sees no squares), ``"cic"`` (cloud-in-cell, that box;
+        trilinear weights to the 8 nearest voxel centres when it is one voxel) or ``"ngp"``
+        (nearest grid point).
     n_size_bins : number of droplet-size classes (they serve the higher scattering orders;
         single scattering is exact per droplet).
     size_class_edges : ``"log"`` (log-spaced over the snapshot's range) or ``"light"`` (equal
         shares of the snapshot's n C_sca per class), see :mod:`mitsuspray.optics`.
-    smoothing_length : width of the box a parcel's droplets are spread over (``"cic"``
-        kernel), independent of the voxel size: ``"auto"`` (one length from the median parcel
+    smoothing_length : width of the box a parcel's droplets are spread over (``"cic"``; the
+        ``"gaussian"`` kernel has its variance), independent of the voxel size: ``"auto"`` (one length from the median parcel
         spacing), ``"local"`` (per parcel, from the parcel density of its nearest
         neighbours), ``"voxel"`` (one voxel wide) or a length in m; see
         :func:`mitsuspray.medium.smoothing_lengths`.
@@ -218,7 +219,7 @@ class GridSpec:
     resolution: tuple[int, int, int] | None = None
     max_voxels: int = 64_000_000
     memory_limit_bytes: int = 2 * 1024**3
-    kernel: str = "cic"
+    kernel: str = "gaussian"
     n_size_bins: int = 8
     size_class_edges: str = "log"
     smoothing_length: str | float = "auto"

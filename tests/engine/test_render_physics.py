@@ -285,7 +285,8 @@ def test_dense_block_shelters_its_far_half_by_beer_lambert():
     q = _lattice((-4e-3, -4e-3, -1.5e-3), (4e-3, 4e-3, 1.5e-3), spacing)
     res = _render(_cloud(q, d, sigma / c_ext * spacing**3), scene, spp=8, max_scattering_order=1)
     geo = res.geometry
-    assert res.metadata["grid"]["max_optical_depth_sheet"] == pytest.approx(4.0, rel=1e-9)
+    # (the gaussian kernel's weights, from erf differences, sum to 1 within ~1e-9)
+    assert res.metadata["grid"]["max_optical_depth_sheet"] == pytest.approx(4.0, rel=1e-7)
     cols = np.arange(geo.image_shape[1])
     s_col = geo.to_scene(geo.pixel_to_world(np.full(len(cols), 16.0), cols + 0.5))[:, 0]
     # the sheet runs along +s (it enters the block at s = -4 mm); rows well inside the block

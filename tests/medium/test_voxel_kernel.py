@@ -32,6 +32,7 @@ def _private_cache(tmp_path_factory):
 
 
 def _scene(**grid):
+    grid.setdefault("kernel", "cic")  # the box's checks (the default is "gaussian")
     return scene_from_dict({"camera": {"resolution": [64, 64], "field_of_view_mm": 38.4},
                             "grid": grid}, "kernel-test")
 
@@ -115,7 +116,7 @@ def test_single_cube_parcel_dims_by_its_own_optical_depth():
     ((1 - e^-tau) / tau)^2, tau = n C_ext / ell^2, for a sheet thicker than the cube."""
     sc = scene_from_dict({"camera": {"resolution": [32, 32], "field_of_view_mm": 9.6,
                                      "lens": "pinhole", "injector_in_frame": [0.5, 0.5]},
-                          "sheet": {"thickness_mm": 4.0}}, "cube-test")
+                          "sheet": {"thickness_mm": 4.0}, "grid": {"kernel": "cic"}}, "cube-test")
     g0 = place(sc, None, origin=[0, 0, 0], axis=[0, -1, 0], check=False)
     out = {}
     for n in (1e-2, 6e3):  # thin, and tau ~ 2.7

@@ -162,7 +162,9 @@ def test_hard_cases_stay_finite():
 def test_memory_limit_refuses_before_allocating(spray):
     c, g, t = spray
     with pytest.raises(GridTooLargeError, match="grid.max_voxels"):
-        voxelize(c, t, g, voxel_size_m=1e-6)  # ~1e13 voxels: must fail fast, not MemoryError
+        # ~1e13 voxels: must fail fast, not MemoryError (the box: a gaussian's weights of one
+        # parcel at 1 um voxels already exceed the limit, a different refusal)
+        voxelize(c, t, g, voxel_size_m=1e-6, kernel="cic")
     with pytest.raises(GridTooLargeError, match="memory_limit_MB"):
         voxelize(c, t, g, voxel_size_m=0.2e-3, memory_limit_bytes=1 << 20)
     # automatic size: coarsened to fit instead

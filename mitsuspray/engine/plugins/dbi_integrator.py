@@ -97,7 +97,7 @@ def integrator_class(mi):
             # ballistic passes only: a second extinction grid whose transmittance along the
             # same rays is the AOV "second" (the two deterministic models in one traversal)
             self.second = None
-            if props.has_property("second_sigma_t_key"):
+            if "second_sigma_t_key" in props:
                 g = np.ascontiguousarray(get_data(props["second_sigma_t_key"]), np.float32).ravel()
                 if g.size != dr.width(self.med.sigma_t):
                     raise ValueError(f"second extinction grid has {g.size} voxels, the medium "
