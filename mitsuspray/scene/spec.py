@@ -209,8 +209,8 @@ class GridSpec:
     size_class_edges : ``"log"`` (log-spaced over the snapshot's range) or ``"light"`` (equal
         shares of the snapshot's n C_sca per class), see :mod:`mitsuspray.optics`.
     smoothing_length : width of the box a parcel's droplets are spread over (``"cic"``; the
-        ``"gaussian"`` kernel has its variance), independent of the voxel size: ``"auto"`` (one length from the median parcel
-        spacing), ``"local"`` (per parcel, from the parcel density of its nearest
+        ``"gaussian"`` kernel has its variance), independent of the voxel size: ``"auto"``
+        (one length from the median parcel spacing), ``"local"`` (per parcel, from the parcel density of its nearest
         neighbours), ``"voxel"`` (one voxel wide) or a length in m; see
         :func:`mitsuspray.medium.smoothing_lengths`.
     """
