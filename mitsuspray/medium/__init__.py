@@ -75,8 +75,8 @@ the sample the single-scattered total is within ~2 % of its fine-voxel limit; co
 pixels blurs the image); with the ``"gaussian"`` kernel at most ``max(2 pixel, sigma)`` (the
 kernel's sigma from the median width), so once pixels are finer than the parcel spacing the
 voxels resolve the smooth kernel instead of showing as squares; then coarsened until the grid
-respects ``max_voxels`` and ``memory_limit`` (a box narrower than the coarsened voxel is one voxel wide). An explicit size above
-the limits raises :class:`GridTooLargeError` before anything is allocated.
+respects ``max_voxels`` and ``memory_limit`` (a box narrower than the coarsened voxel is one
+voxel wide). An explicit size above the limits raises :class:`GridTooLargeError` before anything is allocated.
 
 Optical depth helpers
 ---------------------
