@@ -101,15 +101,36 @@ def _enter(x0, x1, x2, d0, d1, d2, corner, h, n0, n1, n2):
 TAU_RECORD_MAX = 12.0
 
 
+@njit(cache=True, inline="always")
+def _shelter(xa, da, ca, lo, ha, s, se, seg):
+    """``integral exp(-s u) exp(-se l(u)) du / m`` over a segment (0 <= u <= seg) in a voxel:
+    l(u) the distance from the track's point to the voxel's camera-side face along the camera
+    direction, by the axis it mostly runs along (``xa``, ``da``, ``ca``: the track's start,
+    direction and the camera direction along that axis, ``lo``, ``ha``: the voxel's low face
+    and edge along it), m the mean of exp(-se l) over the voxel. So the voxel's constant
+    emission in the camera pass carries the in-voxel transmittance of where the light is: a
+    dense voxel's light lies near its faces, and the one toward the camera is the one seen."""
+    face = lo + ha if ca > 0 else lo
+    l0 = max((face - xa) / ca, 0.0)
+    k = s - se * da / ca
+    x = k * seg
+    g = seg * (1.0 - 0.5 * x) if abs(x) < 1e-9 else -math.expm1(-x) / k
+    tv = se * ha / abs(ca)
+    m = 1.0 - 0.5 * tv if tv < 1e-9 else -math.expm1(-tv) / tv
+    return math.exp(-se * l0) * g / m
+
+
 @njit(cache=True)
 def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, wv, band, tele,
-         cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, acc):
+         cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, acc, sig_eff, shelter):
     """Free flight from x along d until optical depth ``tau_goal`` (exact voxel traversal).
     With ``record``, also the expected track length estimate of the fluence along the whole
     line to the grid's exit (or, once past the collision, until its optical depth from x
     exceeds TAU_RECORD_MAX): each voxel segment adds ``wv integral exp(-tau) ds x beta_b`` to
     ``acc[lut[voxel]]`` (wv: weight / voxel volume; b: the band of d's angle to the camera
-    direction, ``band`` for a telecentric camera, per segment otherwise; ``beta_t`` (B, V)).
+    direction, ``band`` for a telecentric camera, per segment otherwise; ``beta_t`` (B, V));
+    with ``shelter``, the track length weighted by the in-voxel transmittance (``sig_eff``)
+    to the voxel's camera-side face over its voxel mean (:func:`_shelter`).
     Returns (1 if it collides, the collision point, optical depth travelled (to the exit if it
     does not collide; tau_goal = inf measures the exit depth), segments recorded)."""
     t, t1, i0, i1, i2, s0, s1, s2, m0, m1, m2, e0, e1, e2 = _enter(x0, x1, x2, d0, d1, d2,
@@ -156,17 +177,32 @@ def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, w
                 em1 = math.expm1(-dt)
                 if li >= 0:
                     bb = band
-                    if not tele:
+                    if tele:
+                        cx, cy, cz = cam_vec[0], cam_vec[1], cam_vec[2]
+                    else:
                         tmid = 0.5 * (t + t_next)
                         cx = cam_vec[0] - (x0 + tmid * d0)
                         cy = cam_vec[1] - (x1 + tmid * d1)
                         cz = cam_vec[2] - (x2 + tmid * d2)
                         cn = math.sqrt(cx * cx + cy * cy + cz * cz)
-                        mu_c = min(max((d0 * cx + d1 * cy + d2 * cz) / cn, -1.0), 1.0)
+                        cx /= cn
+                        cy /= cn
+                        cz /= cn
+                        mu_c = min(max(d0 * cx + d1 * cy + d2 * cz, -1.0), 1.0)
                         th = math.acos(mu_c)
                         bb = min(int((th - theta_lo) / dtheta), n_bands - 1) if th >= theta_lo else -1
                     if bb >= 0:
-                        acc[li] += wv * trans * (-em1) / s * beta_t[bb, li]
+                        se = sig_eff[v]
+                        if shelter and se > 0:
+                            if abs(cz) >= abs(cx) and abs(cz) >= abs(cy):
+                                g = _shelter(x2 + t * d2, d2, cz, corner[2] + i2 * h[2], h[2], s, se, seg)
+                            elif abs(cy) >= abs(cx):
+                                g = _shelter(x1 + t * d1, d1, cy, corner[1] + i1 * h[1], h[1], s, se, seg)
+                            else:
+                                g = _shelter(x0 + t * d0, d0, cx, corner[0] + i0 * h[0], h[0], s, se, seg)
+                        else:
+                            g = (-em1) / s
+                        acc[li] += wv * trans * g * beta_t[bb, li]
                         rec += 1
                 trans *= 1.0 + em1
             tau += dt
@@ -403,7 +439,8 @@ def _sheet_rows(x0, sig, corner, h, n0, n1, n2):
 @njit(cache=True, parallel=True)
 def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, e_par, d0, seed,
                  sig_t, sig_s_vk, cp, guide, mu0, dmu, corner, h, shape, tele, cam_vec,
-                 theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight, n_chunks, out):
+                 theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight, n_chunks, out, sig_eff,
+                 shelter):
     """Trace ``n_ph`` photons from the sheet, made by :func:`_emit` from the emission tables
     ``e_*`` (start on the entry face, weight before the forced first collision), along ``d0``;
     every flight after a scattering adds its expected track's ``w integral exp(-tau) ds / V x
@@ -411,8 +448,8 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
     sums). ``sig_t`` (voxels,): float32 where it holds the values exactly (half the cache);
     ``sig_s_vk`` (voxels, K): the classes' sigma_s per voxel; ``cp`` (K, M, 2): each phase
     function's node CDF and node values side by side; ``guide``: :func:`phase_guide` of the
-    CDFs; ``beta_t`` (B, V): the band coefficients band-major. Returns the segments recorded
-    per chunk."""
+    CDFs; ``beta_t`` (B, V): the band coefficients band-major; ``sig_eff``, ``shelter``: see
+    :func:`_fly`. Returns the segments recorded per chunk."""
     n0, n1, n2 = shape[0], shape[1], shape[2]
     K = sig_s_vk.shape[1]
     inv_vol = 1.0 / (h[0] * h[1] * h[2])
@@ -467,13 +504,13 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
             else:
                 hit, _, _, _, tau_row, _ = _fly(x0, x1, x2, e0, e1, e2, math.inf, sig_t, corner, h, n0,
                                                 n1, n2, False, 0.0, -1, tele, cam_vec, theta_lo, dtheta,
-                                                n_bands, lut, beta_t, acc_c)
+                                                n_bands, lut, beta_t, acc_c, sig_eff, False)
                 if tau_row <= 0:
                     continue
                 goal = -math.log1p(-u_first * (-math.expm1(-tau_row)))
                 hit, x0, x1, x2, _, _ = _fly(x0, x1, x2, e0, e1, e2, goal, sig_t, corner, h, n0, n1, n2,
                                              False, 0.0, -1, tele, cam_vec, theta_lo, dtheta, n_bands,
-                                             lut, beta_t, acc_c)
+                                             lut, beta_t, acc_c, sig_eff, False)
                 if hit == 0:
                     continue
             dx, dy, dz = e0, e1, e2
@@ -521,7 +558,8 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
                 # a telecentric flight inside the forward cone records nothing: it stops at its collision
                 hit, x0, x1, x2, _, rec = _fly(x0, x1, x2, dx, dy, dz, goal, sig_t, corner, h, n0, n1, n2,
                                                band >= 0 or not tele, w * inv_vol, band, tele, cam_vec,
-                                               theta_lo, dtheta, n_bands, lut, beta_t, acc_c)
+                                               theta_lo, dtheta, n_bands, lut, beta_t, acc_c, sig_eff,
+                                               shelter)
                 nrec += rec
                 if hit == 0:
                     break

@@ -81,6 +81,9 @@ class FieldSettings:
         default: constant per voxel, as the medium and the unbiased estimator define it;
         trilinear read the sample's first 5-mm bin at 0.25 ms 15 % brighter than the hybrid,
         validation/results/field_bias.md).
+    shelter : each track's emission weighted by its in-voxel transmittance to the voxel's
+        camera-side face (True, the default; False: the plain voxel average, which read the
+        sample's dense first 5-mm bin 7 % dark, validation/results/field_shelter.md).
     """
 
     photons: int = 1 << 21
@@ -92,6 +95,7 @@ class FieldSettings:
     lens_points: int = 8
     footprint: int = 2
     trilinear: bool = False
+    shelter: bool = True
 
 
 def band_edges_rad(forward_cone_deg: float, band_deg: float) -> np.ndarray:
@@ -419,7 +423,7 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
                                  np.array(med.shape, np.int64), tele, cam_vec, float(edges[0]),
                                  float(edges[1] - edges[0]), int(edges.size - 1), lut,
                                  np.ascontiguousarray(beta_r.T), int(settings.max_order),
-                                 float(settings.rr_weight), nt, acc)
+                                 float(settings.rr_weight), nt, acc, sig_eff, bool(settings.shelter))
         n_coll = int(counts.sum())
     j_ms = np.zeros(n0 * n1 * n2)
     j_ms[occ_r] = acc.sum(axis=0)
