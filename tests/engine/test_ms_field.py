@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.integrate import quad
 from scipy.special import ndtr, ndtri
 
 from mitsuspray import io, scene
@@ -21,6 +22,8 @@ from mitsuspray.engine import ms_field
 from mitsuspray.engine.plugins._data import face_cells
 
 from test_light_tracer import _inputs, _volpath, _z_chi2
+from test_light_tracer import _scene as _scene_lt
+from test_render_integrator import _hg
 
 
 @pytest.mark.parametrize("projection", ["telecentric", "perspective"])
@@ -84,6 +87,48 @@ def test_field_with_the_exact_single_scattering_grid_matches_volpath():
     print(f"beta grid, cone 2 deg: field / volpath {np.mean(ours) / np.mean(ref):.4f}, z = {z:.2f}")
     assert abs(np.mean(ours) / np.mean(ref) - 1) < 0.03
     assert abs(z) < 4
+
+
+def test_dense_core_matches_volpath_only_with_the_in_voxel_shelter():
+    """A dense core (8^3 voxels of optical depth 1.5-4.5 each, in a thin medium), orders 1-3 at
+    a 2 deg cone: the block pattern agrees with volpath only when each track's emission carries
+    its in-voxel transmittance to the camera-side face (measured chi^2 13 with it, 113 with the
+    plain voxel mean: +15 % in one block, volpath's block error 1 %)."""
+    sc, geo = _scene_lt("telecentric", estimator="field", cone=2.0)
+    rng = np.random.default_rng(5)
+    sig_t = 100.0 * (0.5 + rng.random((16, 16, 16)))
+    sig_t[4:12, 4:12, 4:12] = 3000.0 * (0.5 + rng.random((8, 8, 8)))
+    frac = rng.random((16, 16, 16))
+    sig_s = np.stack([0.95 * sig_t * frac, 0.95 * sig_t * (1 - frac)])
+    inp = render.inputs_from_arrays(geo, sc, sig_t, sig_s, [-8e-3] * 3, 1e-3, _hg([0.0, 0.3], M=20001))
+    single = render.render_snapshot(None, inputs=inp, spp=64, seed=0, max_scattering_order=1).image
+    ref = _volpath(inp, 3)
+    chi2 = {}
+    for shelter in (True, False):
+        ours = np.array([single + ms_field.field_image(
+            inp, None, 16, 16, 0.0, ms_field.FieldSettings(photons=200_000, seed=s, forward_cone_deg=2.0,
+                                                           max_order=3, shelter=shelter))[0]
+            for s in range(3)])
+        z, chi2[shelter], ratio = _z_chi2(ours, ref)
+        print(f"dense core, shelter {shelter}: field / volpath {ratio:.4f} z={z:.2f} chi2={chi2[shelter]:.1f}")
+        if shelter:
+            assert abs(ratio - 1) < 0.02 and abs(z) < 4
+    assert chi2[True] < 40.0
+    assert chi2[False] > 2 * chi2[True]  # the medium does show the voxel mean's bias
+
+
+def test_shelter_weight_is_the_quadrature_of_the_in_voxel_transmittance():
+    """:func:`_field_kernels._shelter` against a direct quadrature of
+    integral exp(-s u) exp(-se l(u)) du / mean_voxel exp(-se l), l(u) the distance to the
+    camera-side face along the camera direction, for tracks toward and away from the camera."""
+    h, lo = 0.3, 1.2
+    for xa, da, ca, s, se, seg in [(1.25, 0.6, 0.98, 12.0, 7.0, 0.15), (1.45, -0.8, 0.95, 5.0, 3.0, 0.2),
+                                   (1.3, 0.1, -0.99, 8.0, 4.0, 0.1), (1.35, 0.0, 1.0, 1e-3, 1e-3, 0.05)]:
+        face = lo + h if ca > 0 else lo
+        num = quad(lambda u: math.exp(-s * u - se * (face - xa - da * u) / ca), 0, seg)[0]
+        mean = quad(lambda x: math.exp(-se * abs(face - x) / abs(ca)), lo, lo + h)[0] / h
+        got = fk._shelter.py_func(xa, da, ca, lo, h, s, se, seg)
+        np.testing.assert_allclose(got, num / mean, rtol=1e-9)
 
 
 def test_noise_does_not_grow_with_the_pixel_count():
