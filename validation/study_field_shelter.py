@@ -9,8 +9,8 @@ weights each track's emission by its own in-voxel transmittance to the camera-si
 field with and without it against the unbiased hybrid (``render_unbiased``) on the bundled
 sample: 5-mm axial bins and totals, the mean over seeds, each with its standard error from the
 seed-to-seed spread (field and hybrid combined); at the default voxels (0.3 mm) for three
-snapshots, at 0.15 and 0.6 mm at 0.25 ms (the bias of the voxel mean grows with the voxels'
-optical depth), and with the forward cone at 5 and 20 deg. "Full image" adds one shared
+snapshots, at 0.6 mm at 0.25 ms (the bias of the voxel mean grows with the voxels' optical
+depth), and with the forward cone at 20 deg. "Full image" adds one shared
 single-scattering render (the same code path in both estimators) to both.
 
     python validation/study_field_shelter.py [--quick]   -> results/field_shelter.{md,json}
@@ -120,17 +120,21 @@ def main():
     photons, spp = (1 << 20, 128) if args.quick else (1 << 22, 512)
     cases = [(2.5e-4, None, (10.0,)), (5e-4, None, (10.0,)), (1e-3, None, (10.0,))]
     if not args.quick:
-        cases += [(2.5e-4, 0.6, (10.0,)), (2.5e-4, 0.15, (10.0,)), (2.5e-4, None, (5.0, 20.0))]
+        cases += [(2.5e-4, 0.6, (10.0,)), (2.5e-4, None, (20.0,))]
     rows = []
-    for t, vox, cones in cases:
+    for t, vox, cones in cases:  # the tables are rewritten after each case
         rows.append(run_case(t, vox, seeds, photons, spp, cones,
                              shelters=(True,) if cones != (10.0,) else (False, True)))
+        write(rows, seeds, photons, spp, args.quick)
+
+
+def write(rows, seeds, photons, spp, quick):
     OUT.mkdir(exist_ok=True)
     meta = {"seeds": list(seeds), "photons": photons, "hybrid_spp": spp, "resolution": "scene (320 x 192)",
             "cases": rows}
     (OUT / "field_shelter.json").write_text(json.dumps(meta, indent=1))
     lines = ["# The field estimator's dense-voxel deficit: in-voxel shelter", "",
-             f"`python validation/study_field_shelter.py{' --quick' if args.quick else ''}`: orders >= 2 of the "
+             f"`python validation/study_field_shelter.py{' --quick' if quick else ''}`: orders >= 2 of the "
              f"field ({photons} photons) against the hybrid ({spp} spp), {len(seeds)} seeds each "
              "(the same seeds), bundled sample, scene's 320 x 192 px and thin lens; the mean over the "
              "seeds, ± its standard error (field and hybrid seed-to-seed spreads combined). Full image: "

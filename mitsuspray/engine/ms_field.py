@@ -20,6 +20,14 @@ estimator of :func:`mitsuspray.engine.render_snapshot`):
    d to the voxel's emission ``j(v)`` toward the camera, W m^-2 per unit length and sr.
    Consistent: as photons grow, ``j`` tends to the voxel average of
    ``integral beta(theta) L_d dOmega`` over the bands (L_d: light scattered at least once).
+   Each track's estimate is weighted by its in-voxel transmittance (sigma_t - sigma_fwd) to
+   the voxel's camera-side face over that transmittance's voxel mean (``shelter``,
+   :func:`mitsuspray.engine._field_kernels._shelter`): in a voxel of optical depth ~1 or more
+   the light lies near the faces it entered by, and the camera sees the face toward it; the
+   plain mean read the sample's dense first 5-mm bin 4-7 % dark
+   (validation/results/field_shelter.md). With it the constant ``j`` of step 3 gives each
+   voxel the light it sends through its own depth, exact for rays that cross the voxel
+   between its faces across the camera direction.
 3. **A deterministic camera pass** (:func:`mitsuspray.engine._field_kernels.camera_pass`):
    each pixel integrates ``j`` (constant per voxel, as the medium's coefficients;
    ``trilinear`` interpolates between voxel centres, which moves emission by up to half a
