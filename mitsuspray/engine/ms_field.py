@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -92,6 +92,9 @@ class FieldSettings:
     shelter : each track's emission weighted by its in-voxel transmittance to the voxel's
         camera-side face (True, the default; False: the plain voxel average, which read the
         sample's dense first 5-mm bin 7 % dark, validation/results/field_shelter.md).
+    align : the camera pass on cells nested in the voxel columns, area-weighted onto the
+        pixels (True, the default, where the image axes run along the grid's; False: the
+        footprint points of each pixel, validation/results/field_footprint.md).
     """
 
     photons: int = 1 << 21
@@ -104,6 +107,7 @@ class FieldSettings:
     footprint: int = 2
     trilinear: bool = False
     shelter: bool = True
+    align: bool = True
 
 
 def band_edges_rad(forward_cone_deg: float, band_deg: float) -> np.ndarray:
@@ -272,6 +276,45 @@ def _footprint_points(n: int) -> np.ndarray:
     u = (np.arange(n) + 0.5) / n
     a, b = np.meshgrid(u, u, indexing="ij")
     return np.stack([a.ravel(), b.ravel()], axis=1)
+
+
+def _overlap(n_pix: int, px: float, u0: float, n_int: int, s: float) -> np.ndarray:
+    """(n_pix, n_int) share of each pixel [c px, (c + 1) px) covered by each internal cell
+    [u0 + k s, u0 + (k + 1) s)."""
+    a = np.arange(n_pix)[:, None] * px
+    b = u0 + np.arange(n_int)[None, :] * s
+    return np.clip(np.minimum(a + px, b + s) - np.maximum(a, b), 0.0, None) / px
+
+
+def _aligned_grid(cam, med, rows: int, cols: int, step: float):
+    """An internal pass grid whose cells nest in the voxel columns, where the image axes run
+    along two grid axes of equal voxel edge: (its camera, row and column area weights onto the
+    pixels), else None. Footprint points at fixed fractions of pixels that straddle voxel edges
+    sample the columns unevenly: the image of each voxel moved by up to a quarter voxel with
+    2 x 2 points on voxel-sized pixels (the sample's dense first 5-mm bin read 3 % dark,
+    validation/results/field_footprint.md); cells inside one column image it at its place
+    (exactly for a telecentric camera)."""
+    e_c, e_r = np.asarray(cam.e_col, float), np.asarray(cam.e_row, float)
+    a_c, a_r = int(np.argmax(np.abs(e_c))), int(np.argmax(np.abs(e_r)))
+    if a_c == a_r or abs(abs(e_c[a_c]) - 1) > 1e-9 or abs(abs(e_r[a_r]) - 1) > 1e-9:
+        return None
+    h = float(med.voxel[a_c])
+    if abs(float(med.voxel[a_r]) - h) > 1e-9 * h:
+        return None
+    s = h / max(1, int(round(h / step)))
+    px = float(cam.pixel_size)
+    org = np.asarray(cam.image_origin, float)
+    corner = np.asarray(med.corner, float)
+
+    def start(a, e):  # the internal grid's start along one image axis, in (-s, 0]
+        phi = ((corner[a] - org[a]) * e[a]) % s
+        return phi - s if phi > 1e-12 * s else 0.0
+
+    u0, v0 = start(a_c, e_c), start(a_r, e_r)
+    ci = int(math.ceil((cols * px - u0) / s - 1e-9))
+    ri = int(math.ceil((rows * px - v0) / s - 1e-9))
+    cam_i = replace(cam, image_origin=org + u0 * e_c + v0 * e_r, pixel_size=s)
+    return cam_i, _overlap(rows, px, v0, ri, s), _overlap(cols, px, u0, ci, s)
 
 
 def _emission_tables(sheet, medium, n: int, rng):
@@ -453,8 +496,13 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
     # the pass on an internal grid no finer than half a voxel, resampled to the pixels
     px = float(cam.pixel_size)
     step = max(px, 0.5 * float(med.voxel.min()))
-    ri, ci = max(1, int(round(rows * px / step))), max(1, int(round(cols * px / step)))
-    cam_i = camera_data(inputs, ri, ci, lens_tan) if (ri, ci) != (rows, cols) else cam
+    aligned = _aligned_grid(cam, med, rows, cols, step) if settings.align else None
+    if aligned is not None:
+        cam_i, Wr, Wc = aligned
+        ri, ci = Wr.shape[1], Wc.shape[1]
+    else:
+        ri, ci = max(1, int(round(rows * px / step))), max(1, int(round(cols * px / step)))
+        cam_i = camera_data(inputs, ri, ci, lens_tan) if (ri, ci) != (rows, cols) else cam
     out = np.zeros((3, ri, ci))
     fk.camera_pass(ri, ci, np.asarray(cam_i.image_origin, float), np.asarray(cam_i.e_col, float),
                    np.asarray(cam_i.e_row, float), float(cam_i.pixel_size), tele, cam_vec,
@@ -463,7 +511,9 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
                    np.asarray(med.corner, float), np.asarray(med.voxel, float),
                    np.array(med.shape, np.int64), bool(settings.trilinear), out)
     img_i = out[0] + out[1] - out[2]
-    if (ri, ci) != (rows, cols):
+    if aligned is not None:
+        img = Wr @ img_i @ Wc.T
+    elif (ri, ci) != (rows, cols):
         r = (np.arange(rows) + 0.5) * ri / rows - 0.5
         c = (np.arange(cols) + 0.5) * ci / cols - 0.5
         R, C = np.meshgrid(r, c, indexing="ij")
