@@ -11,7 +11,9 @@ sample: 5-mm axial bins and totals, the mean over seeds, each with its standard 
 seed-to-seed spread (field and hybrid combined); at the default voxels (0.3 mm) for three
 snapshots, at 0.6 mm at 0.25 ms (the bias of the voxel mean grows with the voxels' optical
 depth), and with the forward cone at 20 deg. "Full image" adds one shared
-single-scattering render (the same code path in both estimators) to both.
+single-scattering render (the same code path in both estimators) to both. The camera pass is
+the footprint one (``align=False``, as when this was measured): its own first-bin bias is
+validation/study_field_footprint.py's.
 
     python validation/study_field_shelter.py [--quick]   -> results/field_shelter.{md,json}
 """
@@ -85,7 +87,8 @@ def run_case(t, vox, seeds, photons, spp, cones=(10.0,), shelters=(False, True))
         for sh in shelters:
             t0 = time.perf_counter()
             F = [field_image(inp, inp.grid, rows, cols, math.tan(half),
-                             FieldSettings(photons=photons, seed=s, forward_cone_deg=cone, shelter=sh))[0]
+                             FieldSettings(photons=photons, seed=s, forward_cone_deg=cone, shelter=sh,
+                                           align=False))[0]
                  for s in seeds]
             r = {"cone_deg": cone, "shelter": sh, **compare(F, H, ss, nb),
                  "field_seconds": time.perf_counter() - t0}

@@ -23,7 +23,7 @@ from mitsuspray.engine.plugins._data import face_cells
 
 from test_light_tracer import _inputs, _volpath, _z_chi2
 from test_light_tracer import _scene as _scene_lt
-from test_render_integrator import _hg
+from test_render_integrator import _hg, _random_medium
 
 
 @pytest.mark.parametrize("projection", ["telecentric", "perspective"])
@@ -129,6 +129,30 @@ def test_shelter_weight_is_the_quadrature_of_the_in_voxel_transmittance():
         mean = quad(lambda x: math.exp(-se * abs(face - x) / abs(ca)), lo, lo + h)[0] / h
         got = fk._shelter.py_func(xa, da, ca, lo, h, s, se, seg)
         np.testing.assert_allclose(got, num / mean, rtol=1e-9)
+
+
+def test_aligned_camera_pass_is_the_pixel_area_integral():
+    """Voxels offset by 0.3 of a pixel from the pixel grid (pixels as large as voxels): the
+    camera pass on cells nested in the voxel columns, area-weighted onto the pixels, equals
+    the brute-force footprint quadrature (24 x 24 points per pixel, the pixel-area integral's
+    limit) at any footprint, where 2 x 2 points per pixel move light by a quarter voxel."""
+    sc, geo = _scene_lt("telecentric", estimator="field")
+    sig_t, sig_s = _random_medium(seed=2)
+    sig_t[:, :8] *= 8.0  # a steep step along the rows
+    sig_s[:, :, :8] *= 8.0
+    inp = render.inputs_from_arrays(geo, sc, sig_t, sig_s, [-7.7e-3] * 3, 1e-3, _hg([0.0, 0.5], M=2001))
+
+    def img(**kw):
+        return ms_field.field_image(inp, None, 16, 16, 0.0, ms_field.FieldSettings(photons=20_000, seed=3,
+                                                                                     max_order=3, **kw))[0]
+
+    ref = img(align=False, footprint=24)
+    rows = lambda a: a.sum(1)  # noqa: E731
+    for fp in (1, 2):
+        np.testing.assert_allclose(rows(img(footprint=fp)), rows(ref), rtol=0.02 / 24 * 16)
+    off = np.abs(rows(img(align=False, footprint=2)) / rows(ref) - 1).max()
+    print(f"unaligned 2 x 2 footprint: worst row {off:.3f} off the area integral")
+    assert off > 0.05
 
 
 def test_noise_does_not_grow_with_the_pixel_count():
