@@ -42,7 +42,10 @@ estimator of :func:`mitsuspray.engine.render_snapshot`):
    ``P[j, T_eff] + P[j_ss, T_eff] - P[j_ss, T]``.
 
 The pass runs on an internal grid no finer than half a voxel (the field's own resolution)
-and is resampled to the pixels, so its time and noise do not grow with the pixel count.
+and is resampled to the pixels, so its time and noise do not grow with the pixel count. Where
+the image axes run along the grid's, the internal cells nest in the voxel columns and are
+area-weighted onto the pixels (``align``): footprint points at fixed fractions of a pixel
+moved each voxel's image by up to a quarter voxel on voxel-sized pixels.
 
 Units: the medium's length unit (mm) for positions and 1/sigma; photon weights carry
 irradiance x area, so images are W m^-2 sr^-1 for the sheet's irradiance in W/m^2.
