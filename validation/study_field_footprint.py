@@ -7,7 +7,8 @@ the voxel grid: the image of every voxel moves by up to a quarter voxel (here +0
 the axis, computed from the grid corner and the image origin), which moves light across a 5-mm
 bin edge where the profile is steep (the nozzle's dense core). This script measures orders >= 2
 of the field at footprint 2, 4, 8 (the same photons: same seeds) against the hybrid (orders
->= 2), 5-mm bins, the mean over two seeds ± its standard error, and the camera pass's time.
+>= 2), 5-mm bins, the mean over two seeds ± its standard error, and the camera pass's time;
+the footprint pass (``align=False``): the aligned one, the default now, does not depend on it.
 
     python validation/study_field_footprint.py   -> results/field_footprint.{md,json}
 """
@@ -46,7 +47,8 @@ def main():
         out = {}
         for fp in FOOTPRINTS:
             res = [field_image(inp, inp.grid, r_, c_, math.tan(half), FieldSettings(photons=1 << 22, seed=s,
-                                                                                     footprint=fp)) for s in seeds]
+                                                                                     footprint=fp, align=False))
+                   for s in seeds]
             cmp = compare([x[0] for x in res], H, ss, nb)["ms"]
             out[str(fp)] = {"bins": cmp["bins"][:6], "bins_err": cmp["bins_err"][:6], "total": cmp["total"],
                             "total_err": cmp["total_err"],
