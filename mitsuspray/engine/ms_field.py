@@ -24,8 +24,8 @@ estimator of :func:`mitsuspray.engine.render_snapshot`):
    the voxel's camera-side face over that transmittance's voxel mean (``shelter``,
    :func:`mitsuspray.engine._field_kernels._shelter`): in a voxel of optical depth ~1 or more
    the light lies near the faces it entered by, and the camera sees the face toward it; the
-   plain mean read the sample's dense first 5-mm bin 4-7 % dark
-   (validation/results/field_shelter.md). With it the constant ``j`` of step 3 gives each
+   plain mean read the sample's dense first 5-mm bin of orders >= 2 a further 2.5-4 % dark at
+   0.3 mm voxels, 10 % at 0.6 mm (validation/results/field_shelter.md). With it the constant ``j`` of step 3 gives each
    voxel the light it sends through its own depth, exact for rays that cross the voxel
    between its faces across the camera direction.
 3. **A deterministic camera pass** (:func:`mitsuspray.engine._field_kernels.camera_pass`):
@@ -94,7 +94,8 @@ class FieldSettings:
         validation/results/field_bias.md).
     shelter : each track's emission weighted by its in-voxel transmittance to the voxel's
         camera-side face (True, the default; False: the plain voxel average, which read the
-        sample's dense first 5-mm bin 7 % dark, validation/results/field_shelter.md).
+        sample's dense first 5-mm bin of orders >= 2 a further 2.5-4 % dark at 0.3 mm voxels,
+        validation/results/field_shelter.md).
     align : the camera pass on cells nested in the voxel columns, area-weighted onto the
         pixels (True, the default, where the image axes run along the grid's; False: the
         footprint points of each pixel, validation/results/field_footprint.md).
