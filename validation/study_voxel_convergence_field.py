@@ -8,6 +8,7 @@ spread (the renders at different voxels are independent). Pixels fixed (the scen
 validation/study_voxel_convergence.py measured the old, noisier render.
 
     python validation/study_voxel_convergence_field.py [--quick] [--voxels 0.3 0.2 0.15]
+        [--times-ms 0.25 0.5 1] [--append]
         -> results/voxel_convergence_field.{md,json}
 """
 
@@ -38,10 +39,12 @@ def main():
     ap.add_argument("--voxels", type=float, nargs="+", default=[0.3, 0.2, 0.15])
     ap.add_argument("--times-ms", type=float, nargs="+", default=[0.25, 0.5, 1.0])
     ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--append", action="store_true", help="keep the snapshots of the last run's json")
     args = ap.parse_args()
     photons, spp = (1 << 20, 64) if args.quick else (1 << 22, 256)
     seeds = tuple(range(10, 10 + args.seeds))
-    rows = {}
+    last = OUT / "voxel_convergence_field.json"
+    rows = json.loads(last.read_text())["rows"] if args.append and last.exists() else {}
     for t_ms in args.times_ms:
         cloud = io.read_snapshot(io.sample_case_path(), time=t_ms * 1e-3)
         prof = {}
@@ -60,8 +63,9 @@ def main():
             m = p.mean(0)
             se = p.std(0, ddof=1) / math.sqrt(len(p))
             sr = ref.std(0, ddof=1) / math.sqrt(len(ref))
-            dev = m / mref - 1
-            err = (m / mref) * np.hypot(se / m, sr / mref) if vox != min(args.voxels) else se / m
+            with np.errstate(invalid="ignore", divide="ignore"):  # bins beyond the spray: 0 / 0
+                dev = m / mref - 1
+                err = (m / mref) * np.hypot(se / m, sr / mref) if vox != min(args.voxels) else se / m
             b = dev[:-1][strong]
             i = int(np.argmax(np.abs(b)))
             out[f"{vox:g}"] = {"total": float(dev[-1]), "total_err": float(err[-1]),
