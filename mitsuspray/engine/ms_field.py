@@ -1,5 +1,9 @@
 """The multiply scattered light as a field: estimated once per snapshot, imaged deterministically.
 
+One file: the last-scattering bands, the photon pass's inputs and the camera pass's grid are
+one estimator whose steps share the voxel layout and the band edges (the numba kernels are in
+:mod:`mitsuspray.engine._field_kernels`).
+
 Orders >= 2 of the sheet's light as the camera sees them, in three steps (the ``"field"``
 estimator of :func:`mitsuspray.engine.render_snapshot`):
 
