@@ -102,12 +102,13 @@ TAU_RECORD_MAX = 12.0
 
 
 @njit(cache=True, inline="always")
-def _shelter(xa, da, ca, lo, ha, s, se, seg):
+def _shelter(xa, da, ca, lo, ha, s, se, seg, inv_m):
     """``integral exp(-s u) exp(-se l(u)) du / m`` over a segment (0 <= u <= seg) in a voxel:
     l(u) the distance from the track's point to the voxel's camera-side face along the camera
     direction, by the axis it mostly runs along (``xa``, ``da``, ``ca``: the track's start,
     direction and the camera direction along that axis, ``lo``, ``ha``: the voxel's low face
-    and edge along it), m the mean of exp(-se l) over the voxel. So the voxel's constant
+    and edge along it), m the mean of exp(-se l) over the voxel (``inv_m`` = 1 / m when the
+    caller has it per voxel, :func:`shelter_inverse_mean`, else < 0). So the voxel's constant
     emission in the camera pass carries the in-voxel transmittance of where the light is: a
     dense voxel's light lies near its faces, and the one toward the camera is the one seen."""
     face = lo + ha if ca > 0 else lo
@@ -115,14 +116,37 @@ def _shelter(xa, da, ca, lo, ha, s, se, seg):
     k = s - se * da / ca
     x = k * seg
     g = seg * (1.0 - 0.5 * x) if abs(x) < 1e-9 else -math.expm1(-x) / k
-    tv = se * ha / abs(ca)
-    m = 1.0 - 0.5 * tv if tv < 1e-9 else -math.expm1(-tv) / tv
-    return math.exp(-se * l0) * g / m
+    if inv_m < 0:
+        tv = se * ha / abs(ca)
+        inv_m = 1.0 / (1.0 - 0.5 * tv if tv < 1e-9 else -math.expm1(-tv) / tv)
+    return math.exp(-se * l0) * g * inv_m
+
+
+#: voxels whose optical depth along the camera direction is below this record the plain track
+#: length in the telecentric photon pass: their shelter weight is 1 within +-depth / 2 (mean 1),
+#: and skipping its two exponentials there saves most of its cost (the image moves by less than
+#: the estimator's noise: validation/results/shelter_threshold.md)
+SHELTER_MIN_DEPTH = 0.05
+
+
+def shelter_inverse_mean(sig_eff, h, cam_dir):
+    """Per voxel, 1 / (mean of the in-voxel transmittance to the camera-side face) of
+    :func:`_shelter` for a telecentric camera along ``cam_dir`` (one axis for every voxel:
+    the one ``cam_dir`` mostly runs along), so the photon pass does not recompute it per
+    segment; 0 where the voxel is thinner than :data:`SHELTER_MIN_DEPTH` toward the camera
+    (the plain track length there). ``sig_eff`` (voxels,) [1/mm], ``h`` (3,) [mm]."""
+    c = np.abs(np.asarray(cam_dir, float))
+    a = 2 if (c[2] >= c[0] and c[2] >= c[1]) else (1 if c[1] >= c[0] else 0)
+    tv = np.asarray(sig_eff, float) * (float(h[a]) / c[a])
+    small = tv < 1e-9
+    m = np.where(small, 1.0 - 0.5 * tv, -np.expm1(-tv) / np.where(small, 1.0, tv))
+    # 0: the plain track length (voxels thinner than SHELTER_MIN_DEPTH toward the camera)
+    return np.where(tv < SHELTER_MIN_DEPTH, 0.0, 1.0 / m)
 
 
 @njit(cache=True)
 def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, wv, band, tele,
-         cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, acc, sig_eff, shelter):
+         cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, acc, sig_eff, shelter, inv_m):
     """Free flight from x along d until optical depth ``tau_goal`` (exact voxel traversal).
     With ``record``, also the expected track length estimate of the fluence along the whole
     line to the grid's exit (or, once past the collision, until its optical depth from x
@@ -130,7 +154,8 @@ def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, w
     ``acc[lut[voxel]]`` (wv: weight / voxel volume; b: the band of d's angle to the camera
     direction, ``band`` for a telecentric camera, per segment otherwise; ``beta_t`` (B, V));
     with ``shelter``, the track length weighted by the in-voxel transmittance (``sig_eff``)
-    to the voxel's camera-side face over its voxel mean (:func:`_shelter`).
+    to the voxel's camera-side face over its voxel mean (:func:`_shelter`; ``inv_m`` its
+    inverse per voxel, or empty to compute it per segment).
     Returns (1 if it collides, the collision point, optical depth travelled (to the exit if it
     does not collide; tau_goal = inf measures the exit depth), segments recorded)."""
     t, t1, i0, i1, i2, s0, s1, s2, m0, m1, m2, e0, e1, e2 = _enter(x0, x1, x2, d0, d1, d2,
@@ -193,13 +218,14 @@ def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, w
                         bb = min(int((th - theta_lo) / dtheta), n_bands - 1) if th >= theta_lo else -1
                     if bb >= 0:
                         se = sig_eff[v]
-                        if shelter and se > 0:
+                        im = inv_m[v] if inv_m.size > 0 else -1.0
+                        if shelter and se > 0 and im != 0.0:
                             if abs(cz) >= abs(cx) and abs(cz) >= abs(cy):
-                                g = _shelter(x2 + t * d2, d2, cz, corner[2] + i2 * h[2], h[2], s, se, seg)
+                                g = _shelter(x2 + t * d2, d2, cz, corner[2] + i2 * h[2], h[2], s, se, seg, im)
                             elif abs(cy) >= abs(cx):
-                                g = _shelter(x1 + t * d1, d1, cy, corner[1] + i1 * h[1], h[1], s, se, seg)
+                                g = _shelter(x1 + t * d1, d1, cy, corner[1] + i1 * h[1], h[1], s, se, seg, im)
                             else:
-                                g = _shelter(x0 + t * d0, d0, cx, corner[0] + i0 * h[0], h[0], s, se, seg)
+                                g = _shelter(x0 + t * d0, d0, cx, corner[0] + i0 * h[0], h[0], s, se, seg, im)
                         else:
                             g = (-em1) / s
                         acc[li] += wv * trans * g * beta_t[bb, li]
@@ -440,7 +466,7 @@ def _sheet_rows(x0, sig, corner, h, n0, n1, n2):
 def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, e_par, d0, seed,
                  sig_t, sig_s_vk, cp, guide, mu0, dmu, corner, h, shape, tele, cam_vec,
                  theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight, n_chunks, out, sig_eff,
-                 shelter):
+                 shelter, inv_m):
     """Trace ``n_ph`` photons from the sheet, made by :func:`_emit` from the emission tables
     ``e_*`` (start on the entry face, weight before the forced first collision), along ``d0``;
     every flight after a scattering adds its expected track's ``w integral exp(-tau) ds / V x
@@ -448,7 +474,7 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
     sums). ``sig_t`` (voxels,): float32 where it holds the values exactly (half the cache);
     ``sig_s_vk`` (voxels, K): the classes' sigma_s per voxel; ``cp`` (K, M, 2): each phase
     function's node CDF and node values side by side; ``guide``: :func:`phase_guide` of the
-    CDFs; ``beta_t`` (B, V): the band coefficients band-major; ``sig_eff``, ``shelter``: see
+    CDFs; ``beta_t`` (B, V): the band coefficients band-major; ``sig_eff``, ``shelter``, ``inv_m``: see
     :func:`_fly`. Returns the segments recorded per chunk."""
     n0, n1, n2 = shape[0], shape[1], shape[2]
     K = sig_s_vk.shape[1]
@@ -504,13 +530,13 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
             else:
                 hit, _, _, _, tau_row, _ = _fly(x0, x1, x2, e0, e1, e2, math.inf, sig_t, corner, h, n0,
                                                 n1, n2, False, 0.0, -1, tele, cam_vec, theta_lo, dtheta,
-                                                n_bands, lut, beta_t, acc_c, sig_eff, False)
+                                                n_bands, lut, beta_t, acc_c, sig_eff, False, inv_m)
                 if tau_row <= 0:
                     continue
                 goal = -math.log1p(-u_first * (-math.expm1(-tau_row)))
                 hit, x0, x1, x2, _, _ = _fly(x0, x1, x2, e0, e1, e2, goal, sig_t, corner, h, n0, n1, n2,
                                              False, 0.0, -1, tele, cam_vec, theta_lo, dtheta, n_bands,
-                                             lut, beta_t, acc_c, sig_eff, False)
+                                             lut, beta_t, acc_c, sig_eff, False, inv_m)
                 if hit == 0:
                     continue
             dx, dy, dz = e0, e1, e2
@@ -559,7 +585,7 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
                 hit, x0, x1, x2, _, rec = _fly(x0, x1, x2, dx, dy, dz, goal, sig_t, corner, h, n0, n1, n2,
                                                band >= 0 or not tele, w * inv_vol, band, tele, cam_vec,
                                                theta_lo, dtheta, n_bands, lut, beta_t, acc_c, sig_eff,
-                                               shelter)
+                                               shelter, inv_m)
                 nrec += rec
                 if hit == 0:
                     break

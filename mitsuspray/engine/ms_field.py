@@ -482,7 +482,9 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
                                  np.array(med.shape, np.int64), tele, cam_vec, float(edges[0]),
                                  float(edges[1] - edges[0]), int(edges.size - 1), lut,
                                  np.ascontiguousarray(beta_r.T), int(settings.max_order),
-                                 float(settings.rr_weight), nt, acc, sig_eff, bool(settings.shelter))
+                                 float(settings.rr_weight), nt, acc, sig_eff, bool(settings.shelter),
+                                 fk.shelter_inverse_mean(sig_eff, med.voxel, cam_vec) if tele and settings.shelter
+                                 else np.zeros(0))
         n_coll = int(counts.sum())
     j_ms = np.zeros(n0 * n1 * n2)
     j_ms[occ_r] = acc.sum(axis=0)

@@ -33,7 +33,7 @@ Geometry (scene keys, file units)
                             formed from the Monte Carlo paths (below).
 ``deterministic_spp``       rays per pixel of the two deterministic Beer-Lambert passes
                             (footprint x lens cone, stratified; default 256).
-``residual_smoothing_voxels`` width (Gaussian sigma, in voxels of the medium, default 0.75)
+``residual_smoothing_voxels`` width (Gaussian sigma, in voxels of the medium, default 1.25)
                             over which the ``"residual"`` estimator averages the Monte Carlo
                             residual; 0 keeps the plain Monte Carlo image.
 
@@ -115,7 +115,7 @@ class BacklightSpec:
         Image estimator (module docstring).
     deterministic_spp : int, default 256
         Rays per pixel of the deterministic Beer-Lambert passes.
-    residual_smoothing_voxels : float, default 0.75
+    residual_smoothing_voxels : float, default 1.25
         Gaussian sigma of the residual's smoothing, in voxel widths. [voxel]
     """
 
@@ -128,7 +128,7 @@ class BacklightSpec:
     spp: int | None = None
     estimator: str = "residual"
     deterministic_spp: int = 256
-    residual_smoothing_voxels: float = 0.75
+    residual_smoothing_voxels: float = 1.25
 
     @property
     def source_half_angle_rad(self) -> float:
@@ -226,7 +226,7 @@ def parse_backlight(sec, camera) -> BacklightSpec:
     spp = sec.number("spp", None, ge=1, le=MAX_SPP, integer=True, allow_none=True)
     estimator = sec.choice("estimator", "residual", ("residual", "monte_carlo"))
     n_det = sec.number("deterministic_spp", 256, ge=1, le=MAX_SPP, integer=True)
-    smooth = sec.number("residual_smoothing_voxels", 0.75, ge=0, le=16)
+    smooth = sec.number("residual_smoothing_voxels", 1.25, ge=0, le=16)
     sec.done()
     # The diffuser must fill every pixel's lens cone where the rays reach it.
     w, h = camera.field_of_view_m

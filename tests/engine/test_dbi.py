@@ -593,7 +593,7 @@ def test_residual_estimator_cuts_the_noise_without_moving_the_image():
 
     assert noise(res) < 0.3 * noise(mc)
     assert res[0].metadata["residual_smoothing_px"] == pytest.approx(
-        0.75 * float(np.mean(inp.medium.voxel)) / 0.1, rel=1e-6)
+        1.25 * float(np.mean(inp.medium.voxel)) / 0.1, rel=1e-6)
 
     def strips(absorbance):
         return absorbance.sum(axis=1)[:120].reshape(8, 15).sum(axis=1)

@@ -127,8 +127,18 @@ def test_shelter_weight_is_the_quadrature_of_the_in_voxel_transmittance():
         face = lo + h if ca > 0 else lo
         num = quad(lambda u: math.exp(-s * u - se * (face - xa - da * u) / ca), 0, seg)[0]
         mean = quad(lambda x: math.exp(-se * abs(face - x) / abs(ca)), lo, lo + h)[0] / h
-        got = fk._shelter.py_func(xa, da, ca, lo, h, s, se, seg)
+        got = fk._shelter.py_func(xa, da, ca, lo, h, s, se, seg, -1.0)
         np.testing.assert_allclose(got, num / mean, rtol=1e-9)
+        # the photon pass's per-voxel inverse mean (telecentric: one axis for every voxel)
+        cam = np.zeros(3)
+        cam[2] = ca
+        inv = float(fk.shelter_inverse_mean(np.array([se]), np.array([9.0, 9.0, h]), cam)[0])
+        if se * h / abs(ca) < fk.SHELTER_MIN_DEPTH:  # thin voxel: the plain track length
+            assert inv == 0.0
+            continue
+        np.testing.assert_allclose(inv, 1.0 / mean, rtol=1e-9)
+        np.testing.assert_allclose(fk._shelter.py_func(xa, da, ca, lo, h, s, se, seg, inv), num / mean,
+                                   rtol=1e-9)
 
 
 def test_aligned_camera_pass_is_the_pixel_area_integral():
