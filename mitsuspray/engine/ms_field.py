@@ -201,7 +201,7 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     V = occupied.size
     mem = int(memory_limit_bytes if memory_limit_bytes is not None else
               geometry.scene.grid.memory_limit_bytes)
-    need = V * B * (4 + 8) + grid.nbytes
+    need = V * B * 4 + grid.nbytes  # the bands accumulate in float32 (the kernel's precision)
     if need > mem:
         raise GridTooLargeError(
             f"{getattr(cloud, 'source', '<cloud>')}: the last-scattering bands ({B} bands x {V} "
@@ -213,7 +213,7 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     mu_sub = np.cos(th)
     order = np.argsort(mu_sub)
     mu_sorted = mu_sub[order]
-    acc = np.zeros((V, B))
+    acc = np.zeros((V, B), np.float32)  # each chunk's sums in float64, added in float32
     acc_fwd = np.zeros(V)
     dims = np.array([nx, ny, nz], dtype=np.int64)
     kw = getattr(grid, "kernel_width_m", None)
@@ -248,7 +248,8 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
         acc[vu] += sparse.csr_matrix((ww, (vk, rows[0])), shape=(vu.size, band.shape[0])) @ band
         acc_fwd += np.bincount(vi, weights=ww * fwd[rows[0]], minlength=V)
     inv_v = 1.0 / h**3
-    return occupied, (acc * inv_v).astype(np.float32), np.clip(acc_fwd * inv_v, 0.0, None)
+    acc *= np.float32(inv_v)
+    return occupied, acc, np.clip(acc_fwd * inv_v, 0.0, None)
 
 
 def class_bands(medium, edges: np.ndarray, lens_half_angle: float = 0.0):
