@@ -19,6 +19,35 @@ from mitsuspray.medium.weights import deposit_weights, slice_for
 __all__ = ["voxelize"]
 
 
+#: ``kernel = "auto"`` takes the gaussian where the box's median width spans more than this
+#: many pixels (its faces would be imaged as squares), else the box: the gaussian's 3-sigma
+#: support holds ~4.6x the box's voxel weights per parcel, which sets the deposit's and the
+#: field bands' time on large snapshots (1e6 parcels: validation/results/field_scaling.md)
+AUTO_GAUSSIAN_PIXELS = 2.0
+
+
+def auto_kernel(width, pixel_size_m: float) -> str:
+    """The kernel ``"auto"`` resolves to: ``"gaussian"`` when the median deposition width
+    (``width`` [m], per parcel, or None) exceeds :data:`AUTO_GAUSSIAN_PIXELS` pixels of
+    ``pixel_size_m`` [m], else ``"cic"``.
+
+    Parameters
+    ----------
+    width : numpy.ndarray or None
+        Deposition widths of the parcels (:func:`smoothing_lengths`). [m]
+    pixel_size_m : float
+        Object-plane pixel size of the camera. [m]
+
+    Returns
+    -------
+    str
+        ``"gaussian"`` or ``"cic"``.
+    """
+    if width is None or not np.size(width):
+        return "cic"
+    return "gaussian" if float(np.median(width)) > AUTO_GAUSSIAN_PIXELS * float(pixel_size_m) else "cic"
+
+
 def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | None = None,
              kernel: str | None = None, max_voxels: int | None = None,
              memory_limit_bytes: int | None = None, truncated: bool = True,
@@ -40,8 +69,8 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
         for ``voxel_size_m`` / the scene's grid / automatic.
     voxel_size_m : float, optional
         Explicit cubic voxel edge. [m]
-    kernel : {"cic", "gaussian", "ngp"}, optional
-        Deposition kernel (module docstring).
+    kernel : {"auto", "cic", "gaussian", "ngp"}, optional
+        Deposition kernel (module docstring; ``"auto"``: :func:`auto_kernel`).
     smoothing_length : str or float, optional
         Width of the box each parcel is spread over with ``"cic"``: ``"auto"``, ``"local"``,
         ``"voxel"`` or a length in m (:func:`smoothing_lengths`; default the scene's
@@ -90,8 +119,8 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
     src = getattr(cloud, "source", "<cloud>")
     cloud.require_nonempty("voxelise")
     kernel = (kernel or gs.kernel).lower()
-    if kernel not in ("cic", "gaussian", "ngp"):
-        raise ValueError(f"kernel must be 'cic' or 'ngp', got {kernel!r}")
+    if kernel not in ("auto", "cic", "gaussian", "ngp"):
+        raise ValueError(f"kernel must be 'auto', 'cic', 'gaussian' or 'ngp', got {kernel!r}")
     max_voxels = int(max_voxels if max_voxels is not None else gs.max_voxels)
     mem_limit = int(memory_limit_bytes if memory_limit_bytes is not None else gs.memory_limit_bytes)
     K = optics.n_bins
@@ -117,7 +146,7 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
     info: dict = {}
     smoothing = gs.smoothing_length if smoothing_length is None else smoothing_length
     width = None
-    if kernel in ("cic", "gaussian"):
+    if kernel in ("auto", "cic", "gaussian"):
         try:
             width = smoothing_lengths(geometry.to_scene(pos), smoothing)
         except ValueError as e:
@@ -129,6 +158,8 @@ def voxelize(cloud, optics, geometry, resolution=None, *, voxel_size_m: float | 
                           "distinct parcel positions, so each parcel is spread over one voxel and "
                           "the image depends on the voxel size; give grid.smoothing_length_mm (the "
                           "parcel's physical extent, mm) for such a snapshot", UserWarning, stacklevel=2)
+    if kernel == "auto":
+        kernel = auto_kernel(width, geometry.pixel_size_m)
     w_max = float(width.max(initial=0.0)) if width is not None else 0.0
     reach_m = w_max * weights.kernel_support(kernel)  # the kernel's full support (padding)
     span = float(ext.max()) if ext.size else 0.0

@@ -133,7 +133,7 @@ def _findings(summary, reference) -> list[str]:
             "`incoherent` is single scattering only; the render adds every higher order when "
             "`[integrator] max_scattering_order` > 1 (the default; `render_ss` is its "
             "single-scattering part) and places the scatterers through the voxel grid's deposited sigma_s "
-            "(cloud-in-cell kernel, nearest-voxel lookup) instead of at the exact parcel positions."]
+            "(the scene's deposition kernel, constant per voxel) instead of at the exact parcel positions."]
 
 
 def _single_scattering_share(cloud, geometry, large, ctx) -> float:

@@ -357,7 +357,7 @@ def _parse_grid(sec: Section) -> GridSpec:
     maxv = sec.number("max_voxels", d.max_voxels, gt=0, integer=True)
     # >= 1 MiB: below it no grid or film fits, and the budget would read "= 0" in messages
     mem = sec.number("memory_limit_MB", d.memory_limit_bytes / 2**20, ge=MIN_MEMORY_LIMIT_MB)
-    kernel = sec.choice("kernel", d.kernel, ("cic", "gaussian", "ngp"))
+    kernel = sec.choice("kernel", d.kernel, ("auto", "cic", "gaussian", "ngp"))
     nb = sec.number("n_size_bins", d.n_size_bins, ge=1, le=255, integer=True)
     edges = sec.choice("size_class_edges", d.size_class_edges, ("log", "light"))
     sm = sec.get("smoothing_length_mm", d.smoothing_length)

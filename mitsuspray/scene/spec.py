@@ -200,8 +200,10 @@ class GridSpec:
     resolution : (nx, ny, nz) along (e_sheet, e_axis, e_normal); None = from voxel_size_m.
     max_voxels, memory_limit_bytes : refuse (explicit size) or coarsen (automatic size) grids
         above these limits, checked before anything is allocated.
-    kernel : ``"gaussian"`` (default: an isotropic truncated Gaussian of the variance of a box
-        of the smoothing length; a camera sees no squares), ``"cic"`` (cloud-in-cell, that box;
+    kernel : ``"auto"`` (default: ``"gaussian"`` where the box's median width spans more than
+        two pixels, else ``"cic"``, :func:`mitsuspray.medium.deposit.auto_kernel`),
+        ``"gaussian"`` (an isotropic truncated Gaussian of the variance of a box of the
+        smoothing length; a camera sees no squares), ``"cic"`` (cloud-in-cell, that box;
         trilinear weights to the 8 nearest voxel centres when it is one voxel) or ``"ngp"``
         (nearest grid point).
     n_size_bins : number of droplet-size classes (they serve the higher scattering orders;
@@ -219,7 +221,7 @@ class GridSpec:
     resolution: tuple[int, int, int] | None = None
     max_voxels: int = 64_000_000
     memory_limit_bytes: int = 2 * 1024**3
-    kernel: str = "gaussian"
+    kernel: str = "auto"
     n_size_bins: int = 8
     size_class_edges: str = "log"
     smoothing_length: str | float = "auto"

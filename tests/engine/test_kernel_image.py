@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from mitsuspray import engine as render
+from mitsuspray.medium.deposit import auto_kernel
 from mitsuspray.medium.size import voxel_size_for
 from mitsuspray.scene import scene_from_dict
 
@@ -85,3 +86,15 @@ def test_automatic_voxel_follows_fine_pixels_for_the_smooth_kernel(pixel_mm, exp
     assert h * 1e3 == pytest.approx(expect_mm, abs=1e-3)
     h_box, _ = voxel_size_for(ext, s, pixel_mm * 1e-3, 8, max_voxels=10**9, memory_limit_bytes=2**40)
     assert h_box * 1e3 == pytest.approx(max(min(0.387, 4 * pixel_mm), pixel_mm), abs=1e-3)
+
+
+def test_auto_kernel_is_the_gaussian_where_pixels_resolve_the_box():
+    # the box's faces show as a square once it spans more than two pixels; below that the box
+    # costs ~4.6x fewer voxel weights per parcel and looks the same
+    assert auto_kernel(np.array([0.7e-3]), 0.3e-3) == "gaussian"  # the sample at the scene's 0.3 mm
+    assert auto_kernel(np.array([0.5e-3]), 0.3e-3) == "cic"
+    assert auto_kernel(np.array([0.5e-3]), 0.1125e-3) == "gaussian"  # the same at 512 x 512
+    assert auto_kernel(None, 0.3e-3) == "cic"
+    img, h = _image("auto")
+    assert h == pytest.approx(WIDTH_MM / math.sqrt(12.0), rel=1e-9)  # it took the gaussian
+    assert _moments(img)[1] < 0.08
