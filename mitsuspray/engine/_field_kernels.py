@@ -144,6 +144,18 @@ def shelter_inverse_mean(sig_eff, h, cam_dir):
     return np.where(tv < SHELTER_MIN_DEPTH, 0.0, 1.0 / m)
 
 
+@njit(cache=True, inline="always")
+def _next_axis(m0, m1, m2):
+    """The axis whose next voxel face the traversal reaches first, and that distance."""
+    if m1 < m0:
+        if m2 < m1:
+            return 2, m2
+        return 1, m1
+    if m2 < m0:
+        return 2, m2
+    return 0, m0
+
+
 @njit(cache=True)
 def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, wv, band, tele,
          cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, acc, sig_eff, shelter, inv_m):
@@ -171,19 +183,7 @@ def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, w
     hit = 0
     rec = 0
     while True:
-        if m1 < m0:
-            if m2 < m1:
-                a = 2
-                tm = m2
-            else:
-                a = 1
-                tm = m1
-        elif m2 < m0:
-            a = 2
-            tm = m2
-        else:
-            a = 0
-            tm = m0
+        a, tm = _next_axis(m0, m1, m2)
         t_next = min(tm, t1)
         s = sig[v]
         seg = t_next - t
@@ -653,19 +653,7 @@ def _march(o0, o1, o2, d0, d1, d2, sig_t, sig_eff, j_ms, j_ss, corner, h, n0, n1
     a_st = 0.0
     xm = np.empty(3) if smooth else np.empty(0)
     while True:
-        if m1 < m0:
-            if m2 < m1:
-                a = 2
-                tm = m2
-            else:
-                a = 1
-                tm = m1
-        elif m2 < m0:
-            a = 2
-            tm = m2
-        else:
-            a = 0
-            tm = m0
+        a, tm = _next_axis(m0, m1, m2)
         t_next = min(tm, t1)
         seg = t_next - t
         if seg > 0:
