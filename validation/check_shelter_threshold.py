@@ -20,6 +20,8 @@ from mitsuspray import io, scene
 from mitsuspray.engine import _field_kernels as fk
 from mitsuspray.engine.ms_field import FieldSettings, field_image
 
+from bench_field import bins
+
 OUT = Path(__file__).parent / "results"
 
 
@@ -39,14 +41,10 @@ def main():
             secs[thr].append(info["seconds"]["photons"])
         fk.SHELTER_MIN_DEPTH = default
         a, b = img[default], img[0.0]
-        nb = int(round(5e-3 / inp.geometry.pixel_size_m))
-        ra, rb = a.sum(1), b.sum(1)
-        k = len(rb) // nb
-        A, B = ra[:k * nb].reshape(k, nb).sum(1), rb[:k * nb].reshape(k, nb).sum(1)
-        ok = B > 0.05 * B.max()
+        worst = bins(a, b, inp.geometry.pixel_size_m * 1e3)[1]
         lit = b > 0.05 * b.max()
         rows[f"{t * 1e3:g} ms"] = {
-            "total": float(a.sum() / b.sum() - 1), "worst_bin": float(np.abs(A[ok] / B[ok] - 1).max()),
+            "total": float(a.sum() / b.sum() - 1), "worst_bin": worst,
             "pixel_rms": float(np.sqrt(np.mean(((a - b)[lit] / b[lit]) ** 2))),
             "photon_seconds_threshold": secs[default], "photon_seconds_exact": secs[0.0]}
         print(t, rows[f"{t * 1e3:g} ms"], flush=True)

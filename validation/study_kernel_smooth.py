@@ -20,27 +20,17 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
-from scipy.ndimage import gaussian_filter
 
 from mitsuspray import analysis, io, scene
 from mitsuspray import engine as render
 
+from bench_field import bins, noise as _noise
+
 OUT = Path(__file__).parent / "results"
 
 
-def _noise(a, b):
-    m = 0.5 * (a + b)
-    k = (gaussian_filter(m, 2) > 0.05 * gaussian_filter(m, 2).max()) & (m > 0)
-    return float(np.sqrt(np.mean(((a - b)[k] / m[k]) ** 2) / 2))
-
-
 def _bins(a, b, px_mm):
-    nb = max(1, int(round(5.0 / px_mm)))
-    ra, rb = a.sum(1), b.sum(1)
-    k = len(rb) // nb
-    A, B = ra[:k * nb].reshape(k, nb).sum(1), rb[:k * nb].reshape(k, nb).sum(1)
-    ok = B > 0.05 * B.max()
-    return float(np.abs(A[ok] / B[ok] - 1).max())
+    return bins(a, b, px_mm)[1]  # the worst of the 5-mm bins above 5 % of the brightest
 
 
 def _crop(img, size=128):
