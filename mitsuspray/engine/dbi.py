@@ -423,9 +423,8 @@ def _render_pass(mi, inputs, medium, bdata, spp, seed, mode_ballistic: bool, sec
     ``second_sigma_t`` (ballistic passes only): channel 1 the transmittance through that
     extinction grid along the same rays.
 
-    The sampler is stratified (``multijitter``: the footprint and the lens cone in strata; at
-    512 x 512 on the bundled sample the per-pixel noise of tau at 32 paths is 10 % against
-    19 % with independent samples, validation/results/dbi_noise.md)."""
+    The sampler is stratified (``multijitter``: the footprint and the lens cone in strata,
+    about half the per-pixel noise of independent samples, validation/results/dbi_noise.md)."""
     spp = stratified_count(spp)
     rows, cols = inputs.geometry.image_shape
     mkey = register_data(medium)

@@ -26,8 +26,9 @@ A parcel of ``n`` droplets of extinction cross section ``C_ext`` contributes
   trilinear weights ``prod (1 - |u - u_c|)`` to the 8 voxels whose centres surround the
   parcel.
 * ``"auto"`` (default): ``"gaussian"`` where the box's median width spans more than two
-  pixels (its faces would show as squares), else ``"cic"`` (the gaussian's support holds
-  ~4.6x the voxel weights per parcel: :func:`mitsuspray.medium.deposit.auto_kernel`).
+  pixels (its faces would show as squares), else ``"cic"`` (the gaussian's support spans
+  5^3 voxels per parcel at the automatic voxel, the box's 3^3:
+  :func:`mitsuspray.medium.deposit.auto_kernel`).
 * ``"gaussian"``: an isotropic Gaussian of the same variance as that cube (sigma =
   w / sqrt(12) per axis), truncated at 3 sigma, integrated exactly over the voxels
   (:func:`mitsuspray.medium.weights.gaussian_weights`): a parcel is imaged round, where the

@@ -21,8 +21,9 @@ __all__ = ["voxelize"]
 
 #: ``kernel = "auto"`` takes the gaussian where the box's median width spans more than this
 #: many pixels (its faces would be imaged as squares), else the box: the gaussian's 3-sigma
-#: support holds ~4.6x the box's voxel weights per parcel, which sets the deposit's and the
-#: field bands' time on large snapshots (1e6 parcels: validation/results/field_scaling.md)
+#: support spans 5^3 voxels per parcel at the automatic voxel against the box's 3^3, which
+#: sets the deposit's and the field bands' time on large snapshots
+#: (validation/results/field_scaling.md)
 AUTO_GAUSSIAN_PIXELS = 2.0
 
 

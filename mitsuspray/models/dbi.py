@@ -83,7 +83,7 @@ def dbi_figure(result: DBIResult, path) -> str:
     ext = g.image_extent_mm()
     vmax = float(max(result.tau.max(), result.tau_beer_lambert.max(), 1e-6))  # one scale: the ratio shows
     fig, ax = plt.subplots(1, 3, figsize=(11, 6.5), constrained_layout=True)
-    for a, img, title in ((ax[0], result.tau, "rendered tau (MC, DBI)"),
+    for a, img, title in ((ax[0], result.tau, "rendered tau (DBI render)"),
                           (ax[1], result.tau_beer_lambert, "Beer-Lambert tau (full C_ext)")):
         im = a.imshow(img, extent=ext, cmap="magma", vmin=0, vmax=vmax)
         a.set_title(title)
