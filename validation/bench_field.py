@@ -19,16 +19,14 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from mitsuspray import io, scene
+from mitsuspray import analysis, io, scene
 from mitsuspray import engine as render
 
 OUT = Path(__file__).parent / "results"
 
 
-def noise(a, b):
-    m = 0.5 * (a + b)
-    k = (gaussian_filter(m, 2) > 0.05 * gaussian_filter(m, 2).max()) & (m > 0)  # relative noise needs m > 0
-    return float(np.sqrt(np.mean(((a - b)[k] / m[k]) ** 2) / 2))
+#: one render's RMS relative per-pixel noise over the spray from two seeds (also bench_field_scaling's)
+noise = analysis.pixel_noise
 
 
 def bins(a, ref, px_mm):
@@ -86,8 +84,6 @@ def main():
     worst, worst_strong, dev = bins(F, H, px_mm)
     hworst, hworst_strong, _ = bins(hyb[0], hyb[1], px_mm)
     mh = gaussian_filter(H, 2) > 0.05 * gaussian_filter(H, 2).max()
-    from mitsuspray import analysis  # noqa: PLC0415  (only for the tip)
-
     geom = scene.place(spec, cloud)
     geom = render.rescaled_geometry(geom, res[0], res[1], geom.image_shape[1] / res[1])
     pen = [analysis.analyse_image(x, geom, smooth_px=2).penetration_m for x in (F, H)]

@@ -71,7 +71,7 @@ References
 from mitsuspray.analysis.frame import (DEFAULT_FRACTION, DEFAULT_RULE, DEFAULT_SMOOTH_PX, THRESHOLD_RULES,
     ImageAnalysisError, ImageFrame, SprayMeasurement)
 from mitsuspray.analysis.measure import MAX_SMOOTH_FRACTION, analyse_image, check_smooth_px, spray_mask
-from mitsuspray.analysis.metrics import image_errors
+from mitsuspray.analysis.metrics import image_errors, pixel_noise
 from mitsuspray.analysis.reading import read_exr_image, read_image
 from mitsuspray.analysis.threshold import check_threshold, ensemble_average, subtract_background, threshold_value
 
@@ -100,4 +100,5 @@ __all__ = [
     "check_smooth_px",
     "MAX_SMOOTH_FRACTION",
     "image_errors",
+    "pixel_noise",
 ]

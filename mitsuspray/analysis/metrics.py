@@ -1,4 +1,5 @@
-"""Image error of one image against a reference: NRMSE and SSIM."""
+"""Image error of one image against a reference (NRMSE and SSIM) and the per-pixel noise of a
+sampled render from two independent seeds."""
 
 from __future__ import annotations
 
@@ -10,8 +11,9 @@ from mitsuspray.analysis.frame import ImageAnalysisError
 from mitsuspray.analysis.reading import as_image
 
 skimage_metrics = _lazy.load("skimage.metrics")
+ndimage = _lazy.load("scipy.ndimage")
 
-__all__ = ["image_errors"]
+__all__ = ["image_errors", "pixel_noise"]
 
 
 def image_errors(image, reference, *, normalise: str = "max") -> dict:
@@ -86,3 +88,53 @@ def _ssim(a: np.ndarray, b: np.ndarray, data_range: float, win: int) -> float:
         total += float(block.sum(dtype=np.float64))
         count += block.size
     return total / count
+
+
+def pixel_noise(a, b, *, smooth_px: float = 2.0, fraction: float = 0.05) -> float:
+    """RMS relative per-pixel noise of ONE render, from two renders ``a`` and ``b`` of the same
+    scene with independent seeds (same settings).
+
+    Over the spray -- the pixels where the mean ``m = (a + b) / 2``, blurred by a Gaussian of
+    sigma ``smooth_px`` pixels, is above ``fraction`` of its maximum (and ``m > 0``) -- it is
+    ``sqrt(mean(((a - b) / m)^2) / 2)``: the difference of two independent renders has twice
+    one render's variance, so this is ``(a - b) / (2 m) x sqrt(2)`` in RMS.
+
+    Parameters
+    ----------
+    a, b : array_like
+        (rows, cols) images, same shape and unit, non-negative.
+    smooth_px : float, default 2
+        Gaussian sigma (pixels) of the blur that selects the spray. [px]
+    fraction : float, default 0.05
+        The spray is where the blurred mean exceeds this fraction of its maximum. (0 < fraction < 1)
+
+    Returns
+    -------
+    float
+        The relative noise, a fraction (0.03 = 3 % per pixel). [dimensionless]
+    """
+    a = as_image(a, "a")
+    b = as_image(b, "b")
+    if a.shape != b.shape:
+        raise ImageAnalysisError(f"pixel_noise: image a's shape {a.shape} differs from image b's {b.shape}")
+    s, f = _real(smooth_px), _real(fraction)
+    if not (np.isfinite(s) and s >= 0):
+        raise ImageAnalysisError(f"pixel_noise: smooth_px must be a finite number >= 0, got {smooth_px!r}")
+    if not 0 < f < 1:
+        raise ImageAnalysisError(f"pixel_noise: fraction must be in (0, 1), got {fraction!r}")
+    m = 0.5 * (a + b)
+    blur = ndimage.gaussian_filter(m, s)
+    if not float(blur.max()) > 0:
+        raise ImageAnalysisError("pixel_noise: both images are dark; their relative noise is undefined")
+    k = (blur > f * float(blur.max())) & (m > 0)  # relative noise needs m > 0
+    return float(np.sqrt(np.mean(((a - b)[k] / m[k]) ** 2) / 2))
+
+
+def _real(x) -> float:
+    """``x`` as a float, NaN for anything that is not a real number (bools included)."""
+    if isinstance(x, (bool, np.bool_)):
+        return float("nan")
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float("nan")

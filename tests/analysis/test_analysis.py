@@ -228,6 +228,38 @@ def test_image_errors():
         A.image_errors(ref[:10], ref)
 
 
+def test_pixel_noise_recovers_a_known_relative_noise_over_the_spray_only():
+    # two "renders" of one smooth spray with independent 5 % Gaussian relative noise per pixel;
+    # the background below 5 % of the maximum carries 100 % noise, which must not count
+    rng = np.random.default_rng(3)
+    rr, cc = np.mgrid[0:200, 0:200]
+    clean = np.exp(-((rr - 100) ** 2 + (cc - 100) ** 2) / (2 * 30.0 ** 2))
+    spray = clean > 0.2  # well inside the 5 % contour of the 2-px blurred mean
+    background = clean < 0.01
+
+    def one():
+        noisy = clean * (1 + 0.05 * rng.standard_normal(clean.shape))
+        return np.where(background, clean * rng.uniform(0, 2, clean.shape), noisy)
+    a, b = one(), one()
+    got = A.pixel_noise(a, b)
+    assert got == pytest.approx(0.05, rel=0.03)  # ~17000 spray pixels: sampling error ~0.6 %
+    # the definition over the spray, written out: sqrt(mean(((a - b) / m)^2) / 2)
+    m = 0.5 * (a[spray] + b[spray])
+    assert np.sqrt(np.mean(((a[spray] - b[spray]) / m) ** 2) / 2) == pytest.approx(0.05, rel=0.03)
+    assert A.pixel_noise(a, a) == 0.0
+    assert A.pixel_noise(2 * a, 2 * b) == pytest.approx(got, rel=1e-12)  # relative: no unit
+    with pytest.raises(A.ImageAnalysisError, match="shape"):
+        A.pixel_noise(a, b[:10])
+    with pytest.raises(A.ImageAnalysisError, match="fraction"):
+        A.pixel_noise(a, b, fraction=1.5)
+    with pytest.raises(A.ImageAnalysisError, match="smooth_px"):
+        A.pixel_noise(a, b, smooth_px="wide")
+    with pytest.raises(A.ImageAnalysisError, match="dark"):
+        A.pixel_noise(np.zeros((8, 8)), np.zeros((8, 8)))
+    with pytest.raises(A.ImageAnalysisError, match="b: .*non-finite"):
+        A.pixel_noise(a, np.where(spray, np.nan, b))
+
+
 def test_read_exr_through_render_module(tmp_path):
     from mitsuspray import engine as render
     img = cone_image() * 3.5e-4  # radiance-like float values
