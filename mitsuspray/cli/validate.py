@@ -15,6 +15,7 @@ from mitsuspray.analysis import ImageAnalysisError, check_threshold
 from mitsuspray.io import read_case
 from mitsuspray.pipeline import PipelineError, check_models
 from mitsuspray.report import validate
+from mitsuspray.report.markdown import reference_floor
 from mitsuspray.cli.options import (floats, fraction, load_scene_arg, models_help, nonneg, reader_arguments,
     reader_options, render_options, scene_overrides)
 
@@ -38,6 +39,9 @@ def validation_options(p, default_set: str) -> None:
                         "(stands in for the experiment's 20-injection average; default %(default)s)")
     p.add_argument("--no-sensitivity", action="store_true",
                    help="skip the eq. 12 free-parameter sensitivity study")
+    p.add_argument("--no-reference-noise", action="store_true",
+                   help="skip the reference's second render per snapshot (another seed, the same settings) "
+                        "that measures its own noise, the floor under every model's NRMSE / SSIM")
 
 
 def run_validation(args, case, out, command) -> int:
@@ -66,13 +70,17 @@ def run_validation(args, case, out, command) -> int:
         case = read_case(case, **opts)
     rep = validate(case, out, sc, models, times=args.times, spp=args.spp, quick_spp=args.quick_spp,
                    seed=args.seed, progress=sys.stderr.isatty(), command=command,
-                   sensitivity_study=not args.no_sensitivity,
+                   sensitivity_study=not args.no_sensitivity, reference_noise=not args.no_reference_noise,
                    threshold=threshold, fraction=args.fraction, smooth_px=args.smooth_px)
     print(f"{'model':<14s}{'s/snapshot':>11s}{'mean |dev|':>12s}{'NRMSE':>8s}{'SSIM':>7s}")
     for m, s in rep.summary.items():
         dev = s["abs_dev_mean"]
         print(f"{m:<14s}{s['seconds']:>11.3g}{(f'{100 * dev:.1f} %' if dev == dev else 'n/a'):>12s}"
               f"{s['nrmse_mean']:>8.3f}{s['ssim_mean']:>7.3f}")
+    floor = reference_floor(rep.summary)
+    if floor is not None:
+        print(f"reference seed-to-seed: NRMSE {floor['nrmse']:.3f}, SSIM {floor['ssim']:.4f}, "
+              f"per-pixel noise {100 * floor['pixel_noise']:.1f} %")
     for k in ("report", "results", "headline"):
         if k in rep.files:
             print(f"{k}: {rep.files[k]}")
@@ -112,6 +120,8 @@ def validation_command(args, head: str, default_set: str) -> str:
         parts.append(f"--smooth-px {args.smooth_px:g}")
     if args.no_sensitivity:
         parts.append("--no-sensitivity")
+    if args.no_reference_noise:
+        parts.append("--no-reference-noise")
     return " ".join(parts)
 
 

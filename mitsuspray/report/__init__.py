@@ -5,7 +5,10 @@ writes, in ``out_dir``:
 
 ``results.csv``            one row per snapshot and model (time_s, model, penetration_m,
                            cone_angle_deg, seconds, area_m2, nrmse, ssim, nrmse_abs,
-                           penetration_dev, boundary_found, flag, ...), SI units;
+                           penetration_dev, boundary_found, flag, ...), SI units; the
+                           reference's rows add its seed-to-seed floor (``seed_to_seed_*``:
+                           :data:`~mitsuspray.report.validation.SEED_TO_SEED_KEYS`), from a second
+                           render of it with another seed (``reference_noise=False`` skips it);
 ``regions.csv``            per snapshot and model: where the image differs from the render
                            (dense core, edge, tip; see :func:`region_ratios`);
 ``penetration.png``        penetration versus time for all models (the paper's Fig. 5a) and the

@@ -177,6 +177,12 @@ def figure_pareto(summary: dict, path, reference: str | None = None) -> Path:
             ax.plot(np.array(xs)[k], np.array(ys)[k], color="0.6", lw=1, zorder=0, label="Pareto front")
         ax.set_xscale("log")
         ax.margins(x=0.25, y=0.15)  # room for the point labels at the top and the right
+        floor = {"nrmse_mean": "seed_to_seed_nrmse_mean", "one_minus_ssim": "seed_to_seed_ssim_mean",
+                 "abs_dev_mean": "seed_to_seed_penetration_abs_dev_mean"}[key]
+        f = summary.get(reference, {}).get(floor, np.nan)
+        f = 1 - f if key == "one_minus_ssim" else 100 * f if key == "abs_dev_mean" else f
+        if np.isfinite(f):  # the reference against itself with another seed
+            ax.axhline(f, color="k", lw=0.8, ls="--", label="reference seed-to-seed")
         if reference in summary and np.isfinite(summary[reference]["seconds"]):
             ax.axvline(summary[reference]["seconds"], color="k", lw=0.8, ls=":")
             ax.annotate(_models.get(reference).label, (summary[reference]["seconds"], ax.get_ylim()[1]), fontsize=7,
@@ -187,7 +193,8 @@ def figure_pareto(summary: dict, path, reference: str | None = None) -> Path:
     # below the panels: inside one it hid points
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=7, frameon=False)
-    fig.suptitle("speed against error, relative to the converged render (dotted: its own time)", fontsize=10)
+    fig.suptitle("speed against error, relative to the converged render (dotted: its own time; dashed: "
+                 "its own seed-to-seed floor)", fontsize=10)
     fig.tight_layout(rect=(0, 0.12, 1, 0.94))
     return _savefig(fig, Path(path))
 

@@ -16,7 +16,7 @@ from mitsuspray._text import num as _num
 from mitsuspray._text import pct as _pct
 from mitsuspray.analysis import LIQUID_LENGTH_RULE
 
-__all__ = ["write_csv", "summarise", "findings", "write_markdown"]
+__all__ = ["write_csv", "summarise", "findings", "reference_floor", "write_markdown"]
 
 
 # -------------------------------------------------------------------------- file output
@@ -62,7 +62,9 @@ def _nanmax(v):
 
 def summarise(rows: Sequence[dict], regions: Sequence[dict], reference: str | None = None) -> dict:
     """Per model: mean seconds, mean/max |penetration deviation|, NRMSE, SSIM, region ratios;
-    cone-angle differences against ``reference`` (default: the registry's reference)."""
+    cone-angle differences against ``reference`` (default: the registry's reference); for a
+    model whose rows hold ``seed_to_seed_*`` numbers (the reference's second render), their
+    means (``seed_to_seed_nrmse_mean``, ...) and ``seed_to_seed_n``, the snapshots they are over."""
     reference = _models.reference() if reference is None else reference
     out = {}
     for model in dict.fromkeys(r["model"] for r in rows):
@@ -81,6 +83,14 @@ def summarise(rows: Sequence[dict], regions: Sequence[dict], reference: str | No
         ref = {r["time_s"]: r.get("cone_angle_deg") for r in rows if r["model"] == reference}
         s["cone_diff_mean_deg"] = _nanmean([r.get("cone_angle_deg", np.nan) - ref[r["time_s"]]
                                             for r in rs if r["time_s"] in ref and ref[r["time_s"]] is not None])
+        # a render's own floor (the reference's second render with another seed), where measured
+        for k in dict.fromkeys(k for r in rs for k in r if k.startswith("seed_to_seed_")):
+            if k != "seed_to_seed_second_seed":
+                s[f"{k}_mean"] = _nanmean([r.get(k) for r in rs])
+        if "seed_to_seed_nrmse_mean" in s:
+            s["seed_to_seed_n"] = int(sum(np.isfinite(float(r.get("seed_to_seed_nrmse", np.nan))) for r in rs))
+            s["seed_to_seed_penetration_abs_dev_mean"] = _nanmean(
+                np.abs(np.asarray([r.get("seed_to_seed_penetration_dev", np.nan) for r in rs], float)))
         rg = [g for g in regions if g["model"] == model]
         for k in ("core", "edge", "tip", "outside", "scale", "lsq_scale", "total_ratio"):
             s[f"region_{k}"] = _nanmean([g.get(k) for g in rg])
@@ -118,13 +128,16 @@ def findings(summary: dict, shares: dict | None, reference: str | None = None) -
             "on average): mean difference from the render " + ", ".join(
                 f"`{m}` {summary[m]['cone_diff_mean_deg']:+.1f} deg" for m in cone_c) + ".")
     img_c = [m for m in shortcuts if np.isfinite(summary[m]["nrmse_mean"])]
+    floor = reference_floor(summary, reference)
     if img_c:
         best_i = min(img_c, key=lambda m: summary[m]["nrmse_mean"])
         lines.append(
             f"**Image:** closest image is `{best_i}` (NRMSE {_num(summary[best_i]['nrmse_mean'])}, SSIM "
             f"{_num(summary[best_i]['ssim_mean'])}); "
             + ", ".join(f"`{m}` NRMSE {_num(summary[m]['nrmse_mean'])} / SSIM {_num(summary[m]['ssim_mean'])}"
-                        for m in img_c) + ".")
+                        for m in img_c) + "." + (f" The reference against itself with another seed: NRMSE "
+                                                 f"{_num(floor['nrmse'])}, SSIM {_num(floor['ssim'])}."
+                                                 if floor else ""))
     for m in shortcuts:
         s = summary[m]
         parts = []
@@ -155,6 +168,20 @@ def findings(summary: dict, shares: dict | None, reference: str | None = None) -
             + ", ".join(f"`{m}` {_pct(shares[m])}" for m in _models.names()
                         if m in shares and np.isfinite(shares[m])) + ".")
     return lines
+
+
+def reference_floor(summary: dict, reference: str | None = None) -> dict | None:
+    """The reference's seed-to-seed numbers from ``summary`` (means over snapshots): ``nrmse``,
+    ``ssim``, ``pixel_noise`` (fraction), ``penetration_dev`` (mean |.|, fraction), ``n``
+    (snapshots); None where they were not measured."""
+    reference = _models.reference() if reference is None else reference
+    s = summary.get(reference, {})
+    if not s.get("seed_to_seed_n"):
+        return None
+    return {"nrmse": s["seed_to_seed_nrmse_mean"], "ssim": s["seed_to_seed_ssim_mean"],
+            "pixel_noise": s.get("seed_to_seed_pixel_noise_frac_mean", float("nan")),
+            "penetration_dev": s.get("seed_to_seed_penetration_abs_dev_mean", float("nan")),
+            "n": s["seed_to_seed_n"]}
 
 
 def write_markdown(path, summary: dict, rows, shares, files: dict, meta: dict, sections=()) -> Path:
@@ -191,12 +218,31 @@ def write_markdown(path, summary: dict, rows, shares, files: dict, meta: dict, s
                  f"{_num(s['nrmse_abs_mean'])} | {_num(s['region_core'], '.2f')} | {_num(s['region_edge'], '.2f')} | "
                  f"{_num(s['region_tip'], '.2f')} | {s['found']}/{s['n']} |")
     L.append("")
+    ref = _models.reference()
+    floor = reference_floor(summary, ref)
+    if floor is not None:
+        L.append(f"**Reference seed-to-seed** (the floor under every model's image error): `{ref}` rendered a "
+                 "second time per snapshot with another seed (the run's seed + 2^31, the same settings) and "
+                 "compared with the first exactly as the models are: "
+                 f"NRMSE {_num(floor['nrmse'])}, SSIM {_num(floor['ssim'], '.4f')}, per-pixel noise "
+                 f"{_pct(floor['pixel_noise'])} (RMS relative noise of one render over the spray), penetration "
+                 f"{_pct(floor['penetration_dev'], 2)} (means over {floor['n']} snapshot(s); `seed_to_seed_*` in "
+                 f"`{ref}`'s rows of `results.csv`).\n")
+    elif ref in summary:
+        why = ("its second render failed" if "seed_to_seed_n" in summary[ref] else
+               "`--no-reference-noise` / `reference_noise=False`")
+        L.append(f"**Reference seed-to-seed:** not measured in this run ({why}): the NRMSE and SSIM above hold "
+                 f"`{ref}`'s own sampling noise, of a size this report does not state.\n")
     absolute = [f"`{m}`" for m in _models.names(kind=_models.ABSOLUTE) if m in summary]
     L.append("Columns: deviation = (penetration - render's) / render's; NRMSE = ||a - b|| / ||b|| of "
              "max-normalised images; SSIM from scikit-image (7x7 window); NRMSE abs compares absolute "
              f"radiance (only the absolute models: {', '.join(absolute) or 'none run'}); core / edge / tip = "
              "the model's light in that region of the render's spray / the render's, after scaling the model "
-             "to hold the render's light inside the rendered spray (1 = right; see `region_ratios`).\n")
+             "to hold the render's light inside the rendered spray (1 = right; see `region_ratios`). "
+             "NRMSE and SSIM hold the reference's own noise as well as the model's error: a model whose "
+             "NRMSE (SSIM) is near the reference's seed-to-seed NRMSE (SSIM) is indistinguishable from the "
+             "reference at that noise (a second render of the reference scores exactly the floor; an exact, "
+             "noise-free model about 1/sqrt(2) of its NRMSE).\n")
     for table, trows in sections:
         L.extend(table.section(trows, files, meta.get("notes", {})))
     L.append("## Figures\n")

@@ -12,12 +12,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+
 from mitsuspray import _lazy
 from mitsuspray import analysis as _analysis
 from mitsuspray import models as _models
 from mitsuspray import pipeline as _pipeline
 from mitsuspray import scene as _scene
-from mitsuspray._checks import MAX_SPP, check_count, check_output_dir, check_seed
+from mitsuspray._checks import MAX_SPP, SEED_LIMIT, ArgumentError, check_count, check_output_dir, check_seed
 from mitsuspray._files import atomic_write_bytes, remove_dead_temporaries
 from mitsuspray.io import read_case
 from mitsuspray.io.times import nearest_time_index
@@ -27,9 +29,24 @@ from mitsuspray.report.markdown import summarise, write_csv, write_markdown
 
 tqdm = _lazy.load("tqdm")
 
-__all__ = ["ValidationError", "ValidationReport", "SnapshotStudy", "validate", "output_files"]
+__all__ = ["ValidationError", "ValidationReport", "SnapshotStudy", "validate", "output_files",
+           "REFERENCE_NOISE_SEED_OFFSET", "SEED_TO_SEED_KEYS", "reference_seed_to_seed"]
 
+#: Seed of the reference's second render (its seed-to-seed noise floor): the run's seed plus this,
+#: mod 2**32 -- far from the seed + 1 of ``render_quick``, so that the second render shares its
+#: random numbers with no other image of the run.
+REFERENCE_NOISE_SEED_OFFSET = 1 << 31
 
+#: Keys the reference's rows (results.csv) get from its second render, with what they hold.
+SEED_TO_SEED_KEYS = {
+    "seed_to_seed_nrmse": "NRMSE of the first render against the second (image_errors, max-normalised, "
+                          "as every model's nrmse) [dimensionless]",
+    "seed_to_seed_ssim": "SSIM of the first render against the second (as every model's ssim) [dimensionless]",
+    "seed_to_seed_pixel_noise_frac": "RMS relative per-pixel noise of one render over the spray "
+                                     "(analysis.pixel_noise) [fraction, 0.03 = 3 %]",
+    "seed_to_seed_penetration_dev": "(second render's penetration - first's) / first's [fraction]",
+    "seed_to_seed_second_seed": "the seed of the second render [integer]",
+}
 
 
 class ValidationError(ValueError):
@@ -154,7 +171,7 @@ def _install(stage: Path, out: Path) -> None:
 def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, times=None,
              image_time: float | None = None, spp: int | None = None, quick_spp: int | None = None,
              seed: int | None = None, progress: bool = False, command: str = "mitsuspray validate",
-             sensitivity_study: bool = True, **pipeline_kw) -> ValidationReport:
+             sensitivity_study: bool = True, reference_noise: bool = True, **pipeline_kw) -> ValidationReport:
     """Run every model on every snapshot of ``case`` and write the report in ``out_dir``.
 
     Parameters
@@ -172,6 +189,11 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
     sensitivity_study : also run the models' optional studies (their tables with ``optional``,
         e.g. eq. 12 with each free parameter moved off its default, which needs the
         reference).
+    reference_noise : render the reference a second time per snapshot, with seed ``seed +``
+        :data:`REFERENCE_NOISE_SEED_OFFSET` and the same settings (one extra reference render per
+        snapshot), and report the two renders' NRMSE, SSIM, per-pixel noise and penetration
+        against each other (:data:`SEED_TO_SEED_KEYS` in the reference's rows; the floor under
+        every model's image error, in the report). False skips it (CLI ``--no-reference-noise``).
     pipeline_kw : passed to :func:`mitsuspray.pipeline.run_snapshot` (threshold, fraction, ...).
 
     The run writes into a hidden folder in ``out_dir`` and replaces an earlier run's files
@@ -184,6 +206,8 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
     final = check_output_dir(out_dir, "out_dir")
     spp, quick_spp = check_count(spp, "spp", maximum=MAX_SPP), check_count(quick_spp, "quick_spp", maximum=MAX_SPP)
     seed = check_seed(seed, "seed")
+    if not isinstance(reference_noise, (bool, np.bool_)):
+        raise ArgumentError(f"reference_noise must be True or False, got {reference_noise!r}")
     _analysis.check_threshold(pipeline_kw.get("threshold", _analysis.DEFAULT_RULE),
                               pipeline_kw.get("fraction"))
     c = _open_case(case)
@@ -225,7 +249,7 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
     try:
         rep = _validate_into(out, c, case, sc, models, side_models, own_scenes, notes, all_times,
                              image_time, spp, quick_spp, seed, progress, command, sensitivity_study,
-                             pipeline_kw, t_start)
+                             bool(reference_noise), pipeline_kw, t_start)
         failed = failed_models(rep.rows)
         if failed and all(failed.get(m, (0, 1))[0] == failed.get(m, (0, 1))[1] for m in models):
             m0 = next(iter(failed))
@@ -245,7 +269,7 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
 
 def _validate_into(out, c, case, sc, models, side_models, own_scenes, notes, all_times,
                    image_time, spp, quick_spp, seed, progress, command, sensitivity_study,
-                   pipeline_kw, t_start) -> ValidationReport:
+                   reference_noise, pipeline_kw, t_start) -> ValidationReport:
     reference = _models.reference()
     img_t = all_times[-1] if image_time is None else min(all_times, key=lambda t: abs(t - image_time))
     specs = [_models.get(m) for m in models if _models.is_registered(m)]
@@ -277,6 +301,9 @@ def _validate_into(out, c, case, sc, models, side_models, own_scenes, notes, all
             res = _pipeline.SnapshotResult(time_s=float(cloud.time), rows=[], geometry=_scene.place(sc, cloud))
         snap_rows = list(res.rows)
         ref_row = next((r for r in res.rows if r["model"] == reference), None)
+        if reference_noise and ref_row is not None and reference in res.images:
+            second = (int(sc.integrator.seed if seed is None else seed) + REFERENCE_NOISE_SEED_OFFSET) % SEED_LIMIT
+            ref_row.update(reference_seed_to_seed(cloud, sc, res, reference, second, spp=spp, **pipeline_kw))
         ran_in = {m: res for m in side_models}
         for m, own_scene in own_scenes.items():
             ores = _pipeline.run_snapshot(cloud, own_scene, (m,), out_dir=out / f"snapshots_{m}",
@@ -353,3 +380,29 @@ def _validate_into(out, c, case, sc, models, side_models, own_scenes, notes, all
     files["report"] = write_markdown(out / "report.md", summary, rows, shares, files, meta, sections)
     return ValidationReport(out_dir=out, rows=rows, regions=regions, summary=summary, files=files,
                             seconds=time.perf_counter() - t_start)
+
+
+def reference_seed_to_seed(cloud, scene, result, reference: str, second_seed: int, *, spp: int | None = None,
+                           **pipeline_kw) -> dict:
+    """The reference's own noise floor on one snapshot: ``reference`` rendered again with
+    ``second_seed`` (the same scene, ``spp`` and analysis rule ``pipeline_kw``), compared with
+    its image in ``result`` (a :class:`~mitsuspray.pipeline.SnapshotResult` that ran it) with the
+    functions every model is compared with. Returns :data:`SEED_TO_SEED_KEYS` (NaN numbers, and
+    the reason printed, if the second render fails)."""
+    first = result.images[reference]
+    out = {k: float("nan") for k in SEED_TO_SEED_KEYS}
+    out["seed_to_seed_second_seed"] = int(second_seed)
+    again = _pipeline.run_snapshot(cloud, scene, (reference,), spp=spp, seed=second_seed, on_error="row",
+                                   **pipeline_kw)
+    if reference not in again.images:
+        print(f"validate: the reference's second render failed at t = {result.time_s:g} s "
+              f"({again.rows[0].get('flag')}); its seed-to-seed floor is not stated")
+        return out
+    img = again.images[reference]
+    errs = _analysis.image_errors(img, first)
+    out["seed_to_seed_nrmse"], out["seed_to_seed_ssim"] = errs["nrmse"], errs["ssim"]
+    out["seed_to_seed_pixel_noise_frac"] = _analysis.pixel_noise(first, img)
+    p0, p1 = result.row(reference)["penetration_m"], again.rows[0]["penetration_m"]
+    if np.isfinite(p0) and p0 > 0:
+        out["seed_to_seed_penetration_dev"] = float((p1 - p0) / p0)
+    return out
