@@ -136,7 +136,7 @@ def findings(summary: dict, shares: dict | None, reference: str | None = None) -
             f"{_num(summary[best_i]['ssim_mean'])}); "
             + ", ".join(f"`{m}` NRMSE {_num(summary[m]['nrmse_mean'])} / SSIM {_num(summary[m]['ssim_mean'])}"
                         for m in img_c) + "." + (f" The reference against itself with another seed: NRMSE "
-                                                 f"{_num(floor['nrmse'])}, SSIM {_num(floor['ssim'])}."
+                                                 f"{_num(floor['nrmse'])}, SSIM {_num(floor['ssim'], '.4f')}."
                                                  if floor else ""))
     for m in shortcuts:
         s = summary[m]
