@@ -158,16 +158,20 @@ def _next_axis(m0, m1, m2):
 
 @njit(cache=True)
 def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, wv, band, tele,
-         cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, acc, sig_eff, shelter, inv_m):
+         cam_vec, theta_lo, dtheta, n_bands, lut, beta_t, acc, sig_eff, shelter, inv_m, expected):
     """Free flight from x along d until optical depth ``tau_goal`` (exact voxel traversal).
-    With ``record``, also the expected track length estimate of the fluence along the whole
-    line to the grid's exit (or, once past the collision, until its optical depth from x
-    exceeds TAU_RECORD_MAX): each voxel segment adds ``wv integral exp(-tau) ds x beta_b`` to
-    ``acc[lut[voxel]]`` (wv: weight / voxel volume; b: the band of d's angle to the camera
-    direction, ``band`` for a telecentric camera, per segment otherwise; ``beta_t`` (B, V));
-    with ``shelter``, the track length weighted by the in-voxel transmittance (``sig_eff``)
-    to the voxel's camera-side face over its voxel mean (:func:`_shelter`; ``inv_m`` its
-    inverse per voxel, or empty to compute it per segment).
+    With ``record``, also a track length estimate of the fluence: each voxel segment of the
+    flight up to its collision (or the grid's exit) adds ``wv x its length x beta_b`` to
+    ``acc[lut[voxel]]`` (the collision estimator's track: no segment beyond the ones the
+    flight crosses); with ``expected``, the expected track length along the whole line to the
+    grid's exit instead (or, once past the collision, until its optical depth from x exceeds
+    TAU_RECORD_MAX), ``wv integral exp(-tau) ds x beta_b`` per segment, which costs twice the
+    segments for no less noise on the sample (validation/results/field_track.md). wv: weight /
+    voxel volume; b: the band of d's angle to the camera direction, ``band`` for a
+    telecentric camera, per segment otherwise; ``beta_t`` (B, V). With ``shelter``, the track
+    length weighted by the in-voxel transmittance (``sig_eff``) to the voxel's camera-side
+    face over its voxel mean (:func:`_shelter`; ``inv_m`` its inverse per voxel, or empty to
+    compute it per segment).
     Returns (1 if it collides, the collision point, optical depth travelled (to the exit if it
     does not collide; tau_goal = inf measures the exit depth), segments recorded)."""
     t, t1, i0, i1, i2, s0, s1, s2, m0, m1, m2, e0, e1, e2 = _enter(x0, x1, x2, d0, d1, d2,
@@ -197,9 +201,12 @@ def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, w
                 hit = 1
                 if not record:
                     return 1, c0, c1, c2, tau_goal, 0
+                if not expected:  # the track ends at the collision
+                    seg = tc - t
+                    dt = tau_goal - tau
             if record:
                 li = lut[v]
-                em1 = math.expm1(-dt)
+                em1 = math.expm1(-dt) if expected else 0.0
                 if li >= 0:
                     bb = band
                     if tele:
@@ -219,20 +226,23 @@ def _fly(x0, x1, x2, d0, d1, d2, tau_goal, sig, corner, h, n0, n1, n2, record, w
                     if bb >= 0:
                         se = sig_eff[v]
                         im = inv_m[v] if inv_m.size > 0 else -1.0
+                        sx = s if expected else 0.0  # the track's own attenuation, expected only
                         if shelter and se > 0 and im != 0.0:
                             if abs(cz) >= abs(cx) and abs(cz) >= abs(cy):
-                                g = _shelter(x2 + t * d2, d2, cz, corner[2] + i2 * h[2], h[2], s, se, seg, im)
+                                g = _shelter(x2 + t * d2, d2, cz, corner[2] + i2 * h[2], h[2], sx, se, seg, im)
                             elif abs(cy) >= abs(cx):
-                                g = _shelter(x1 + t * d1, d1, cy, corner[1] + i1 * h[1], h[1], s, se, seg, im)
+                                g = _shelter(x1 + t * d1, d1, cy, corner[1] + i1 * h[1], h[1], sx, se, seg, im)
                             else:
-                                g = _shelter(x0 + t * d0, d0, cx, corner[0] + i0 * h[0], h[0], s, se, seg, im)
-                        else:
+                                g = _shelter(x0 + t * d0, d0, cx, corner[0] + i0 * h[0], h[0], sx, se, seg, im)
+                        elif expected:
                             g = (-em1) / s
+                        else:
+                            g = seg
                         acc[li] += wv * trans * g * beta_t[bb, li]
                         rec += 1
                 trans *= 1.0 + em1
             tau += dt
-            if hit == 1 and tau > TAU_RECORD_MAX:
+            if hit == 1 and (not expected or tau > TAU_RECORD_MAX):
                 return hit, c0, c1, c2, tau, rec
         if t_next >= t1:
             return hit, c0, c1, c2, tau, rec
@@ -466,12 +476,14 @@ def _sheet_rows(x0, sig, corner, h, n0, n1, n2):
 def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, e_par, d0, seed,
                  sig_t, sig_s_vk, cp, guide, mu0, dmu, corner, h, shape, tele, cam_vec,
                  theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight, n_chunks, out, sig_eff,
-                 shelter, inv_m):
+                 shelter, inv_m, expected):
     """Trace ``n_ph`` photons from the sheet, made by :func:`_emit` from the emission tables
     ``e_*`` (start on the entry face, weight before the forced first collision), along ``d0``;
-    every flight after a scattering adds its expected track's ``w integral exp(-tau) ds / V x
-    beta_b`` to ``out[chunk, lut[voxel]]`` (chunk c: photons c, c + n_chunks, ...: deterministic
-    sums). ``sig_t`` (voxels,): float32 where it holds the values exactly (half the cache);
+    every flight after a scattering adds its track's ``w x length / V x beta_b`` per voxel up to
+    its next collision (with ``expected``, its expected track's ``w integral exp(-tau) ds / V x
+    beta_b`` along the whole line, :func:`_fly`) to ``out[chunk, lut[voxel]]`` (chunk c: photons
+    c, c + n_chunks, ...: deterministic sums). ``sig_t`` (voxels,): float32 where it holds the
+    values exactly (half the cache);
     ``sig_s_vk`` (voxels, K): the classes' sigma_s per voxel; ``cp`` (K, M, 2): each phase
     function's node CDF and node values side by side; ``guide``: :func:`phase_guide` of the
     CDFs; ``beta_t`` (B, V): the band coefficients band-major; ``sig_eff``, ``shelter``, ``inv_m``: see
@@ -530,13 +542,13 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
             else:
                 hit, _, _, _, tau_row, _ = _fly(x0, x1, x2, e0, e1, e2, math.inf, sig_t, corner, h, n0,
                                                 n1, n2, False, 0.0, -1, tele, cam_vec, theta_lo, dtheta,
-                                                n_bands, lut, beta_t, acc_c, sig_eff, False, inv_m)
+                                                n_bands, lut, beta_t, acc_c, sig_eff, False, inv_m, False)
                 if tau_row <= 0:
                     continue
                 goal = -math.log1p(-u_first * (-math.expm1(-tau_row)))
                 hit, x0, x1, x2, _, _ = _fly(x0, x1, x2, e0, e1, e2, goal, sig_t, corner, h, n0, n1, n2,
                                              False, 0.0, -1, tele, cam_vec, theta_lo, dtheta, n_bands,
-                                             lut, beta_t, acc_c, sig_eff, False, inv_m)
+                                             lut, beta_t, acc_c, sig_eff, False, inv_m, False)
                 if hit == 0:
                     continue
             dx, dy, dz = e0, e1, e2
@@ -585,7 +597,7 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
                 hit, x0, x1, x2, _, rec = _fly(x0, x1, x2, dx, dy, dz, goal, sig_t, corner, h, n0, n1, n2,
                                                band >= 0 or not tele, w * inv_vol, band, tele, cam_vec,
                                                theta_lo, dtheta, n_bands, lut, beta_t, acc_c, sig_eff,
-                                               shelter, inv_m)
+                                               shelter, inv_m, expected)
                 nrec += rec
                 if hit == 0:
                     break

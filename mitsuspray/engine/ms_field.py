@@ -19,9 +19,12 @@ estimator of :func:`mitsuspray.engine.render_snapshot`):
    :func:`mitsuspray.engine.plugins.light_tracer.light_trace` (forced first collision, exact
    free flight through the voxels, the size classes' tabulated phase functions for
    transport, albedo weighting, Russian roulette on weight). Every flight after a scattering
-   (weight w, direction d) adds, in each voxel v it crosses, the expected track length
-   estimate of the fluence ``w integral exp(-tau) ds / V`` times ``beta_b(v)`` of the band of
-   d to the voxel's emission ``j(v)`` toward the camera, W m^-2 per unit length and sr.
+   (weight w, direction d) adds, in each voxel v it crosses up to its next collision, the
+   track length estimate of the fluence ``w x length in v / V`` times ``beta_b(v)`` of the band
+   of d to the voxel's emission ``j(v)`` toward the camera, W m^-2 per unit length and sr
+   (``track = "expected"``: the expected track length ``w integral exp(-tau) ds / V`` along the
+   whole line to the grid's exit instead, twice the segments for the same noise on the
+   sample, validation/results/field_track.md).
    Consistent: as photons grow, ``j`` tends to the voxel average of
    ``integral beta(theta) L_d dOmega`` over the bands (L_d: light scattered at least once).
    Each track's estimate is weighted by its in-voxel transmittance (sigma_t - sigma_fwd) to
@@ -81,6 +84,10 @@ fk = _lazy.load("mitsuspray.engine._field_kernels")
 __all__ = ["FieldSettings", "band_edges_rad", "last_scattering_bands", "field_image"]
 
 
+#: The photon pass's fluence estimators along a flight (:attr:`FieldSettings.track`).
+TRACK_ESTIMATORS = ("collision", "expected")
+
+
 @dataclass(frozen=True)
 class FieldSettings:
     """Settings of the field estimator (see the module docstring).
@@ -103,6 +110,9 @@ class FieldSettings:
     align : the camera pass on cells nested in the voxel columns, area-weighted onto the
         pixels (True, the default, where the image axes run along the grid's; False: the
         footprint points of each pixel, validation/results/field_footprint.md).
+    track : the photon pass's fluence estimator along each flight: ``"collision"`` (the
+        default: the flight's own track up to its next collision) or ``"expected"`` (the
+        expected track along the whole line to the grid's exit; see the module docstring).
     """
 
     photons: int = 1 << 21
@@ -116,6 +126,11 @@ class FieldSettings:
     trilinear: bool = False
     shelter: bool = True
     align: bool = True
+    track: str = "collision"
+
+    def __post_init__(self):
+        if self.track not in TRACK_ESTIMATORS:
+            raise ValueError(f"FieldSettings.track must be one of {TRACK_ESTIMATORS}, got {self.track!r}")
 
 
 def band_edges_rad(forward_cone_deg: float, band_deg: float) -> np.ndarray:
@@ -485,7 +500,7 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
                                  np.ascontiguousarray(beta_r.T), int(settings.max_order),
                                  float(settings.rr_weight), nt, acc, sig_eff, bool(settings.shelter),
                                  fk.shelter_inverse_mean(sig_eff, med.voxel, cam_vec) if tele and settings.shelter
-                                 else np.zeros(0))
+                                 else np.zeros(0), settings.track == "expected")
         n_coll = int(counts.sum())
     j_ms = np.zeros(n0 * n1 * n2)
     j_ms[occ_r] = acc.sum(axis=0)
@@ -534,7 +549,7 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
     t3 = time.perf_counter()
     info = {"estimator": "field", "photons": n_ph, "collisions_recorded": n_coll,
             "bands": int(edges.size - 1), "band_deg": float(settings.band_deg),
-            "forward_cone_deg": float(settings.forward_cone_deg),
+            "forward_cone_deg": float(settings.forward_cone_deg), "track": settings.track,
             "occupied_voxels": int(occ_r.size),
             "per_droplet": bool(grid is not None and len(inputs.cloud)), "internal_shape": [ri, ci],
             "single_scattering_pass_mean": float(out[2].mean()),
