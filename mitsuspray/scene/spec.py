@@ -300,7 +300,7 @@ class IntegratorSpec:
     light_photons_per_sample: float = 0.0625
     forward_cone_deg: float = 10.0
     forward_chain: int | str = "auto"
-    field_photons_per_spp: int = 8192
+    field_photons_per_spp: int = 16384
     field_band_deg: float = 1.0
 
     @property
