@@ -106,12 +106,13 @@ References
 
 from mitsuspray.optics.build import build_optics
 from mitsuspray.optics.cross_sections import CrossSectionTable, clear_cross_section_cache, cross_section_table
-from mitsuspray.optics.droplet import droplet_scattering, parcel_cross_sections
+from mitsuspray.optics.droplet import DropletNodes, droplet_scattering, droplet_scattering_nodes, parcel_cross_sections
 from mitsuspray.optics.inputs import OpticsError, optics_inputs
 from mitsuspray.optics.per_droplet import MAX_EXACT_DIAMETERS
 from mitsuspray.optics.phase import truncate
 from mitsuspray.optics.table import OpticsTable, bin_index
 
 __all__ = ["OpticsTable", "CrossSectionTable", "build_optics", "truncate", "bin_index",
-           "parcel_cross_sections", "droplet_scattering", "MAX_EXACT_DIAMETERS", "cross_section_table",
+           "parcel_cross_sections", "droplet_scattering", "droplet_scattering_nodes", "DropletNodes",
+           "MAX_EXACT_DIAMETERS", "cross_section_table",
            "optics_inputs", "OpticsError", "clear_cross_section_cache"]

@@ -6,10 +6,10 @@ import numpy as np
 
 from mitsuspray.optics.cross_sections import cross_section_table
 from mitsuspray.optics.inputs import OpticsError, optics_inputs
-from mitsuspray.optics.per_droplet import MAX_EXACT_DIAMETERS, droplet_mie, n_distinct
+from mitsuspray.optics.per_droplet import MAX_EXACT_DIAMETERS, DropletNodes, droplet_mie, droplet_mie_nodes, n_distinct
 from mitsuspray.optics.table import OpticsTable
 
-__all__ = ["droplet_scattering", "parcel_cross_sections"]
+__all__ = ["droplet_scattering", "droplet_scattering_nodes", "DropletNodes", "parcel_cross_sections"]
 
 
 def droplet_scattering(source, diameter_m, mu=None, polarization: float | None = None, *,
@@ -61,9 +61,51 @@ def droplet_scattering(source, diameter_m, mu=None, polarization: float | None =
     .. [1] C. F. Bohren and D. R. Huffman, *Absorption and Scattering of Light by Small
            Particles*, Wiley, New York, 1983.
     """
-    m, wl, nmed = (source.m, source.wavelength_m, source.n_medium) if isinstance(source, OpticsTable) \
-        else optics_inputs(source)
+    m, wl, nmed = _resolve(source)
     return droplet_mie(m, wl, nmed, diameter_m, mu, polarization, max_exact=max_exact, exact=exact)
+
+
+def _resolve(source):
+    return (source.m, source.wavelength_m, source.n_medium) if isinstance(source, OpticsTable) \
+        else optics_inputs(source)
+
+
+def droplet_scattering_nodes(source, diameter_m, mu=None, polarization: float | None = None, *,
+                             max_exact: int | None = None, exact: bool | None = None) -> DropletNodes:
+    """:func:`droplet_scattering` as node values and per-droplet interpolation weights.
+
+    ``dC_sca/dOmega`` of droplet i is ``(1 - w_i) dcs[j_i] + w_i dcs[k_i]`` over K nodes: the
+    distinct diameters (exact Mie; ``j_i = k_i``, ``w_i = 0``) or the table's sizes uniform in
+    size parameter (linear in size parameter between the two about the droplet), exactly the
+    values :func:`droplet_scattering` returns, which expands them. Any linear map of
+    ``dC_sca/dOmega`` (band averages, angular integrals) can so be applied once per node and
+    interpolated to the droplets (:meth:`DropletNodes.at_droplets`): K x M work instead of
+    N x M. The cross sections are per droplet, as in :func:`droplet_scattering`.
+
+    Parameters
+    ----------
+    source : OpticsTable, SceneSpec or tuple
+        As :func:`droplet_scattering`.
+    diameter_m : array_like
+        (N,) droplet diameters. [m]
+    mu : array_like, optional
+        (M,) cosines of the scattering angle (None: none). [dimensionless]
+    polarization : float, optional
+        As :func:`droplet_scattering` (None: unpolarised). [rad]
+    max_exact : int, optional
+        As :func:`droplet_scattering`: most distinct diameters evaluated one by one, else the
+        table's number of sizes.
+    exact : bool, optional
+        As :func:`droplet_scattering`: force exact Mie (True) or the tables (False).
+
+    Returns
+    -------
+    DropletNodes
+        Per-droplet ``c_ext``, ``c_sca`` [m^2]; the nodes' diameters [m] and ``dcs`` (K, M)
+        [m^2 sr^-1]; each droplet's two nodes and the second's weight.
+    """
+    m, wl, nmed = _resolve(source)
+    return droplet_mie_nodes(m, wl, nmed, diameter_m, mu, polarization, max_exact=max_exact, exact=exact)
 
 
 def parcel_cross_sections(table_or_scene, diameter_m, *, truncated: bool = True):

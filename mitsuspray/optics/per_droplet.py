@@ -7,6 +7,7 @@ beyond. :mod:`mitsuspray.optics.droplet` is the public entry point.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -16,7 +17,8 @@ from mitsuspray.optics import mie
 from mitsuspray.optics.cross_sections import cross_section_table
 from mitsuspray.optics.inputs import OpticsError, table_code_version
 
-__all__ = ["MAX_EXACT_DIAMETERS", "n_distinct", "distinct_optics", "droplet_mie", "dcs_table"]
+__all__ = ["MAX_EXACT_DIAMETERS", "n_distinct", "distinct_optics", "DropletNodes", "droplet_mie_nodes",
+           "droplet_mie", "dcs_table"]
 
 
 #: Most distinct diameters that :func:`droplet_scattering` (and so per-parcel cross sections)
@@ -46,14 +48,71 @@ def distinct_optics(m, wl: float, nmed: float, d: np.ndarray, n: np.ndarray) -> 
     return {"d": d, "n": n, "c_ext": ce, "c_sca": cs, "g": g}
 
 
-def droplet_mie(m, wl: float, nmed: float, diameter_m, mu=None, polarization: float | None = None, *,
-                max_exact: int | None = None, exact: bool | None = None):
-    """:func:`mitsuspray.optics.droplet_scattering` for a resolved ``(m, wl, nmed)``: relative
-    index, vacuum wavelength (m), ambient index."""
+@dataclass(frozen=True, eq=False)
+class DropletNodes:
+    """Per-droplet Mie as values at nodes and each droplet's linear interpolation between two.
+
+    Attributes
+    ----------
+    c_ext, c_sca : numpy.ndarray
+        (N,) each droplet's extinction and scattering cross sections. [m^2]
+    node_diameter_m : numpy.ndarray
+        (K,) the nodes: the distinct diameters (exact) or the table's sizes uniform in size
+        parameter. [m]
+    dcs : numpy.ndarray
+        (K, M) dC_sca/dOmega at the nodes and the cosines ``mu``. [m^2 sr^-1]
+    index : numpy.ndarray
+        (N, 2) int64 the two nodes of each droplet (equal when exact).
+    weight : numpy.ndarray
+        (N,) the second node's weight, the first's is ``1 - weight`` (0 when exact).
+        [dimensionless]
+    exact : bool
+        Nodes are the droplets' own distinct diameters (True) or a table in size parameter.
+    """
+
+    c_ext: np.ndarray
+    c_sca: np.ndarray
+    node_diameter_m: np.ndarray
+    dcs: np.ndarray
+    index: np.ndarray
+    weight: np.ndarray
+    exact: bool
+
+    def at_droplets(self, values, select=None) -> np.ndarray:
+        """Node values at the droplets: ``(1 - weight) values[index[:, 0]] + weight values[index[:, 1]]``.
+
+        Parameters
+        ----------
+        values : array_like
+            (K, ...) a quantity at the nodes, linear in dC_sca/dOmega (``dcs`` or any linear map
+            of it). [any]
+        select : slice or array_like, optional
+            The droplets wanted (default all).
+
+        Returns
+        -------
+        numpy.ndarray
+            (n, ...) the quantity at the selected droplets. [as ``values``]
+        """
+        v = np.asarray(values)
+        idx = self.index if select is None else self.index[select]
+        if self.exact:
+            return v[idx[:, 0]]
+        w = (self.weight if select is None else self.weight[select]).reshape((-1,) + (1,) * (v.ndim - 1))
+        out = v[idx[:, 0]] * (1.0 - w)
+        out += v[idx[:, 1]] * w
+        return out
+
+
+def droplet_mie_nodes(m, wl: float, nmed: float, diameter_m, mu=None, polarization: float | None = None, *,
+                      max_exact: int | None = None, exact: bool | None = None) -> DropletNodes:
+    """:func:`mitsuspray.optics.droplet_scattering_nodes` for a resolved ``(m, wl, nmed)``:
+    relative index, vacuum wavelength (m), ambient index."""
     d = np.asarray(diameter_m, dtype=float).ravel()
     mu = np.zeros(0) if mu is None else np.atleast_1d(np.asarray(mu, dtype=float)).ravel()
     if d.size == 0:
-        return np.zeros(0), np.zeros(0), np.zeros((0, mu.size))
+        z = np.zeros(0)
+        return DropletNodes(z, z, z, np.zeros((0, mu.size)), np.zeros((0, 2), np.int64), z, True)
     if not np.isfinite(d).all() or (d <= 0).any():
         raise OpticsError("diameter_m must be finite and > 0")
     if mu.size and (not np.isfinite(mu).all() or np.abs(mu).max() > 1.0):
@@ -62,6 +121,7 @@ def droplet_mie(m, wl: float, nmed: float, diameter_m, mu=None, polarization: fl
         raise OpticsError(f"polarization angle must be finite (rad), got {polarization!r}")
     limit = int(MAX_EXACT_DIAMETERS if max_exact is None else max_exact)
     uniq, inv = np.unique(d, return_inverse=True)
+    inv = inv.ravel().astype(np.int64)
     # tables in x over a quarter-decade range (reused across snapshots)
     if (uniq.size > limit) if exact is None else not exact:
         lo = 10 ** (math.floor(math.log10(uniq[0]) * 4) / 4)
@@ -71,12 +131,22 @@ def droplet_mie(m, wl: float, nmed: float, diameter_m, mu=None, polarization: fl
                                 pol, lo, hi, max(limit, 2))
         xs = cross_section_table(m, wl, nmed, float(uniq[0]), float(uniq[-1]))
         c_ext, c_sca = xs.lookup(d)
+        # linear in x between the two table sizes about each droplet, clamped at the ends (np.interp)
         x = np.atleast_1d(np.asarray(mie.size_parameter(d, wl, nmed), float))
-        out = np.stack([np.interp(x, x_t, dcs_t[:, j]) for j in range(mu.size)], axis=1) \
-            if mu.size else np.zeros((d.size, 0))
-        return c_ext, c_sca, out
+        j = np.clip(np.searchsorted(x_t, x, side="right") - 1, 0, x_t.size - 2)
+        f = np.clip((x - x_t[j]) / (x_t[j + 1] - x_t[j]), 0.0, 1.0)
+        return DropletNodes(c_ext, c_sca, x_t * wl / (np.pi * nmed), dcs_t,
+                            np.stack([j, j + 1], axis=1).astype(np.int64), f, False)
     c_ext, c_sca, dcs = _exact_scattering(m, wl, nmed, uniq, mu, polarization)
-    return c_ext[inv], c_sca[inv], dcs[inv]
+    return DropletNodes(c_ext[inv], c_sca[inv], uniq, dcs, np.stack([inv, inv], axis=1), np.zeros(d.size), True)
+
+
+def droplet_mie(m, wl: float, nmed: float, diameter_m, mu=None, polarization: float | None = None, *,
+                max_exact: int | None = None, exact: bool | None = None):
+    """:func:`mitsuspray.optics.droplet_scattering` for a resolved ``(m, wl, nmed)``: relative
+    index, vacuum wavelength (m), ambient index."""
+    nodes = droplet_mie_nodes(m, wl, nmed, diameter_m, mu, polarization, max_exact=max_exact, exact=exact)
+    return nodes.c_ext, nodes.c_sca, nodes.at_droplets(nodes.dcs)
 
 
 @lru_cache(maxsize=8)

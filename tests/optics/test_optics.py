@@ -217,6 +217,49 @@ def test_parcel_cross_sections_match_direct_mie():
     assert np.median(np.abs(ce2 / ce_ref - 1)) < 1e-3
 
 
+def _amplitude_dcs(d, mu):
+    """Unpolarised dC_sca/dOmega (|S1|^2 + |S2|^2) / (2 k^2) from the Mie amplitudes directly."""
+    t = mie.scattering_table(M, np.asarray(mie.size_parameter(d, WL, NMED), float), mu)
+    k2 = (2 * np.pi * NMED / WL) ** 2
+    return 0.5 * (np.abs(t.s1) ** 2 + np.abs(t.s2) ** 2) / k2
+
+
+def test_droplet_scattering_tables_interpolate_linearly_in_size_parameter():
+    """Beyond max_exact distinct diameters every droplet's dC_sca/dOmega is np.interp in size
+    parameter between max_exact sizes uniform in x over the quarter-decade range (the
+    amplitudes evaluated here directly) and its cross sections the fine log-d table's; below,
+    exact Mie per diameter. droplet_scattering_nodes holds the same as node values and
+    per-droplet weights."""
+    rng = np.random.default_rng(5)
+    d = np.exp(rng.uniform(np.log(3e-6), np.log(40e-6), 300))
+    d[:7] = d[7:14]  # repeated diameters
+    mu = np.cos(np.radians([12.0, 45.0, 90.0, 150.0, 179.0]))
+    n = 50
+    ce, cs, dcs = optics.droplet_scattering(SRC, d, mu, max_exact=n)
+    lo = 10 ** (np.floor(np.log10(d.min()) * 4) / 4)
+    hi = 10 ** (np.ceil(np.log10(d.max()) * 4) / 4)
+    x_t = np.linspace(mie.size_parameter(lo, WL, NMED), mie.size_parameter(hi, WL, NMED), n)
+    dcs_t = _amplitude_dcs(x_t * WL / (np.pi * NMED), mu)
+    x = mie.size_parameter(d, WL, NMED)
+    ref = np.stack([np.interp(x, x_t, dcs_t[:, j]) for j in range(mu.size)], axis=1)
+    np.testing.assert_allclose(dcs, ref, rtol=1e-9)
+    xs = optics.cross_section_table(M, WL, NMED, d.min(), d.max())
+    np.testing.assert_allclose(np.stack([ce, cs]), np.stack(xs.lookup(d)), rtol=1e-12)
+    # the nodes: every droplet between its two table sizes, the values linear in its weights
+    nodes = optics.droplet_scattering_nodes(SRC, d, mu, max_exact=n)
+    assert not nodes.exact and nodes.dcs.shape == (n, mu.size)
+    j, k = nodes.index.T
+    assert (k == j + 1).all() and ((nodes.weight >= 0) & (nodes.weight <= 1)).all()
+    xn = mie.size_parameter(nodes.node_diameter_m, WL, NMED)
+    np.testing.assert_allclose((1 - nodes.weight) * xn[j] + nodes.weight * xn[k], x, rtol=1e-12)
+    # below max_exact: each distinct diameter exactly, and the nodes are those diameters
+    ce, cs, dcs = optics.droplet_scattering(SRC, d, mu)
+    np.testing.assert_allclose(dcs, _amplitude_dcs(d, mu), rtol=1e-12)
+    nodes = optics.droplet_scattering_nodes(SRC, d, mu)
+    assert nodes.exact and nodes.node_diameter_m.size == np.unique(d).size == d.size - 7
+    np.testing.assert_array_equal(nodes.node_diameter_m[nodes.index[:, 0]], d)
+
+
 def test_bad_inputs():
     with pytest.raises(OpticsError, match="empty"):
         build_optics(SRC, [])
