@@ -11,7 +11,9 @@ estimator of :func:`mitsuspray.engine.render_snapshot`):
    ``beta_b = sum_i n_i W_i dC_sca,i/dOmega / V`` averaged over angular bands ``b`` of the
    angle theta between the light's direction and the direction toward the camera (bands of
    ``band_deg`` from ``forward_cone_deg`` to 180 deg), each parcel with its own diameter
-   (:func:`mitsuspray.optics.droplet_scattering`, unpolarised) and the render's deposition
+   (:func:`mitsuspray.optics.droplet_scattering`, unpolarised; the band averages once per
+   distinct diameter or table size, each parcel's interpolation of them,
+   :func:`mitsuspray.optics.droplet_scattering_nodes`) and the render's deposition
    kernel; each band also averaged over the lens's cone of ray directions. The rest of the
    scattering, inside the forward cone, is ``sigma_fwd = sigma_s - sum_b beta_b dOmega_b``.
 2. **The source toward the camera, by light tracing** (compiled,
@@ -67,7 +69,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mitsuspray import _lazy
-from mitsuspray.optics import droplet_scattering
+from mitsuspray.optics import droplet_scattering_nodes
 from mitsuspray.medium import weights as _weights
 from mitsuspray.medium.grid import GridTooLargeError
 from mitsuspray.medium.weights import deposit_weights, slice_for
@@ -147,8 +149,9 @@ SUB_PER_BAND = 6
 
 
 #: Most distinct diameters whose band coefficients come from exact Mie one by one; beyond,
-#: tables on this many sizes uniform in size parameter (:func:`mitsuspray.optics.droplet_scattering`):
-#: each diameter costs the amplitudes at ~1000 sub-angles.
+#: tables on this many sizes uniform in size parameter over the whole cloud's range
+#: (:func:`mitsuspray.optics.droplet_scattering`): each diameter or table size costs the
+#: amplitudes at ~1000 sub-angles, each parcel then only its interpolation of the bands.
 MAX_EXACT_BAND_DIAMETERS = 8192
 
 
@@ -206,6 +209,13 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     Returns
     -------
     (occupied (V,), beta (V, B) float32 per m per sr, sigma_fwd (V,) float64 per m)
+
+    The band averages and the forward cone's remainder are linear in dC/dOmega: they are
+    computed once per node of :func:`mitsuspray.optics.droplet_scattering_nodes` (the distinct
+    diameters, or the table's sizes over the whole cloud's diameter range) and each parcel
+    gets its diameter's row or its linear interpolation between two table sizes, equal to the
+    per-parcel product to rounding (tests/engine/test_ms_field.py); the per-parcel work is
+    then the B bands, not the ~1000 sub-angles.
     """
     nz, ny, nx = grid.shape
     h = float(grid.voxel_size_m)
@@ -233,10 +243,18 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     dims = np.array([nx, ny, nz], dtype=np.int64)
     kw = getattr(grid, "kernel_width_m", None)
     half_all = None if kw is None else np.asarray(kw, float) / (2.0 * h)
-    optics = grid.optics
-    # a chunk's (parcels x sub-angles) table stays ~32 MB
-    S = max(1, min(slice_for(half_all, int(_weights.DEPOSIT_SLICE), grid.kernel), (1 << 22) // max(mu_sub.size, 1)))
-    exact = int(np.unique(cloud.diameter).size) <= MAX_EXACT_BAND_DIAMETERS
+    # dC/dOmega is linear in the node values (the distinct diameters, or the table's sizes with
+    # each parcel linear in size parameter between two), and so are the band averages and the
+    # forward cone's remainder: both once per node, then each parcel's interpolation of them
+    nodes = droplet_scattering_nodes(grid.optics, cloud.diameter, mu_sorted, None,
+                                     max_exact=MAX_EXACT_BAND_DIAMETERS)
+    dcs_th = np.empty_like(nodes.dcs)
+    dcs_th[:, order] = nodes.dcs
+    band_nodes = dcs_th @ W_sm  # (K, B) band-averaged dC/dOmega, m^2/sr
+    cone_nodes = dcs_th @ W_plain.sum(axis=1)  # (K,) scattered outside the forward cone, m^2
+    del dcs_th
+    # a chunk's (parcels x bands) rows stay ~32 MB
+    S = max(1, min(slice_for(half_all, int(_weights.DEPOSIT_SLICE), grid.kernel), (1 << 22) // max(B, 1)))
     for a in range(0, len(cloud), S):
         sl = slice(a, a + S)
         q = geometry.to_scene(cloud.position[sl])
@@ -247,12 +265,9 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
         touch = ok.any(1)
         if not touch.any():
             continue
-        _, c_sca, dcs = droplet_scattering(optics, cloud.diameter[sl][touch], mu_sorted,
-                                           None, exact=exact, max_exact=MAX_EXACT_BAND_DIAMETERS)
-        dcs_th = np.empty_like(dcs)
-        dcs_th[:, order] = dcs
-        band = dcs_th @ W_sm  # (n, B) band-averaged dC/dOmega, m^2/sr
-        fwd = c_sca - dcs_th @ W_plain.sum(axis=1)  # scattered inside the forward cone, m^2
+        sel = np.flatnonzero(touch) + a
+        band = nodes.at_droplets(band_nodes, sel)  # (n, B) band-averaged dC/dOmega, m^2/sr
+        fwd = nodes.c_sca[sel] - nodes.at_droplets(cone_nodes, sel)  # scattered inside the forward cone, m^2
         w = cw[touch] * cloud.count[sl][touch][:, None]
         okt = ok[touch]
         rows = np.nonzero(okt)

@@ -15,11 +15,13 @@ import pytest
 from scipy.integrate import quad
 from scipy.special import ndtr, ndtri
 
-from mitsuspray import io, scene
+from mitsuspray import io, optics, scene
 from mitsuspray import engine as render
 from mitsuspray.engine import _field_kernels as fk
 from mitsuspray.engine import ms_field
 from mitsuspray.engine.plugins._data import face_cells
+from mitsuspray.medium import weights
+from mitsuspray.medium.weights import deposit_weights
 
 from test_light_tracer import _inputs, _volpath, _z_chi2
 from test_light_tracer import _scene as _scene_lt
@@ -209,6 +211,55 @@ def test_per_droplet_bands_conserve_the_scattering_cross_section():
     sig_s = np.asarray(inp.grid.sigma_s_by_class, np.float64).sum(axis=0).ravel()[occ]
     big = sig_s > 1e-3 * sig_s.max()
     np.testing.assert_allclose(total[big], sig_s[big], rtol=2e-3)
+
+
+def _per_parcel_bands(cloud, grid, geometry, edges, lens_half, max_exact):
+    """The band coefficients as last_scattering_bands computed them parcel by parcel: every
+    parcel's dC/dOmega at the sub-angles (droplet_scattering on the whole cloud) times the band
+    weights, and its C_sca minus their plain solid-angle sum, deposited with the grid's kernel
+    (np.add.at in float64 on every voxel)."""
+    th, w_sm, w_plain = ms_field._band_weights(edges, lens_half)
+    _, c_sca, dcs = optics.droplet_scattering(grid.optics, cloud.diameter, np.cos(th), None, max_exact=max_exact)
+    band = dcs @ w_sm
+    fwd = c_sca - dcs @ w_plain.sum(axis=1)
+    nz, ny, nx = grid.shape
+    h = float(grid.voxel_size_m)
+    half = np.asarray(grid.kernel_width_m, float) / (2 * h)
+    ci, cw = deposit_weights((geometry.to_scene(cloud.position) - grid.lower) / h,
+                             np.array([nx, ny, nz], np.int64), grid.kernel, half)
+    w = cw * cloud.count[:, None]
+    p, c = np.nonzero(cw > 0)
+    beta = np.zeros((nz * ny * nx, band.shape[1]))
+    np.add.at(beta, ci[p, c], w[p, c, None] * band[p])
+    sig_fwd = np.zeros(nz * ny * nx)
+    np.add.at(sig_fwd, ci[p, c], w[p, c] * fwd[p])
+    return beta / h**3, sig_fwd / h**3
+
+
+@pytest.mark.parametrize("path", ["exact", "table"])
+def test_per_droplet_bands_equal_the_per_parcel_sum(path, monkeypatch):
+    """last_scattering_bands (band averages once per distinct diameter or table size, each
+    parcel's interpolation of them) equals the per-parcel computation to rounding, on the exact
+    path (2500 distinct diameters <= MAX_EXACT_BAND_DIAMETERS) and on the table path (the limit
+    lowered to 64: tables on 64 sizes), over several deposit slices and a lens cone."""
+    cloud = io.read_snapshot(io.sample_case_path(), time=2.5e-4)
+    inp = render.prepare(cloud, scene.load_scene("scenes/small_test.toml"))
+    edges = ms_field.band_edges_rad(10.0, 1.0)
+    lens = math.radians(1.0)
+    n_d = np.unique(cloud.diameter).size
+    max_exact = ms_field.MAX_EXACT_BAND_DIAMETERS if path == "exact" else 64
+    assert (n_d <= max_exact) == (path == "exact")
+    monkeypatch.setattr(ms_field, "MAX_EXACT_BAND_DIAMETERS", max_exact)
+    monkeypatch.setattr(weights, "DEPOSIT_SLICE", 700)  # four slices of the 2500 parcels
+    occ, beta, fwd = ms_field.last_scattering_bands(cloud, inp.grid, inp.geometry, edges, lens)
+    ref_beta, ref_fwd = _per_parcel_bands(cloud, inp.grid, inp.geometry, edges, lens, max_exact)
+    assert occ.size > 400 and np.array_equal(occ, np.flatnonzero(inp.grid.sigma_t.ravel() > 0))
+    assert not ref_beta[np.setdiff1d(np.arange(ref_beta.shape[0]), occ)].any()
+    np.testing.assert_allclose(beta, ref_beta[occ], rtol=1e-6, atol=1e-12 * ref_beta.max())
+    np.testing.assert_allclose(fwd, np.clip(ref_fwd[occ], 0, None), rtol=1e-6, atol=1e-9 * ref_fwd.max())
+    if path == "table":  # the tables' interpolation is not exact Mie: the path taken was the table's
+        exact_beta, _ = _per_parcel_bands(cloud, inp.grid, inp.geometry, edges, lens, None)
+        assert np.abs(ref_beta[occ] / exact_beta[occ] - 1).max() > 1e-3
 
 
 def test_same_seed_same_image_and_seeds_differ():
