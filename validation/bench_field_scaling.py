@@ -11,6 +11,12 @@ measured ones; memory is the process's peak resident set (VmHWM) over the whole 
 cloud, optics, grid and render together), since the render is what the point adds.
 
     python validation/bench_field_scaling.py     -> results/field_scaling.{md,json}
+    python validation/bench_field_scaling.py --parcels-only [--label TEXT]
+
+``--parcels-only`` runs the parcel points alone: the pixel rows stay those of the json's last
+full run, and the json's previous parcel rows are kept as ``parcels_before`` (with their
+label), shown against the new ones in a before/after table. ``--label`` names the code
+measured (e.g. a commit), stored with the rows.
 """
 
 from __future__ import annotations
@@ -67,14 +73,13 @@ def _point(kind: str, value: int) -> None:
         "peak_mib": peak_mib(), "load_avg_1min": os.getloadavg()[0]}), flush=True)
 
 
-def main():
-    if len(sys.argv) == 3:
-        _point(sys.argv[1], int(sys.argv[2]))
-        return
-    load0 = os.getloadavg()
+PIXEL_POINTS = [("pixels", 320), ("pixels", 512), ("pixels", 1024)]
+PARCEL_POINTS = [("parcels", 10_000), ("parcels", 100_000), ("parcels", 1_000_000)]
+
+
+def _run_points(points):
     rows = []
-    for kind, value in [("pixels", 320), ("pixels", 512), ("pixels", 1024),
-                        ("parcels", 10_000), ("parcels", 100_000), ("parcels", 1_000_000)]:
+    for kind, value in points:
         p = subprocess.run([sys.executable, __file__, kind, str(value)], capture_output=True, text=True)
         lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
         if p.returncode or not lines:
@@ -82,29 +87,80 @@ def main():
         else:
             rows.append(json.loads(lines[-1]))
         print(rows[-1], flush=True)
-    OUT.mkdir(exist_ok=True)
-    out = {"rows": rows, "load_average_start": load0, "load_average_end": os.getloadavg()}
-    (OUT / "field_scaling.json").write_text(json.dumps(out, indent=1))
-    lines = ["# The default render against pixel count and parcel count", "",
-             "`python validation/bench_field_scaling.py`: the default render (field estimator, 2^21 "
-             "photons, 256 spp of single scattering, the scene's thin lens). Pixels: the bundled 1 ms "
-             "snapshot, two seeds (noise: one render's RMS relative per-pixel noise over the spray). "
-             "Parcels: synthetic sprays shaped like the sample at 1 ms, 192 x 320 px. Each point in its "
-             "own process after a compiling render; memory = the process's peak resident set. This "
-             "2-core machine, shared with other jobs (load average "
-             f"{load0[0]:.1f} at the start, {out['load_average_end'][0]:.1f} at the end).", "",
-             "| points | parcels | pixels | s per render | photon pass s | camera pass s | bands s | "
-             "voxel mm | occupied voxels | noise per px | peak MiB |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for r in rows:
-        if "error" in r:
-            lines.append(f"| {r['kind']} {r['value']} | failed: {r['error'].splitlines()[-1][:200]} |")
+    return rows
+
+
+def _row_line(r):
+    if "error" in r:
+        return f"| {r['kind']} {r['value']} | failed: {r['error'].splitlines()[-1][:200]} |"
+    nz = "-" if r["noise_per_px"] is None else f"{100 * r['noise_per_px']:.1f} %"
+    return (f"| {r['kind']} | {r['parcels']} | {r['resolution'][0]}x{r['resolution'][1]} | "
+            f"{r['seconds']:.1f} | {r['photon_seconds']:.1f} | {r['camera_pass_seconds']:.2f} | "
+            f"{r['band_seconds']:.2f} | {r['voxel_mm']:.3f} | {r['occupied_voxels']} | {nz} | "
+            f"{r['peak_mib']:.0f} |")
+
+
+def _before_after(before, after):
+    """The parcel rows of two runs side by side: seconds, the bands' seconds and share, peak memory."""
+    old = {r["value"]: r for r in before["rows"] if "error" not in r}
+    lines = ["| parcels | s per render before | after | bands s before | after | bands share before | after "
+             "| peak MiB before | after |", "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in after:
+        b = old.get(r["value"])
+        if b is None or "error" in r:
             continue
-        nz = "-" if r["noise_per_px"] is None else f"{100 * r['noise_per_px']:.1f} %"
-        lines.append(f"| {r['kind']} | {r['parcels']} | {r['resolution'][0]}x{r['resolution'][1]} | "
-                     f"{r['seconds']:.1f} | {r['photon_seconds']:.1f} | {r['camera_pass_seconds']:.2f} | "
-                     f"{r['band_seconds']:.2f} | {r['voxel_mm']:.3f} | {r['occupied_voxels']} | {nz} | "
-                     f"{r['peak_mib']:.0f} |")
+        lines.append(f"| {r['parcels']} | {b['seconds']:.1f} | {r['seconds']:.1f} | {b['band_seconds']:.2f} | "
+                     f"{r['band_seconds']:.2f} | {100 * b['band_seconds'] / b['seconds']:.0f} % | "
+                     f"{100 * r['band_seconds'] / r['seconds']:.0f} % | {b['peak_mib']:.0f} | {r['peak_mib']:.0f} |")
+    return lines
+
+
+def _load(x):
+    return f"{x[0]:.1f}"
+
+
+def main():
+    args = sys.argv[1:]
+    if len(args) == 2 and not args[0].startswith("--"):
+        _point(args[0], int(args[1]))
+        return
+    parcels_only = "--parcels-only" in args
+    label = args[args.index("--label") + 1] if "--label" in args else None
+    prev = json.loads((OUT / "field_scaling.json").read_text()) if parcels_only else None
+    load0 = os.getloadavg()
+    rows = _run_points(PARCEL_POINTS if parcels_only else PIXEL_POINTS + PARCEL_POINTS)
+    out = {"rows": rows, "load_average_start": load0, "load_average_end": os.getloadavg(), "label": label}
+    if parcels_only:
+        pixel_rows = [r for r in prev["rows"] if r["kind"] == "pixels"]
+        out["rows"] = pixel_rows + rows
+        out["pixels_from"] = prev.get("pixels_from") or {
+            k: prev.get(k) for k in ("label", "load_average_start", "load_average_end")}
+        out["parcels_before"] = {"rows": [r for r in prev["rows"] if r["kind"] == "parcels"],
+                                 **{k: prev.get(k) for k in ("label", "load_average_start", "load_average_end")}}
+    OUT.mkdir(exist_ok=True)
+    (OUT / "field_scaling.json").write_text(json.dumps(out, indent=1))
+    what = "Parcels" if parcels_only else "Pixels: the bundled 1 ms snapshot, two seeds (noise: one render's " \
+        "RMS relative per-pixel noise over the spray). Parcels"
+    lines = ["# The default render against pixel count and parcel count", "",
+             f"`python validation/bench_field_scaling.py{' --parcels-only' if parcels_only else ''}`: the default "
+             "render (field estimator, 2^21 photons, 256 spp of single scattering, the scene's thin lens). "
+             f"{what}: synthetic sprays shaped like the sample at 1 ms, 192 x 320 px. Each point in its "
+             "own process after a compiling render; memory = the process's peak resident set. This "
+             f"2-core machine, shared with other jobs (load average {_load(load0)} at the start, "
+             f"{_load(out['load_average_end'])} at the end)" + (f"; code: {label}." if label else "."), ""]
+    if parcels_only:
+        pf = out["pixels_from"]
+        lines += [f"The pixel rows are those of the last full run ({pf.get('label') or 'code of that run'}, load "
+                  f"average {_load(pf['load_average_start'])} to {_load(pf['load_average_end'])}).", ""]
+    lines += ["| points | parcels | pixels | s per render | photon pass s | camera pass s | bands s | "
+              "voxel mm | occupied voxels | noise per px | peak MiB |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines += [_row_line(r) for r in out["rows"]]
+    if parcels_only:
+        pb = out["parcels_before"]
+        lines += ["", f"## Parcels: before ({pb.get('label') or 'the previous run'}, load average "
+                  f"{_load(pb['load_average_start'])} to {_load(pb['load_average_end'])}) and after "
+                  f"({label or 'this run'})", ""] + _before_after(pb, rows)
     (OUT / "field_scaling.md").write_text("\n".join(lines) + "\n")
 
 
