@@ -253,22 +253,25 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     band_nodes = dcs_th @ W_sm  # (K, B) band-averaged dC/dOmega, m^2/sr
     cone_nodes = dcs_th @ W_plain.sum(axis=1)  # (K,) scattered outside the forward cone, m^2
     del dcs_th
-    # a chunk's (parcels x bands) rows stay ~32 MB
+    # a chunk's (parcels x bands) rows stay ~32 MB; the parcels in the order of their voxels, so
+    # that each chunk adds to few voxels' rows
     S = max(1, min(slice_for(half_all, int(_weights.DEPOSIT_SLICE), grid.kernel), (1 << 22) // max(B, 1)))
+    u = (geometry.to_scene(cloud.position) - grid.lower) / h
+    cell = np.clip(np.floor(u), 0, dims - 1).astype(np.int64)
+    by_voxel = np.argsort((cell[:, 2] * ny + cell[:, 1]) * nx + cell[:, 0], kind="stable")
+    del cell
     for a in range(0, len(cloud), S):
-        sl = slice(a, a + S)
-        q = geometry.to_scene(cloud.position[sl])
-        ci, cw = deposit_weights((q - grid.lower) / h, dims, grid.kernel,
-                                 None if half_all is None else half_all[sl])
+        sl = by_voxel[a:a + S]
+        ci, cw = deposit_weights(u[sl], dims, grid.kernel, None if half_all is None else half_all[sl])
         li = np.where(cw > 0, lut[ci], -1)
         ok = li >= 0
         touch = ok.any(1)
         if not touch.any():
             continue
-        sel = np.flatnonzero(touch) + a
+        sel = sl[touch]
         band = nodes.at_droplets(band_nodes, sel)  # (n, B) band-averaged dC/dOmega, m^2/sr
         fwd = nodes.c_sca[sel] - nodes.at_droplets(cone_nodes, sel)  # scattered inside the forward cone, m^2
-        w = cw[touch] * cloud.count[sl][touch][:, None]
+        w = cw[touch] * cloud.count[sel][:, None]
         okt = ok[touch]
         rows = np.nonzero(okt)
         vi = li[touch][okt]

@@ -79,7 +79,7 @@ class DropletNodes:
     exact: bool
 
     def at_droplets(self, values, select=None) -> np.ndarray:
-        """Node values at the droplets: ``(1 - weight) values[index[:, 0]] + weight values[index[:, 1]]``.
+        """Node values at the droplets: ``values[index[:, 0]] + weight (values[index[:, 1]] - values[index[:, 0]])``.
 
         Parameters
         ----------
@@ -96,11 +96,14 @@ class DropletNodes:
         """
         v = np.asarray(values)
         idx = self.index if select is None else self.index[select]
+        out = v[idx[:, 0]]
         if self.exact:
-            return v[idx[:, 0]]
+            return out
         w = (self.weight if select is None else self.weight[select]).reshape((-1,) + (1,) * (v.ndim - 1))
-        out = v[idx[:, 0]] * (1.0 - w)
-        out += v[idx[:, 1]] * w
+        step = v[idx[:, 1]]
+        step -= out
+        step *= w
+        out += step
         return out
 
 
