@@ -16,7 +16,8 @@ cloud, optics, grid and render together), since the render is what the point add
 ``--parcels-only`` runs the parcel points alone: the pixel rows stay those of the json's last
 full run, and the json's previous parcel rows are kept as ``parcels_before`` (with their
 label), shown against the new ones in a before/after table. ``--label`` names the code
-measured (e.g. a commit), stored with the rows.
+measured (e.g. a commit), stored with the rows; ``--note TEXT`` a sentence added to the md;
+``--md-only [--note TEXT]`` writes the md again from the json.
 """
 
 from __future__ import annotations
@@ -119,26 +120,10 @@ def _load(x):
     return f"{x[0]:.1f}"
 
 
-def main():
-    args = sys.argv[1:]
-    if len(args) == 2 and not args[0].startswith("--"):
-        _point(args[0], int(args[1]))
-        return
-    parcels_only = "--parcels-only" in args
-    label = args[args.index("--label") + 1] if "--label" in args else None
-    prev = json.loads((OUT / "field_scaling.json").read_text()) if parcels_only else None
-    load0 = os.getloadavg()
-    rows = _run_points(PARCEL_POINTS if parcels_only else PIXEL_POINTS + PARCEL_POINTS)
-    out = {"rows": rows, "load_average_start": load0, "load_average_end": os.getloadavg(), "label": label}
-    if parcels_only:
-        pixel_rows = [r for r in prev["rows"] if r["kind"] == "pixels"]
-        out["rows"] = pixel_rows + rows
-        out["pixels_from"] = prev.get("pixels_from") or {
-            k: prev.get(k) for k in ("label", "load_average_start", "load_average_end")}
-        out["parcels_before"] = {"rows": [r for r in prev["rows"] if r["kind"] == "parcels"],
-                                 **{k: prev.get(k) for k in ("label", "load_average_start", "load_average_end")}}
-    OUT.mkdir(exist_ok=True)
-    (OUT / "field_scaling.json").write_text(json.dumps(out, indent=1))
+def _write_md(out):
+    parcels_only = "parcels_before" in out
+    label = out.get("label")
+    rows = [r for r in out["rows"] if r["kind"] == "parcels"]
     what = "Parcels" if parcels_only else "Pixels: the bundled 1 ms snapshot, two seeds (noise: one render's " \
         "RMS relative per-pixel noise over the spray). Parcels"
     lines = ["# The default render against pixel count and parcel count", "",
@@ -146,8 +131,8 @@ def main():
              "render (field estimator, 2^21 photons, 256 spp of single scattering, the scene's thin lens). "
              f"{what}: synthetic sprays shaped like the sample at 1 ms, 192 x 320 px. Each point in its "
              "own process after a compiling render; memory = the process's peak resident set. This "
-             f"2-core machine, shared with other jobs (load average {_load(load0)} at the start, "
-             f"{_load(out['load_average_end'])} at the end)" + (f"; code: {label}." if label else "."), ""]
+             f"2-core machine, shared with other jobs (load average {_load(out['load_average_start'])} at the "
+             f"start, {_load(out['load_average_end'])} at the end)" + (f"; code: {label}." if label else "."), ""]
     if parcels_only:
         pf = out["pixels_from"]
         lines += [f"The pixel rows are those of the last full run ({pf.get('label') or 'code of that run'}, load "
@@ -160,8 +145,45 @@ def main():
         pb = out["parcels_before"]
         lines += ["", f"## Parcels: before ({pb.get('label') or 'the previous run'}, load average "
                   f"{_load(pb['load_average_start'])} to {_load(pb['load_average_end'])}) and after "
-                  f"({label or 'this run'})", ""] + _before_after(pb, rows)
+                  f"({label or 'this run'})", "",
+                  "The seconds per render also move with the machine's load (the photon pass, which neither "
+                  "run's code changes, shows by how much); the bands' seconds are the change.", ""]
+        lines += _before_after(pb, rows)
+    if out.get("note"):
+        lines += ["", out["note"]]
     (OUT / "field_scaling.md").write_text("\n".join(lines) + "\n")
+
+
+def main():
+    args = sys.argv[1:]
+    if len(args) == 2 and not args[0].startswith("--"):
+        _point(args[0], int(args[1]))
+        return
+    note = args[args.index("--note") + 1] if "--note" in args else None
+    if "--md-only" in args:  # the md again from the json (with --note: a note added to both)
+        out = json.loads((OUT / "field_scaling.json").read_text())
+        if note is not None:
+            out["note"] = note
+            (OUT / "field_scaling.json").write_text(json.dumps(out, indent=1))
+        _write_md(out)
+        return
+    parcels_only = "--parcels-only" in args
+    label = args[args.index("--label") + 1] if "--label" in args else None
+    prev = json.loads((OUT / "field_scaling.json").read_text()) if parcels_only else None
+    load0 = os.getloadavg()
+    rows = _run_points(PARCEL_POINTS if parcels_only else PIXEL_POINTS + PARCEL_POINTS)
+    out = {"rows": rows, "load_average_start": load0, "load_average_end": os.getloadavg(), "label": label,
+           "note": note}
+    if parcels_only:
+        pixel_rows = [r for r in prev["rows"] if r["kind"] == "pixels"]
+        out["rows"] = pixel_rows + rows
+        out["pixels_from"] = prev.get("pixels_from") or {
+            k: prev.get(k) for k in ("label", "load_average_start", "load_average_end")}
+        out["parcels_before"] = {"rows": [r for r in prev["rows"] if r["kind"] == "parcels"],
+                                 **{k: prev.get(k) for k in ("label", "load_average_start", "load_average_end")}}
+    OUT.mkdir(exist_ok=True)
+    (OUT / "field_scaling.json").write_text(json.dumps(out, indent=1))
+    _write_md(out)
 
 
 if __name__ == "__main__":
