@@ -23,6 +23,7 @@ measured (e.g. a commit), stored with the rows; ``--note TEXT`` a sentence added
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -126,9 +127,11 @@ def _write_md(out):
     rows = [r for r in out["rows"] if r["kind"] == "parcels"]
     what = "Parcels" if parcels_only else "Pixels: the bundled 1 ms snapshot, two seeds (noise: one render's " \
         "RMS relative per-pixel noise over the spray). Parcels"
+    ph = sorted({int(r["photons"]) for r in out["rows"] if r.get("photons")})
+    ph_txt = " / ".join(f"2^{int(round(math.log2(p)))}" if p & (p - 1) == 0 else f"{p}" for p in ph) or "?"
     lines = ["# The default render against pixel count and parcel count", "",
              f"`python validation/bench_field_scaling.py{' --parcels-only' if parcels_only else ''}`: the default "
-             "render (field estimator, 2^21 photons, 256 spp of single scattering, the scene's thin lens). "
+             f"render (field estimator, {ph_txt} photons, 256 spp of single scattering, the scene's thin lens). "
              f"{what}: synthetic sprays shaped like the sample at 1 ms, 192 x 320 px. Each point in its "
              "own process after a compiling render; memory = the process's peak resident set. This "
              f"2-core machine, shared with other jobs (load average {_load(out['load_average_start'])} at the "
