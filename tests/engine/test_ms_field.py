@@ -95,7 +95,8 @@ def test_dense_core_matches_volpath_only_with_the_in_voxel_shelter():
     """A dense core (8^3 voxels of optical depth 1.5-4.5 each, in a thin medium), orders 1-3 at
     a 2 deg cone: the block pattern agrees with volpath only when each track's emission carries
     its in-voxel transmittance to the camera-side face (measured chi^2 13 with it, 113 with the
-    plain voxel mean: +15 % in one block, volpath's block error 1 %)."""
+    plain voxel mean: +15 % in one block, volpath's block error 1 %), with either track
+    estimator of the photon pass."""
     sc, geo = _scene_lt("telecentric", estimator="field", cone=2.0)
     rng = np.random.default_rng(5)
     sig_t = 100.0 * (0.5 + rng.random((16, 16, 16)))
@@ -105,18 +106,23 @@ def test_dense_core_matches_volpath_only_with_the_in_voxel_shelter():
     inp = render.inputs_from_arrays(geo, sc, sig_t, sig_s, [-8e-3] * 3, 1e-3, _hg([0.0, 0.3], M=20001))
     single = render.render_snapshot(None, inputs=inp, spp=64, seed=0, max_scattering_order=1).image
     ref = _volpath(inp, 3)
-    chi2 = {}
-    for shelter in (True, False):
-        ours = np.array([single + ms_field.field_image(
-            inp, None, 16, 16, 0.0, ms_field.FieldSettings(photons=200_000, seed=s, forward_cone_deg=2.0,
-                                                           max_order=3, shelter=shelter))[0]
-            for s in range(3)])
-        z, chi2[shelter], ratio = _z_chi2(ours, ref)
-        print(f"dense core, shelter {shelter}: field / volpath {ratio:.4f} z={z:.2f} chi2={chi2[shelter]:.1f}")
+    chi2, segments = {}, {}
+    # the default track (each flight's own, to its next collision) and the expected track to the
+    # grid's exit are both unbiased: both must match volpath, the former crossing fewer segments
+    for shelter, track in ((True, "collision"), (True, "expected"), (False, "collision")):
+        runs = [ms_field.field_image(inp, None, 16, 16, 0.0, ms_field.FieldSettings(
+            photons=200_000, seed=s, forward_cone_deg=2.0, max_order=3, shelter=shelter, track=track))
+            for s in range(3)]
+        ours = np.array([single + img for img, _ in runs])
+        segments[shelter, track] = sum(info["collisions_recorded"] for _, info in runs)
+        z, chi2[shelter, track], ratio = _z_chi2(ours, ref)
+        print(f"dense core, shelter {shelter}, track {track}: field / volpath {ratio:.4f} z={z:.2f} "
+              f"chi2={chi2[shelter, track]:.1f} segments {segments[shelter, track]}")
         if shelter:
             assert abs(ratio - 1) < 0.02 and abs(z) < 4
-    assert chi2[True] < 40.0
-    assert chi2[False] > 2 * chi2[True]  # the medium does show the voxel mean's bias
+            assert chi2[shelter, track] < 40.0
+    assert chi2[False, "collision"] > 2 * chi2[True, "collision"]  # the medium does show the voxel mean's bias
+    assert segments[True, "collision"] < 0.8 * segments[True, "expected"]
 
 
 def test_shelter_weight_is_the_quadrature_of_the_in_voxel_transmittance():
@@ -325,3 +331,8 @@ def test_kernel_emission_is_the_stratified_emission(profile):
         assert np.array_equal(P, pts)
     else:
         assert np.abs(P - pts).max() < 1e-9 * float(med.voxel.min())
+
+
+def test_unknown_track_estimator_is_named():
+    with pytest.raises(ValueError, match="FieldSettings.track"):
+        ms_field.FieldSettings(track="exit")
