@@ -1,0 +1,59 @@
+"""The default render at the photon counts a 1 %-per-pixel image needs (from the fits of
+field_estimator.md), measured directly: the bundled 1 ms snapshot, the scene's thin lens and
+voxels (``resolution=``), 256 spp of single scattering, two seeds per point, warm.
+
+    python validation/bench_field_target.py     -> results/field_target.{md,json}
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+from mitsuspray import analysis, io, scene
+from mitsuspray import engine as render
+
+OUT = Path(__file__).parent / "results"
+#: (pixels (rows, cols), photons, goal seconds) of issue 22's targets
+POINTS = [((320, 192), 11_000_000, 10.0), ((512, 512), 16_800_000, 30.0)]
+
+
+def main():
+    load_start = os.getloadavg()
+    cloud = io.read_snapshot(io.sample_case_path(), time=1e-3)
+    spec = scene.default_scene()
+    rows = []
+    for res, photons, goal in POINTS:
+        render.render_snapshot(cloud, spec, resolution=res, spp=4, light_photons=10_000)  # warm
+        ims, secs, photon_s = [], [], []
+        for s in (0, 1):
+            t0 = time.perf_counter()
+            r = render.render_snapshot(cloud, spec, seed=s, resolution=res, spp=256, light_photons=photons)
+            secs.append(time.perf_counter() - t0)
+            photon_s.append(r.metadata["integrator"]["field"]["seconds"]["photons"])
+            ims.append(r.image)
+        rows.append({"resolution": list(res), "photons": photons, "spp_single": 256, "goal_seconds": goal,
+                     "noise_per_px": analysis.pixel_noise(*ims), "seconds": sum(secs) / 2,
+                     "photon_seconds": sum(photon_s) / 2, "photons_per_s": photons / (sum(photon_s) / 2)})
+        print(rows[-1], flush=True)
+    OUT.mkdir(exist_ok=True)
+    load = {"start": load_start, "end": os.getloadavg(), "cores": os.cpu_count()}
+    (OUT / "field_target.json").write_text(json.dumps({"rows": rows, "load_average": load}, indent=1))
+    L = ["# The default render at the photons 1 % per pixel needs", "",
+         "`python validation/bench_field_target.py`: the bundled 1 ms snapshot, the scene's thin lens and voxels, "
+         "256 spp of single scattering, two seeds per point (noise: one render's RMS relative per-pixel noise over "
+         f"the spray, analysis.pixel_noise), warm, one run ({load['cores']} cores; 1-min load average "
+         f"{load['start'][0]:.1f} at the start, {load['end'][0]:.1f} at the end).", "",
+         "| pixels | photons | noise per px | s per render (goal) | photon pass s | photons/s |",
+         "|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        L.append(f"| {r['resolution'][1]}x{r['resolution'][0]} | {r['photons']:.3g} | "
+                 f"{100 * r['noise_per_px']:.2f} % | {r['seconds']:.1f} ({r['goal_seconds']:g}) | "
+                 f"{r['photon_seconds']:.1f} | {r['photons_per_s']:.3g} |")
+    (OUT / "field_target.md").write_text("\n".join(L) + "\n")
+
+
+if __name__ == "__main__":
+    main()
