@@ -26,6 +26,8 @@ import numpy as np
 from mitsuspray import io, scene
 from mitsuspray import engine as render
 
+from study_voxel_convergence_field import profile as axial_bins
+
 OUT = Path(__file__).parent / "results"
 SS_VOXELS = (0.3, 0.2, 0.15, 0.1)
 FULL_VOXELS = (0.3, 0.2, 0.15)
@@ -33,10 +35,8 @@ SEEDS = (10, 11)
 
 
 def profile(img, geom):
-    nb = max(1, int(round(5.0 / (geom.pixel_size_m * 1e3))))
-    r = img.sum(1)
-    k = len(r) // nb
-    return np.append(r[:k * nb].reshape(k, nb).sum(1), img.sum())  # bins, total
+    """5-mm axial bins, then the total."""
+    return np.append(axial_bins(img, max(1, int(round(5.0 / (geom.pixel_size_m * 1e3))))), img.sum())
 
 
 def against(p, ref):
