@@ -56,13 +56,13 @@ from mitsuspray.io.images import TONE_MAP, tone_map, write_exr, write_png_previe
 from mitsuspray.engine.camera import lens_half_angle_rad, rescaled_geometry, sensor_dict
 from mitsuspray.engine.driver import FILM_BYTES_PER_PIXEL, RenderResult, render_snapshot
 from mitsuspray.engine.inputs import (BETA_NODE_SPACING_RAD, RADIANCE_UNIT, SCENE_UNIT_M, RenderError, RenderInputs,
-    inputs_from_arrays, prepare, single_scattering_mu_nodes)
+    beta_covers, inputs_from_arrays, prepare, single_scattering_mu_nodes)
 from mitsuspray.engine.output import read_exr, save_render
 from mitsuspray.engine.scene_dict import load_mitsuba, mitsuba_scene
 from mitsuspray.engine.settings import DBISettings, RenderSettings, RenderSettingsError
 
 __all__ = ["SCENE_UNIT_M", "RADIANCE_UNIT", "RenderError", "RenderInputs", "BETA_NODE_SPACING_RAD",
-           "single_scattering_mu_nodes", "prepare", "inputs_from_arrays", "load_mitsuba", "sensor_dict",
+           "single_scattering_mu_nodes", "beta_covers", "prepare", "inputs_from_arrays", "load_mitsuba", "sensor_dict",
            "mitsuba_scene", "rescaled_geometry", "lens_half_angle_rad", "RenderResult", "render_snapshot",
            "FILM_BYTES_PER_PIXEL", "save_render", "read_exr", "TONE_MAP", "tone_map", "write_exr",
            "write_png_preview", "RenderSettings", "DBISettings", "RenderSettingsError"]

@@ -531,7 +531,7 @@ def render_dbi(cloud, scene=None, *, spp: int | None = None, seed: int | None = 
     elif spp is not None or seed is not None:
         raise DBIError("render_dbi: give settings= or spp=/seed=, not both")
     if inputs is None:
-        inputs = render_mod.prepare(cloud, scene, optics=optics)
+        inputs = render_mod.prepare(cloud, scene, optics=optics, exact_single=False)  # extinction only
     theta_c = bl.collection_half_angle_rad
     opt = inputs.optics
     tr = float(getattr(opt, "truncation_deg", 0.0))

@@ -18,7 +18,8 @@ from mitsuspray.parcels import ParcelCloud
 from mitsuspray.engine.plugins import release_data
 from mitsuspray.engine.plugins.light_tracer import light_trace
 from mitsuspray.engine.camera import camera_data, lens_half_angle_rad, rescaled_geometry
-from mitsuspray.engine.inputs import RADIANCE_UNIT, RenderError, RenderInputs, prepare
+from mitsuspray.engine.inputs import (RADIANCE_UNIT, RenderError, RenderInputs, beta_angles_cover, prepare,
+                                      single_scattering_mu_nodes)
 from mitsuspray.engine.ms_field import FieldSettings, field_image
 from mitsuspray.engine.scene_dict import mitsuba_scene
 from mitsuspray.engine.settings import RenderSettings
@@ -97,6 +98,14 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
     single_scattering, variant, light_photons = s.single_scattering, s.variant, s.light_photons
     integrator_extra = dict(s.integrator_extra) or None
     half_angle = lens_half_angle_rad(scene, lens)
+    beta_mu = getattr(inputs.medium, "beta_mu", None) if getattr(inputs.medium, "beta", None) is not None else None
+    if beta_mu is not None and not beta_angles_cover(beta_mu, single_scattering_mu_nodes(inputs.geometry, half_angle)):
+        # a pinhole's one angle would stand for every ray of the lens's cone
+        raise RenderError(
+            f"{scene.source}: inputs= holds the exact single scattering at {len(beta_mu)} scattering angle(s) "
+            f"(cos {float(beta_mu[0]):.6f} .. {float(beta_mu[-1]):.6f}), which do not span the rays of lens = "
+            f"{lens!r} (acceptance half angle {math.degrees(half_angle):.3g} deg); build them with "
+            f"prepare(cloud, scene, acceptance_half_angle_rad=lens_half_angle_rad(scene, {lens!r}))")
     rows_, cols_ = resolution if resolution is not None else inputs.geometry.image_shape
     n_photons = int(light_photons if light_photons is not None else
                     max(MIN_PHOTONS_PER_SPP * spp,

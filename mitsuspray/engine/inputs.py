@@ -16,7 +16,7 @@ from mitsuspray.engine.plugins import MediumData, SheetData
 from mitsuspray.medium import single_scattering_grid, voxelize
 
 __all__ = ["SCENE_UNIT_M", "RADIANCE_UNIT", "RenderError", "RenderInputs", "BETA_NODE_SPACING_RAD",
-           "single_scattering_mu_nodes", "prepare", "inputs_from_arrays"]
+           "single_scattering_mu_nodes", "beta_angles_cover", "beta_covers", "prepare", "inputs_from_arrays"]
 
 
 #: Length of one Mitsuba scene unit, m (see module docstring).
@@ -96,6 +96,48 @@ def single_scattering_mu_nodes(geometry, acceptance_half_angle_rad: float = 0.0,
     return np.sort(np.cos(np.linspace(th_lo, th_hi, n)))
 
 
+def _largest_step_rad(mu: np.ndarray) -> float:
+    """Largest angle between neighbouring cosines ``mu``, rad."""
+    return float(np.max(np.abs(np.diff(np.arccos(np.clip(mu, -1.0, 1.0))))))
+
+
+def beta_angles_cover(have_mu, need_mu) -> bool:
+    """Whether single-scattering coefficients stored at the ascending cosines ``have_mu`` serve a
+    camera whose rays need ``need_mu`` (:func:`single_scattering_mu_nodes`): one stored angle
+    serves only that angle; several must span ``need_mu``'s range on nodes no farther apart
+    (than its own or :data:`BETA_NODE_SPACING_RAD`)."""
+    have = np.atleast_1d(np.asarray(have_mu, float))
+    need = np.atleast_1d(np.asarray(need_mu, float))
+    tol = 1e-9
+    if have.size == 1:
+        return need.size == 1 and abs(float(have[0]) - float(need[0])) <= tol
+    if not (have[0] <= need[0] + tol and have[-1] >= need[-1] - tol):
+        return False
+    if need.size == 1:
+        return True
+    return _largest_step_rad(have) <= max(_largest_step_rad(need), BETA_NODE_SPACING_RAD) * (1 + 1e-6)
+
+
+def beta_covers(grid, beta_mu, beta_slab_m=None) -> bool:
+    """Whether ``grid``'s exact single-scattering coefficient (:class:`mitsuspray.medium.VoxelGrid`
+    ``beta``) spans the ascending cosines ``beta_mu`` (its angles' range, on nodes no farther
+    apart than those of ``beta_mu``) and the grid layers that overlap ``beta_slab_m`` (the
+    scene-frame ``e_normal`` range of the sheet, m; None: every layer). False without one."""
+    beta, have = getattr(grid, "beta", None), getattr(grid, "beta_mu", None)
+    if beta is None or have is None:
+        return False
+    if not beta_angles_cover(have, beta_mu):
+        return False
+    nz, h, lower_n = int(grid.sigma_t.shape[0]), float(grid.voxel_size_m), float(np.asarray(grid.lower)[2])
+    k0, k1 = 0, nz
+    if beta_slab_m is not None:  # the layers single_scattering_grid stores for this slab
+        s_lo, s_hi = (float(v) for v in beta_slab_m)
+        k0 = int(np.clip(math.floor((s_lo - lower_n) / h), 0, nz))
+        k1 = int(np.clip(math.ceil((s_hi - lower_n) / h), k0, nz))
+    g0 = int(getattr(grid, "beta_k0", 0))
+    return g0 <= k0 and g0 + int(beta.shape[1]) >= k1
+
+
 def _grid_arrays(grid):
     """Render layout (axes s, a, n) of a :class:`mitsuspray.medium.VoxelGrid` (stored
     (nz, ny, nx) = (n, a, s)): (sigma_t, sigma_s_k, lower (3,) m, voxel edge m)."""
@@ -105,7 +147,7 @@ def _grid_arrays(grid):
 
 
 def prepare(cloud: ParcelCloud, scene=None, *, geometry=None, grid=None, optics=None,
-            voxel_m: float | None = None, acceptance_half_angle_rad: float = 0.0,
+            voxel_m: float | None = None, acceptance_half_angle_rad: float | None = None,
             exact_single: bool = True) -> RenderInputs:
     """Check the inputs and build geometry, optics and the voxel medium (no Mitsuba).
 
@@ -120,7 +162,9 @@ def prepare(cloud: ParcelCloud, scene=None, *, geometry=None, grid=None, optics=
     voxel_m : voxel edge, m (overrides the scene's [grid] voxel_size_mm).
     acceptance_half_angle_rad : half angle of the cone of ray directions about each pixel's
         chief ray (a lens aperture), rad; widens the range of scattering angles of the exact
-        single-scattering grid (:func:`single_scattering_mu_nodes`).
+        single-scattering grid (:func:`single_scattering_mu_nodes`). None (default): the
+        scene's camera (:func:`mitsuspray.scene.camera_acceptance_half_angle_rad`; 0 for a
+        pinhole), the cone its renders need.
     exact_single : deposit the exact per-droplet single-scattering coefficient
         ``beta(theta) = sum n dC_sca/dOmega(theta) / V`` (each parcel's own diameter, the
         sheet's polarisation) on the sheet slab, at the camera's scattering angles; the
@@ -139,6 +183,8 @@ def prepare(cloud: ParcelCloud, scene=None, *, geometry=None, grid=None, optics=
         optics = build_optics(scene, cloud)
     t2 = time.perf_counter()
     beta_kw = {}
+    if acceptance_half_angle_rad is None:
+        acceptance_half_angle_rad = scene_mod.camera_acceptance_half_angle_rad(scene.camera)
     if exact_single:
         n_c = float(geometry.to_scene(np.asarray(geometry.sheet_center, float)[None])[0, 2])
         w = float(scene.sheet.half_extent_m)
@@ -147,7 +193,8 @@ def prepare(cloud: ParcelCloud, scene=None, *, geometry=None, grid=None, optics=
                    "polarization": scene.sheet.polarization_angle_rad}
     if grid is None:
         grid = voxelize(cloud, optics, geometry, voxel_size_m=voxel_m, **beta_kw)
-    elif exact_single and getattr(grid, "beta", None) is None and hasattr(grid, "sigma_s_by_class"):
+    elif (exact_single and hasattr(grid, "sigma_s_by_class")
+          and not beta_covers(grid, beta_kw["beta_mu"], beta_kw["beta_slab_m"])):
         grid = single_scattering_grid(cloud, grid, geometry, **beta_kw)  # a shared grid (pipeline): add beta to it
     sig_t, sig_s_k, lo, h = _grid_arrays(grid)
     h = np.broadcast_to(np.asarray(h, float), (3,)).astype(float)

@@ -23,7 +23,7 @@ import pytest
 from mitsuspray.optics import mie
 from mitsuspray import engine as render
 from mitsuspray.parcels import ParcelCloud
-from mitsuspray.scene import place, scene_from_dict
+from mitsuspray.scene import camera_acceptance_half_angle_rad, place, scene_from_dict, with_overrides
 
 WL = 650e-9
 H = 0.25e-3  # voxel edge = pixel size, m
@@ -357,3 +357,28 @@ def test_single_scattering_grid_too_large_names_the_scene_key():
         single_scattering_grid(cloud, grid, geom, mu, memory_limit_bytes=grid.nbytes + 1000)
     with pytest.raises(ValueError, match="ascending cosines"):
         single_scattering_grid(cloud, grid, geom, mu[::-1])
+
+
+# ------------------------------------------------------------------ a lens's cone of angles
+def test_prepare_spans_the_lens_cone_and_a_pinhole_beta_is_not_reused(dense):
+    """A thin lens of acceptance half angle a sees each voxel over chief ray +- a, so the exact
+    single scattering must be stored over at least 2a of scattering angle. prepare() does that
+    by default; a grid prepared for a pinhole (one angle) handed to a lens render is rebuilt
+    (the same image as the render's own), and pinhole inputs= are refused with a clear error
+    instead of taking one angle for the whole cone."""
+    _, cloud, _ = dense
+    thin = with_overrides(_scene(res=48), {"camera.lens": "thin"})
+    a = camera_acceptance_half_angle_rad(thin.camera)
+    assert a > 0.01  # the scene's f/2.8 lens: about 1.5 deg
+    geom = place(thin, cloud)
+    inp = render.prepare(cloud, thin, geometry=geom)
+    th = np.arccos(np.clip(inp.grid.beta_mu, -1, 1))
+    assert np.ptp(th) >= 2 * a - 1e-9
+    pin = render.prepare(cloud, thin, geometry=geom, acceptance_half_angle_rad=0.0)
+    assert pin.grid.beta_mu.size == 1
+    assert not render.beta_covers(pin.grid, inp.grid.beta_mu)
+    own = render.render_snapshot(cloud, thin, spp=16, seed=3, geometry=geom).image
+    reused = render.render_snapshot(cloud, thin, spp=16, seed=3, geometry=geom, grid=pin.grid).image
+    np.testing.assert_array_equal(reused, own)
+    with pytest.raises(render.RenderError, match="acceptance_half_angle_rad"):
+        render.render_snapshot(cloud, thin, spp=16, seed=3, inputs=pin)
