@@ -17,8 +17,8 @@ from mitsuspray import engine as render
 
 OUT = Path(__file__).parent / "results"
 #: (pixels (rows, cols), photons, goal seconds): the camera-resolution targets, 1 % per pixel
-#: at the scene's 192 x 320 in 10 s and at 512 x 512 in 30 s
-POINTS = [((320, 192), 11_000_000, 10.0), ((512, 512), 16_800_000, 30.0)]
+#: at the scene's 192 x 320 in 10 s, at 512 x 512 in 30 s and at 1024 x 1024 in 60 s
+POINTS = [((320, 192), 11_000_000, 10.0), ((512, 512), 16_800_000, 30.0), ((1024, 1024), 16_800_000, 60.0)]
 
 
 def main():

@@ -6,7 +6,9 @@
    independent exact per-droplet single-scattering computation written here (own Mie calls
    through ``mitsuspray.optics.mie.amplitudes``, own NGP binning on the render's grid placement, exact
    sheet and camera transmittance and the exact integral of ``beta E T_sheet T_cam`` over every
-   voxel). Totals and 17-row (5.1 mm) axial bins of the image.
+   voxel). Totals and 17-row (5.1 mm) axial bins of the image. The camera is a pinhole, as the
+   reference takes each voxel at the chief ray's angle (results/single_exact.md was made with
+   the thin lens while prepare() still stored that one angle for it; it now spans the cone).
 2. Node spacing. For cameras whose rays span a range of angles, beta is stored on nodes
    uniform in angle and interpolated linearly. At each spacing the interpolated beta is
    compared with exact per-droplet beta at 2001 angles over 90 +- 2.5 deg, weighted by each
@@ -94,7 +96,8 @@ def bin_edges(geom, n_rows):
 
 def accuracy(spp):
     out = []
-    base = with_overrides(default_scene(), {"grid.kernel": "ngp", "grid.voxel_size_mm": 0.3})
+    base = with_overrides(default_scene(), {"grid.kernel": "ngp", "grid.voxel_size_mm": 0.3,
+                                            "camera.lens": "pinhole"})  # the reference's chief ray
     for t in TIMES:
         cloud = sample_snapshot(t)
         geom = place(base, cloud)
