@@ -193,6 +193,52 @@ def _band_weights(edges: np.ndarray, lens_half_angle: float):
     return th, sm / om_b[None], plain
 
 
+def last_scattering_bands_bytes(n_parcels: int, n_voxels: int, n_occupied: int, n_bands: int,
+                                n_sub: int, kernel_voxels: int, chunk: int, n_sizes: int | None = None) -> int:
+    """Most bytes :func:`last_scattering_bands` allocates beyond the grid, from its sizes: the
+    bands (float32) and the forward remainder of the occupied voxels; the voxel look-up table
+    (int64 per voxel); per parcel its scene position, voxel order and Mie node weights
+    (~120 bytes); the node table of at most :data:`MAX_EXACT_BAND_DIAMETERS` sizes at the
+    ``n_sub`` sub-angles (``n_sizes``, default as many as parcels up to that), with the Mie
+    evaluation's and the re-ordered copy; the sub-angle
+    weights; and one chunk of ``chunk`` parcels, each touching ``kernel_voxels`` voxels
+    (indices, weights, the sparse product) and holding its bands.
+    tests/engine/test_ms_field.py checks it against the traced peak."""
+    per_parcel = 120
+    k = min(int(n_parcels if n_sizes is None else n_sizes), MAX_EXACT_BAND_DIAMETERS)
+    nodes = 4 * k * n_sub * 8
+    chunk_b = chunk * (kernel_voxels * 100 + n_bands * 24)
+    return int(n_occupied * (n_bands * 4 + 8) + n_voxels * 8 + n_parcels * per_parcel + nodes
+               + 3 * n_sub * n_bands * 8 + chunk_b)
+
+
+def _bands_plan(cloud, grid, edges: np.ndarray, lens_half_angle: float, n_occupied: int):
+    """The sub-angles and weights of :func:`_band_weights`, each parcel's half kernel width in
+    voxels (or None), the parcels per chunk and the bytes :func:`last_scattering_bands` needs
+    with the grid (:func:`last_scattering_bands_bytes`)."""
+    nz, ny, nx = grid.shape
+    th, w_sm, w_plain = _band_weights(edges, lens_half_angle)
+    B = edges.size - 1
+    kw = getattr(grid, "kernel_width_m", None)
+    half_all = None if kw is None else np.asarray(kw, float) / (2.0 * float(grid.voxel_size_m))
+    # a chunk's (parcels x bands) rows stay ~32 MB; the parcels in the order of their voxels, so
+    # that each chunk adds to few voxels' rows
+    S = max(1, min(slice_for(half_all, int(_weights.DEPOSIT_SLICE), grid.kernel), (1 << 22) // max(B, 1)))
+    m = _weights.kernel_voxels_per_axis(_weights.kernel_support(grid.kernel)
+                                        * np.asarray(0.5 if half_all is None else half_all))
+    need = grid.nbytes + last_scattering_bands_bytes(len(cloud), nz * ny * nx, n_occupied, B, th.size,
+                                                     m**3, min(S, len(cloud)))
+    return th, w_sm, w_plain, half_all, S, need
+
+
+def last_scattering_bands_memory(cloud, grid, edges: np.ndarray, lens_half_angle: float = 0.0, occupied=None) -> int:
+    """Bytes :func:`last_scattering_bands` checks against the memory limit before it allocates
+    (its arguments), the grid included."""
+    V = (int(np.count_nonzero(np.asarray(grid.sigma_t) > 0)) if occupied is None
+         else int(np.asarray(occupied).size))
+    return _bands_plan(cloud, grid, edges, lens_half_angle, V)[-1]
+
+
 def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_angle: float = 0.0,
                           occupied=None, *, memory_limit_bytes: int | None = None):
     """Exact per-droplet band coefficients on the voxels that hold droplets.
@@ -226,23 +272,20 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     V = occupied.size
     mem = int(memory_limit_bytes if memory_limit_bytes is not None else
               geometry.scene.grid.memory_limit_bytes)
-    need = V * B * 4 + grid.nbytes  # the bands accumulate in float32 (the kernel's precision)
+    th, W_sm, W_plain, half_all, S, need = _bands_plan(cloud, grid, edges, lens_half_angle, V)
     if need > mem:
         raise GridTooLargeError(
             f"{getattr(cloud, 'source', '<cloud>')}: the last-scattering bands ({B} bands x {V} "
-            f"voxels, {need / 2**20:.1f} MiB with the grid) exceed grid.memory_limit_MB = "
+            f"voxels, {len(cloud)} parcels: {need / 2**20:.1f} MiB with the grid) exceed grid.memory_limit_MB = "
             f"{mem / 2**20:.1f}; use a larger grid.voxel_size_mm or integrator.field_band_deg")
     lut = np.full(nz * ny * nx, -1, np.int64)
     lut[occupied] = np.arange(V)
-    th, W_sm, W_plain = _band_weights(edges, lens_half_angle)
     mu_sub = np.cos(th)
     order = np.argsort(mu_sub)
     mu_sorted = mu_sub[order]
     acc = np.zeros((V, B), np.float32)  # each chunk's sums in float64, added in float32
     acc_fwd = np.zeros(V)
     dims = np.array([nx, ny, nz], dtype=np.int64)
-    kw = getattr(grid, "kernel_width_m", None)
-    half_all = None if kw is None else np.asarray(kw, float) / (2.0 * h)
     # dC/dOmega is linear in the node values (the distinct diameters, or the table's sizes with
     # each parcel linear in size parameter between two), and so are the band averages and the
     # forward cone's remainder: both once per node, then each parcel's interpolation of them
@@ -253,9 +296,6 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     band_nodes = dcs_th @ W_sm  # (K, B) band-averaged dC/dOmega, m^2/sr
     cone_nodes = dcs_th @ W_plain.sum(axis=1)  # (K,) scattered outside the forward cone, m^2
     del dcs_th
-    # a chunk's (parcels x bands) rows stay ~32 MB; the parcels in the order of their voxels, so
-    # that each chunk adds to few voxels' rows
-    S = max(1, min(slice_for(half_all, int(_weights.DEPOSIT_SLICE), grid.kernel), (1 << 22) // max(B, 1)))
     u = (geometry.to_scene(cloud.position) - grid.lower) / h
     cell = np.clip(np.floor(u), 0, dims - 1).astype(np.int64)
     by_voxel = np.argsort((cell[:, 2] * ny + cell[:, 1]) * nx + cell[:, 0], kind="stable")

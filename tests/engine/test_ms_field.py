@@ -9,6 +9,7 @@ analytic band integrals of an isotropic phase function; and the Mie core's own C
 from __future__ import annotations
 
 import math
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from mitsuspray.engine import _field_kernels as fk
 from mitsuspray.engine import ms_field
 from mitsuspray.engine.plugins._data import face_cells
 from mitsuspray.medium import weights
+from mitsuspray.medium.grid import GridTooLargeError
 from mitsuspray.medium.weights import deposit_weights
 
 from test_light_tracer import _inputs, _volpath, _z_chi2
@@ -218,6 +220,29 @@ def test_per_droplet_bands_conserve_the_scattering_cross_section():
     big = sig_s > 1e-3 * sig_s.max()
     np.testing.assert_allclose(total[big], sig_s[big], rtol=2e-3)
 
+
+
+def test_last_scattering_bands_memory_check_bounds_what_it_allocates():
+    """The bytes last_scattering_bands checks against grid.memory_limit before allocating
+    cover what it allocates (the peak traced by tracemalloc, which numpy reports to, beyond the
+    grid it is given) and are not a vacuous overestimate (under 3x); a limit one byte short is
+    refused before any allocation, with the GridTooLargeError the grid's own limit raises."""
+    cloud = io.read_snapshot(io.sample_case_path(), time=2.5e-4)
+    sc = scene.load_scene("scenes/small_test.toml")
+    inp = render.prepare(cloud, sc)
+    edges = ms_field.band_edges_rad(10.0, 1.0)
+    need = ms_field.last_scattering_bands_memory(cloud, inp.grid, edges, 0.0)
+    with pytest.raises(GridTooLargeError, match="last-scattering bands"):
+        ms_field.last_scattering_bands(cloud, inp.grid, inp.geometry, edges, 0.0, memory_limit_bytes=need - 1)
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        ms_field.last_scattering_bands(cloud, inp.grid, inp.geometry, edges, 0.0, memory_limit_bytes=need)
+        peak = tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+    beyond_grid = need - inp.grid.nbytes
+    assert peak <= beyond_grid < 3 * peak
 
 def _per_parcel_bands(cloud, grid, geometry, edges, lens_half, max_exact):
     """The band coefficients as last_scattering_bands computed them parcel by parcel: every
