@@ -1,0 +1,127 @@
+"""Orders >= 2 in 2-mm blocks: the default render against a per-size random walk.
+
+The bundled snapshots with their diameters put on 48 sizes (nearest in log d of 48 sizes
+log-spaced over the snapshot's range, 4-53 um; the counts kept), so that 48 size classes with
+edges halfway (in log d) between neighbouring sizes hold one size each: their phase functions
+are each size's own Mie phase function. The reference is the unbiased hybrid
+(``render_unbiased``: light tracing from the sheet and the camera-side walk) with those 48
+per-size classes, so every scattering -- transport and the last one toward the camera -- has
+its droplet's own phase function; it shares the voxel grid with the default render but not
+its estimator (the field's photon pass, bands and camera pass). Against it:
+
+- ``render``: the default render (8 size classes for transport, the last scattering toward
+  the camera exact per droplet through the bands);
+- ``render, 48 classes``: the default render with the 48 per-size classes for transport too.
+
+Orders >= 2 = the full image minus the single scattering (1024 spp, common to all, exact per
+droplet in every model); blocks of 7 x 7 pixels (2.1 mm at the scene's 0.3 mm pixels) holding
+more than 5 % of the brightest block's orders >= 2. Two seeds per model; the reference's
+seed-to-seed difference gives each block's standard error.
+
+    python validation/check_per_size_blocks.py [--times-ms 0.5 1] [--spp 1024]
+        -> results/per_size_blocks.{md,json}
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from mitsuspray import io, scene
+from mitsuspray import engine as render
+from mitsuspray.optics import build_optics
+
+OUT = Path(__file__).parent / "results"
+N_SIZES = 48
+BLOCK_PX = 7
+SEEDS = (20, 21)
+
+
+def per_size_cloud(cloud, n=N_SIZES):
+    """``cloud`` with each diameter replaced by the nearest (in log d) of ``n`` log-spaced sizes
+    over its range; returns the cloud and the class edges halfway between the sizes."""
+    d = np.asarray(cloud.diameter, float)
+    sizes = np.geomspace(d.min(), d.max(), n)
+    ld = np.log(sizes)
+    idx = np.clip(np.rint((np.log(d) - ld[0]) / (ld[1] - ld[0])).astype(int), 0, n - 1)
+    mid = np.exp(0.5 * (ld[1:] + ld[:-1]))
+    edges = np.concatenate([[sizes[0] * 0.99], mid, [sizes[-1] * 1.01]])
+    return dataclasses.replace(cloud, diameter=sizes[idx], source=f"{cloud.source} on {n} sizes"), edges
+
+
+def blocks(img, b=BLOCK_PX):
+    r, c = (img.shape[0] // b) * b, (img.shape[1] // b) * b
+    return img[:r, :c].reshape(r // b, b, c // b, b).sum(axis=(1, 3))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--times-ms", type=float, nargs="+", default=[0.5, 1.0])
+    ap.add_argument("--spp", type=int, default=1024, help="the reference's samples per pixel")
+    args = ap.parse_args()
+    load_start = os.getloadavg()
+    spec = scene.default_scene()
+    rows = {}
+    for t_ms in args.times_ms:
+        cloud, edges = per_size_cloud(io.read_snapshot(io.sample_case_path(), time=t_ms * 1e-3))
+        geom = scene.place(spec, cloud)
+        opt48 = build_optics(spec, cloud.diameter, counts=cloud.count, edges_m=edges)
+        assert len(opt48.edges_m) == N_SIZES + 1
+        ss = render.render_snapshot(cloud, spec, geometry=geom, spp=1024, seed=5, max_scattering_order=1).image
+        ms = {}
+        for key, kw in (("reference", dict(estimator="hybrid", spp=args.spp, optics=opt48)),
+                        ("render", dict()),
+                        ("render, 48 classes", dict(optics=opt48))):
+            ms[key] = [blocks(render.render_snapshot(cloud, spec, geometry=geom, seed=s, **kw).image - ss)
+                       for s in SEEDS]
+            print(t_ms, key, [float(m.sum()) for m in ms[key]], flush=True)
+        ref = 0.5 * (ms["reference"][0] + ms["reference"][1])
+        strong = ref > 0.05 * ref.max()
+        diff = (ms["reference"][0] - ms["reference"][1])[strong] / ref[strong]
+        # one seed's relative noise per block, pooled: rms(a - b) / sqrt 2; the mean's: / sqrt 2 more
+        se_rel = float(np.sqrt(np.mean(diff ** 2))) / 2.0
+        res = {"n_blocks": int(strong.sum()), "reference_se_per_block": se_rel,
+               "reference_seed_to_seed_rms": float(np.sqrt(np.average(diff ** 2, weights=ref[strong]))),
+               "reference_total_orders2": float(ref.sum()), "ss_share": float(ss.sum() / (ss.sum() + ref.sum()))}
+        for key in ("render", "render, 48 classes"):
+            m = 0.5 * (ms[key][0] + ms[key][1])
+            dev = m[strong] / ref[strong] - 1
+            z = dev / se_rel
+            res[key] = {"total": float(m.sum() / ref.sum() - 1),
+                        "rms_light_weighted": float(np.sqrt(np.average(dev ** 2, weights=ref[strong]))),
+                        "worst_block": float(dev[np.argmax(np.abs(dev))]),
+                        "blocks_over_5pct": int((np.abs(dev) > 0.05).sum()),
+                        "worst_block_in_se": float(z[np.argmax(np.abs(dev))])}
+        rows[f"{t_ms:g} ms"] = res
+        write(rows, args.spp, load_start)
+
+
+def write(rows, spp, load_start):
+    OUT.mkdir(exist_ok=True)
+    load = {"start": load_start, "end": os.getloadavg()}
+    (OUT / "per_size_blocks.json").write_text(json.dumps({"rows": rows, "spp": spp, "load_average": load}, indent=1))
+    L = ["# Orders >= 2 in 2-mm blocks against a per-size random walk", "",
+         f"`python validation/check_per_size_blocks.py`: the bundled sample's diameters on {N_SIZES} sizes, "
+         f"192 x 320 px (0.3 mm), the scene's lens and voxels; reference: the unbiased hybrid with {N_SIZES} "
+         f"per-size classes at {spp} spp; models at their defaults (2^22 photons); two seeds each. Blocks of "
+         f"{BLOCK_PX} x {BLOCK_PX} px (2.1 mm) above 5 % of the brightest; light-weighted RMS of the relative "
+         "deviation; the worst block also in the reference's standard error per block (pooled over the blocks).", "",
+         "| snapshot | model | blocks | total | light-weighted RMS | worst block (in s.e.) | blocks > 5 % | "
+         "reference s.e. per block |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for t, r in rows.items():
+        for key in ("render", "render, 48 classes"):
+            d = r[key]
+            L.append(f"| {t} | {key} | {r['n_blocks']} | {100 * d['total']:+.2f} % | "
+                     f"{100 * d['rms_light_weighted']:.2f} % | {100 * d['worst_block']:+.1f} % "
+                     f"({d['worst_block_in_se']:+.1f}) | {d['blocks_over_5pct']} | "
+                     f"{100 * r['reference_se_per_block']:.2f} % |")
+    (OUT / "per_size_blocks.md").write_text("\n".join(L) + "\n")
+
+
+if __name__ == "__main__":
+    main()
