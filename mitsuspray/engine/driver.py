@@ -99,7 +99,8 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
     integrator_extra = dict(s.integrator_extra) or None
     half_angle = lens_half_angle_rad(scene, lens)
     beta_mu = getattr(inputs.medium, "beta_mu", None) if getattr(inputs.medium, "beta", None) is not None else None
-    if beta_mu is not None and not beta_angles_cover(beta_mu, single_scattering_mu_nodes(inputs.geometry, half_angle)):
+    if (single_scattering and beta_mu is not None
+            and not beta_angles_cover(beta_mu, single_scattering_mu_nodes(inputs.geometry, half_angle))):
         # a pinhole's one angle would stand for every ray of the lens's cone
         raise RenderError(
             f"{scene.source}: inputs= holds the exact single scattering at {len(beta_mu)} scattering angle(s) "

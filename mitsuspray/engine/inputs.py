@@ -118,13 +118,17 @@ def beta_angles_cover(have_mu, need_mu) -> bool:
     return _largest_step_rad(have) <= max(_largest_step_rad(need), BETA_NODE_SPACING_RAD) * (1 + 1e-6)
 
 
-def beta_covers(grid, beta_mu, beta_slab_m=None) -> bool:
+def beta_covers(grid, beta_mu, beta_slab_m=None, polarization: float | None = None) -> bool:
     """Whether ``grid``'s exact single-scattering coefficient (:class:`mitsuspray.medium.VoxelGrid`
     ``beta``) spans the ascending cosines ``beta_mu`` (its angles' range, on nodes no farther
     apart than those of ``beta_mu``) and the grid layers that overlap ``beta_slab_m`` (the
-    scene-frame ``e_normal`` range of the sheet, m; None: every layer). False without one."""
+    scene-frame ``e_normal`` range of the sheet, m; None: every layer), for the sheet
+    polarisation ``polarization`` (rad, None: unpolarised). False without one."""
     beta, have = getattr(grid, "beta", None), getattr(grid, "beta_mu", None)
     if beta is None or have is None:
+        return False
+    pol = getattr(grid, "beta_polarization", None)
+    if (pol is None) != (polarization is None) or (pol is not None and abs(float(pol) - float(polarization)) > 1e-12):
         return False
     if not beta_angles_cover(have, beta_mu):
         return False
@@ -194,7 +198,7 @@ def prepare(cloud: ParcelCloud, scene=None, *, geometry=None, grid=None, optics=
     if grid is None:
         grid = voxelize(cloud, optics, geometry, voxel_size_m=voxel_m, **beta_kw)
     elif (exact_single and hasattr(grid, "sigma_s_by_class")
-          and not beta_covers(grid, beta_kw["beta_mu"], beta_kw["beta_slab_m"])):
+          and not beta_covers(grid, beta_kw["beta_mu"], beta_kw["beta_slab_m"], beta_kw["polarization"])):
         grid = single_scattering_grid(cloud, grid, geometry, **beta_kw)  # a shared grid (pipeline): add beta to it
     sig_t, sig_s_k, lo, h = _grid_arrays(grid)
     h = np.broadcast_to(np.asarray(h, float), (3,)).astype(float)

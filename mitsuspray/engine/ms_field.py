@@ -227,7 +227,8 @@ def _bands_plan(cloud, grid, edges: np.ndarray, lens_half_angle: float, n_occupi
     m = _weights.kernel_voxels_per_axis(_weights.kernel_support(grid.kernel)
                                         * np.asarray(0.5 if half_all is None else half_all))
     need = grid.nbytes + last_scattering_bands_bytes(len(cloud), nz * ny * nx, n_occupied, B, th.size,
-                                                     m**3, min(S, len(cloud)))
+                                                     m**3, min(S, len(cloud)),
+                                                     n_sizes=int(np.unique(cloud.diameter).size))
     return th, w_sm, w_plain, half_all, S, need
 
 

@@ -71,6 +71,9 @@ class VoxelGrid:
         (P,) cosines of the scattering angle of ``beta``. [dimensionless]
     beta_k0 : int
         First z layer of ``beta``.
+    beta_polarization : float or None
+        The sheet polarisation ``beta`` was computed for (angle of the electric field to the
+        scattering plane, rad; None: unpolarised).
     kernel_width_m : numpy.ndarray or None
         (N,) float64 edge of each parcel's deposition box, >= the voxel size (None: one voxel,
         or ``"ngp"``); :func:`single_scattering_grid` reuses it. [m]
@@ -95,6 +98,7 @@ class VoxelGrid:
     beta: np.ndarray | None = None
     beta_mu: np.ndarray | None = None
     beta_k0: int = 0
+    beta_polarization: float | None = None
     kernel_width_m: np.ndarray | None = None
     derived: dict = field(default_factory=dict, repr=False)
 

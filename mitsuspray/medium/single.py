@@ -42,8 +42,8 @@ def single_scattering_grid(cloud, grid: VoxelGrid, geometry, beta_mu, beta_slab_
     Returns
     -------
     VoxelGrid
-        A copy with ``beta`` (P, nk, ny, nx) float32 [m^-1 sr^-1], ``beta_mu`` and
-        ``beta_k0``.
+        A copy with ``beta`` (P, nk, ny, nx) float32 [m^-1 sr^-1], ``beta_mu``, ``beta_k0``
+        and ``beta_polarization``.
 
     Raises
     ------
@@ -111,4 +111,5 @@ def single_scattering_grid(cloud, grid: VoxelGrid, geometry, beta_mu, beta_slab_
     mu = mu.copy()
     for v in (beta, mu):
         v.setflags(write=False)
-    return replace(grid, beta=beta, beta_mu=mu, beta_k0=k0, derived={})
+    return replace(grid, beta=beta, beta_mu=mu, beta_k0=k0, derived={},
+                   beta_polarization=None if polarization is None else float(polarization))

@@ -8,6 +8,7 @@ analytic band integrals of an isotropic phase function; and the Mie core's own C
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tracemalloc
 
@@ -227,22 +228,26 @@ def test_last_scattering_bands_memory_check_bounds_what_it_allocates():
     cover what it allocates (the peak traced by tracemalloc, which numpy reports to, beyond the
     grid it is given) and are not a vacuous overestimate (under 3x); a limit one byte short is
     refused before any allocation, with the GridTooLargeError the grid's own limit raises."""
-    cloud = io.read_snapshot(io.sample_case_path(), time=2.5e-4)
+    sample = io.read_snapshot(io.sample_case_path(), time=2.5e-4)
+    d = sample.diameter
+    binned = dataclasses.replace(sample, diameter=np.geomspace(d.min(), d.max(), 48)[
+        np.clip(np.searchsorted(np.geomspace(d.min(), d.max(), 48), d), 0, 47)])  # 48 distinct sizes
     sc = scene.load_scene("scenes/small_test.toml")
-    inp = render.prepare(cloud, sc)
     edges = ms_field.band_edges_rad(10.0, 1.0)
-    need = ms_field.last_scattering_bands_memory(cloud, inp.grid, edges, 0.0)
-    with pytest.raises(GridTooLargeError, match="last-scattering bands"):
-        ms_field.last_scattering_bands(cloud, inp.grid, inp.geometry, edges, 0.0, memory_limit_bytes=need - 1)
-    tracemalloc.start()
-    try:
-        base = tracemalloc.get_traced_memory()[0]
-        ms_field.last_scattering_bands(cloud, inp.grid, inp.geometry, edges, 0.0, memory_limit_bytes=need)
-        peak = tracemalloc.get_traced_memory()[1] - base
-    finally:
-        tracemalloc.stop()
-    beyond_grid = need - inp.grid.nbytes
-    assert peak <= beyond_grid < 3 * peak
+    for cloud in (sample, binned):
+        inp = render.prepare(cloud, sc)
+        need = ms_field.last_scattering_bands_memory(cloud, inp.grid, edges, 0.0)
+        with pytest.raises(GridTooLargeError, match="last-scattering bands"):
+            ms_field.last_scattering_bands(cloud, inp.grid, inp.geometry, edges, 0.0, memory_limit_bytes=need - 1)
+        tracemalloc.start()
+        try:
+            base = tracemalloc.get_traced_memory()[0]
+            ms_field.last_scattering_bands(cloud, inp.grid, inp.geometry, edges, 0.0, memory_limit_bytes=need)
+            peak = tracemalloc.get_traced_memory()[1] - base
+        finally:
+            tracemalloc.stop()
+        beyond_grid = need - inp.grid.nbytes
+        assert peak <= beyond_grid < 3 * peak, (np.unique(cloud.diameter).size, peak, beyond_grid)
 
 def _per_parcel_bands(cloud, grid, geometry, edges, lens_half, max_exact):
     """The band coefficients as last_scattering_bands computed them parcel by parcel: every

@@ -377,6 +377,10 @@ def test_prepare_spans_the_lens_cone_and_a_pinhole_beta_is_not_reused(dense):
     pin = render.prepare(cloud, thin, geometry=geom, acceptance_half_angle_rad=0.0)
     assert pin.grid.beta_mu.size == 1
     assert not render.beta_covers(pin.grid, inp.grid.beta_mu)
+    n_c = float(geom.to_scene(np.asarray(geom.sheet_center, float)[None])[0, 2])
+    slab = (n_c - thin.sheet.half_extent_m, n_c + thin.sheet.half_extent_m)
+    assert render.beta_covers(inp.grid, inp.grid.beta_mu, slab, None)
+    assert not render.beta_covers(inp.grid, inp.grid.beta_mu, slab, 0.3)  # made for unpolarised light
     own = render.render_snapshot(cloud, thin, spp=16, seed=3, geometry=geom).image
     reused = render.render_snapshot(cloud, thin, spp=16, seed=3, geometry=geom, grid=pin.grid).image
     np.testing.assert_array_equal(reused, own)
