@@ -17,13 +17,17 @@ inside an axial bin, so the 5-mm bins of the image are integrated exactly.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
+from mitsuspray import io
 from mitsuspray.optics import mie
 from mitsuspray import engine as render
 from mitsuspray.parcels import ParcelCloud
-from mitsuspray.scene import camera_acceptance_half_angle_rad, place, scene_from_dict, with_overrides
+from mitsuspray.scene import (camera_acceptance_half_angle_rad, default_scene, place, scene_from_dict,
+                              with_overrides)
 
 WL = 650e-9
 H = 0.25e-3  # voxel edge = pixel size, m
@@ -386,3 +390,32 @@ def test_prepare_spans_the_lens_cone_and_a_pinhole_beta_is_not_reused(dense):
     np.testing.assert_array_equal(reused, own)
     with pytest.raises(render.RenderError, match="acceptance_half_angle_rad"):
         render.render_snapshot(cloud, thin, spp=16, seed=3, inputs=pin)
+
+
+def test_thin_lens_single_scattering_is_the_aperture_average_of_tilted_pinhole_views():
+    """A telecentric thin lens focused on the sheet sees each point over the directions of its
+    aperture: the in-plane tilt of a uniform disk of half angle a follows the semicircle law,
+    so its single-scattering image is the Gauss-Chebyshev (second kind) average of pinhole
+    renders with the camera tilted by those angles about the spray axis (scattering angles
+    90 deg + x). On the 1 ms sample the visible droplets scatter 8-16 % more at 88.5 deg
+    than at 90 deg, so one stored angle for the cone (what a pinhole-prepared table gave) is
+    several per cent off; the lens render must match the tilt average instead."""
+    cloud = io.read_snapshot(io.sample_case_path(), time=1e-3)
+    base = default_scene()
+    a = math.degrees(render.lens_half_angle_rad(base))
+    kw = dict(spp=32, seed=2, max_scattering_order=1, resolution=(160, 96))  # 0.6 mm pixels
+    thin = render.render_snapshot(cloud, base, **kw).image
+    n = 5
+    i = np.arange(1, n + 1)
+    x, w = a * np.cos(i * np.pi / (n + 1)), np.sin(i * np.pi / (n + 1)) ** 2
+    w /= w.sum()
+    tilted = sum(wi * render.render_snapshot(
+        cloud, with_overrides(base, {"camera.lens": "pinhole", "camera.scattering_angle_deg": 90.0 + xi}), **kw).image
+        for xi, wi in zip(x, w))
+    chief = render.render_snapshot(cloud, with_overrides(base, {"camera.lens": "pinhole"}), **kw).image
+    assert thin.sum() == pytest.approx(tilted.sum(), rel=0.01)
+    rows = thin.shape[0] // 8 * 8
+    bt, ba = (im[:rows].sum(1).reshape(-1, 8).sum(1) for im in (thin, tilted))
+    lit = ba > 0.1 * ba.max()  # the dim nozzle bin: the lens's defocus moves light across its edge
+    np.testing.assert_allclose(bt[lit], ba[lit], rtol=0.03)
+    assert abs(chief.sum() / tilted.sum() - 1) > 0.03  # the chief ray alone is measurably off
