@@ -97,6 +97,7 @@ def bin_edges(geom, n_rows):
 def accuracy(spp):
     out = []
     base = with_overrides(default_scene(), {"grid.kernel": "ngp", "grid.voxel_size_mm": 0.3,
+                                            "grid.smoothing_length_mm": "voxel",  # ngp: one voxel per parcel
                                             "camera.lens": "pinhole"})  # the reference's chief ray
     for t in TIMES:
         cloud = sample_snapshot(t)
@@ -109,7 +110,7 @@ def accuracy(spp):
             per_a = (beta * W).sum(axis=(0, 2))
             ref_bins = axial_bins(per_a, a_lo, h, edges)
             ref_total = float(per_a.sum() * h)
-            res = render.render_snapshot(cloud, base, spp=spp, seed=1, inputs=inp)
+            res = render.render_snapshot(cloud, base, spp=spp, seed=1, inputs=inp, max_scattering_order=1)
             A = geom.pixel_size_m**2
             img_bins = np.array([res.image[a:b].sum() * A for a, b in zip(rows[:-1], rows[1:])])
             total = float(res.image.sum() * A)
@@ -137,7 +138,8 @@ def node_spacing(spacings_mrad=(0.1, 0.2, 0.5, 1.0, 2.0, 5.0), aperture_deg=1.0)
     """Interpolation error of beta(theta) on nodes (see module docstring)."""
     from mitsuspray.optics import droplet_scattering
 
-    base = with_overrides(default_scene(), {"grid.kernel": "ngp", "grid.voxel_size_mm": 0.3})
+    base = with_overrides(default_scene(), {"grid.kernel": "ngp", "grid.voxel_size_mm": 0.3,
+                                            "grid.smoothing_length_mm": "voxel"})
     half_range = np.radians(2.5)
     th = np.pi / 2 + np.linspace(-half_range, half_range, 2001)
     res = {}
