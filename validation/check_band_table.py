@@ -24,14 +24,10 @@ from mitsuspray import scene, synthetic
 from mitsuspray import engine as render
 from mitsuspray.engine import ms_field
 
+from check_per_size_blocks import blocks
+
 OUT = Path(__file__).parent / "results"
 N_PARCELS = 20_000
-BLOCK_PX = 7
-
-
-def blocks(img, b=BLOCK_PX):
-    r, c = (img.shape[0] // b) * b, (img.shape[1] // b) * b
-    return img[:r, :c].reshape(r // b, b, c // b, b).sum(axis=(1, 3))
 
 
 def main():

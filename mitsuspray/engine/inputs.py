@@ -14,6 +14,7 @@ from mitsuspray.optics import build_optics
 from mitsuspray.parcels import ParcelCloud
 from mitsuspray.engine.plugins import MediumData, SheetData
 from mitsuspray.medium import single_scattering_grid, voxelize
+from mitsuspray.medium.single import slab_layers
 
 __all__ = ["SCENE_UNIT_M", "RADIANCE_UNIT", "RenderError", "RenderInputs", "BETA_NODE_SPACING_RAD",
            "single_scattering_mu_nodes", "beta_angles_cover", "beta_covers", "prepare", "inputs_from_arrays"]
@@ -132,12 +133,7 @@ def beta_covers(grid, beta_mu, beta_slab_m=None, polarization: float | None = No
         return False
     if not beta_angles_cover(have, beta_mu):
         return False
-    nz, h, lower_n = int(grid.sigma_t.shape[0]), float(grid.voxel_size_m), float(np.asarray(grid.lower)[2])
-    k0, k1 = 0, nz
-    if beta_slab_m is not None:  # the layers single_scattering_grid stores for this slab
-        s_lo, s_hi = (float(v) for v in beta_slab_m)
-        k0 = int(np.clip(math.floor((s_lo - lower_n) / h), 0, nz))
-        k1 = int(np.clip(math.ceil((s_hi - lower_n) / h), k0, nz))
+    k0, k1 = slab_layers(grid, beta_slab_m)
     g0 = int(getattr(grid, "beta_k0", 0))
     return g0 <= k0 and g0 + int(beta.shape[1]) >= k1
 

@@ -12,7 +12,19 @@ from mitsuspray.medium import weights
 from mitsuspray.medium.grid import GridTooLargeError, VoxelGrid
 from mitsuspray.medium.weights import deposit_weights, slice_for
 
-__all__ = ["single_scattering_grid"]
+__all__ = ["single_scattering_grid", "slab_layers"]
+
+
+def slab_layers(grid: VoxelGrid, beta_slab_m=None) -> tuple[int, int]:
+    """The z layers ``[k0, k1)`` of ``grid`` that overlap the scene-frame ``e_normal`` range
+    ``beta_slab_m`` (m; None: every layer), where :func:`single_scattering_grid` stores beta."""
+    nz = grid.shape[0]
+    if beta_slab_m is None:
+        return 0, nz
+    h, lower_n = float(grid.voxel_size_m), float(np.asarray(grid.lower)[2])
+    s_lo, s_hi = (float(v) for v in beta_slab_m)
+    k0 = int(np.clip(math.floor((s_lo - lower_n) / h), 0, nz))
+    return k0, int(np.clip(math.ceil((s_hi - lower_n) / h), k0, nz))
 
 
 def single_scattering_grid(cloud, grid: VoxelGrid, geometry, beta_mu, beta_slab_m=None,
@@ -64,11 +76,7 @@ def single_scattering_grid(cloud, grid: VoxelGrid, geometry, beta_mu, beta_slab_
     nz, ny, nx = grid.shape
     h = grid.voxel_size_m
     lower = grid.lower
-    k0, k1 = 0, nz
-    if beta_slab_m is not None:
-        s_lo, s_hi = (float(v) for v in beta_slab_m)
-        k0 = int(np.clip(math.floor((s_lo - lower[2]) / h), 0, nz))
-        k1 = int(np.clip(math.ceil((s_hi - lower[2]) / h), k0, nz))
+    k0, k1 = slab_layers(grid, beta_slab_m)
     P, n_slab = mu.size, (k1 - k0) * ny * nx
     if n_slab == 0:
         return grid
