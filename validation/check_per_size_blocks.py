@@ -98,7 +98,7 @@ def main():
                         "blocks_over_5pct": int((np.abs(dev) > 0.05).sum()),
                         "worst_block_in_se": float(z[np.argmax(np.abs(dev))])}
         rows[f"{t_ms:g} ms"] = res
-        write(rows, args.spp, load_start)
+    write(rows, args.spp, load_start)  # once, at the end: a failed run keeps the last results
 
 
 def write(rows, spp, load_start):

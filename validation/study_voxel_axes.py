@@ -91,7 +91,7 @@ def main():
             print(t_ms, key, res[key]["total"], flush=True)
         res["genuine 0.3 mm grid"] = against(image(coarse, None), ref[0])
         rows[f"{t_ms:g} ms"] = res
-        write(rows, args.spp, load_start)
+    write(rows, args.spp, load_start)  # once, at the end: a failed run keeps the last results
 
 
 def write(rows, spp, load_start):
