@@ -1,6 +1,8 @@
-"""Where the default render's per-pixel noise sits: by brightness over the spray, and single
-scattering against orders >= 2. The measurement behind keeping the photon pass analog (no
-splitting toward dim regions) and the single scattering at 256 spp.
+"""Where the default render's per-pixel noise sits: by brightness over the spray, single
+scattering against orders >= 2, and orders 2 and 3 against the rest. The measurement behind
+keeping the photon pass analog (no splitting toward dim regions), the single scattering at 256
+spp, and not stratifying the photons' first scattering (order 2 carries a small part of the
+noise).
 
 The bundled 1 ms snapshot at the scene's 192 x 320, 2^22 photons and 256 spp, two seeds; each
 seed rendered once in full and once as single scattering alone (same seed and samples, so the
@@ -20,8 +22,12 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
+import math
+
 from mitsuspray import analysis, io, scene
 from mitsuspray import engine as render
+from mitsuspray.engine import ms_field
+from mitsuspray.engine.camera import lens_half_angle_rad
 
 OUT = Path(__file__).parent / "results"
 PHOTONS, SPP, SEEDS = 1 << 22, 256, (0, 1)
@@ -54,7 +60,27 @@ def main():
         bands.append({"from": lo, "to": min(hi, 1.0), "pixels": int(sel.sum()),
                       "noise_per_px": float(np.sqrt(np.mean(r_full[sel] ** 2))),
                       "share_of_mean_square": float(np.sum(r_full[sel] ** 2) / np.sum(r_full ** 2))})
-    res = {"noise_per_px": analysis.pixel_noise(*full),
+    inputs = render.prepare(cloud, spec)
+    lens_tan = math.tan(lens_half_angle_rad(spec))
+    cut = {o: [ms_field.field_image(inputs, inputs.grid, m.shape[0], m.shape[1], lens_tan,
+                                    ms_field.FieldSettings(photons=PHOTONS, seed=s, max_order=o))[0] for s in SEEDS]
+           for o in (2, 3, 256)}
+    mf = 0.5 * (cut[256][0] + cut[256][1])
+    sel = spray & (mf > 0)
+
+    def part(a, b):  # noise of a (one render) relative to the uncut field's mean, RMS over the spray
+        return float(np.sqrt(np.mean((((a - b) / np.sqrt(2.0)) / mf[sel]) ** 2)))
+
+    orders = []
+    for o in (2, 3):
+        a, b = cut[o][0][sel], cut[o][1][sel]
+        orders.append({"orders": f"2..{o}", "share_of_light": float((a + b).sum() / (2 * mf[sel].sum())),
+                       "noise_per_px": part(a, b)})
+        a2, b2 = cut[256][0][sel] - a, cut[256][1][sel] - b
+        orders.append({"orders": f"{o + 1}..", "share_of_light": float((a2 + b2).sum() / (2 * mf[sel].sum())),
+                       "noise_per_px": part(a2, b2)})
+    orders.append({"orders": "2..", "share_of_light": 1.0, "noise_per_px": part(cut[256][0][sel], cut[256][1][sel])})
+    res = {"noise_per_px": analysis.pixel_noise(*full), "orders": orders,
            "single_part_per_px": float(np.sqrt(np.mean(r_single ** 2))),
            "multiple_part_per_px": float(np.sqrt(np.mean(r_multi ** 2))),
            "single_share_of_light": float(sum(x[spray].sum() for x in single) / sum(x[spray].sum() for x in full)),
@@ -73,6 +99,10 @@ def main():
     for b in bands:
         L.append(f"| {b['from']:.2f}-{b['to']:.2f} | {b['pixels']} | {100 * b['noise_per_px']:.2f} % | "
                  f"{100 * b['share_of_mean_square']:.1f} % |")
+    L += ["", "Orders >= 2 alone (field_image, same photons with paths cut after 2 or 3 scatterings), noise of one "
+          "render relative to the uncut field's mean:", "", "| orders | share of orders >= 2 light | noise per px |",
+          "|---|---:|---:|"]
+    L += [f"| {o['orders']} | {100 * o['share_of_light']:.1f} % | {100 * o['noise_per_px']:.2f} % |" for o in orders]
     (OUT / "field_noise_split.md").write_text("\n".join(L) + "\n")
     print("\n".join(L))
 
