@@ -7,13 +7,16 @@ is the 0.3 mm grid's.
 Axes: ``e_normal`` (across the sheet: the camera's line of sight), ``e_sheet`` (the sheet's
 direction of travel), ``e_axis`` (the spray's axis). The pair average of all three axes, from
 voxel 0 and from voxel 1, is the 0.3 mm grid's medium at two placements; the genuine 0.3 mm
-grid (its own placement and deposit) is the third. The exact single-scattering coefficient
+grid (its own placement and deposit) is the third. "1-2-1" cases smooth the 0.15 mm medium
+instead by the shift-invariant filter (1/4, 1/2, 1/4) along the named axes (a variance of half a
+voxel squared, 1.5x the pair average's): if they cost less than the pairs, what the coarse grid
+loses is the blocks' placement, not smoothing. The exact single-scattering coefficient
 (the order-1 emission) stays the 0.15 mm deposit; only extinction and the size classes'
 scattering are averaged. Totals and 5-mm axial bins (above 5 % of the brightest) against the
 unaveraged 0.15 mm medium.
 
-    python validation/study_voxel_axes.py [--times-ms 0.25 0.5 1] [--spp 512]
-        -> results/voxel_axes.{md,json}
+    python validation/study_voxel_axes.py [--times-ms 0.25 0.5 1] [--spp 512] [--only CASE ...]
+        -> results/voxel_axes.{md,json} (--only: those cases, merged into the existing results)
 """
 
 from __future__ import annotations
@@ -37,7 +40,9 @@ SEEDS = (10, 11)
 AXES = {"e_normal": 0, "e_axis": 1, "e_sheet": 2}
 CASES = [("e_normal", ("e_normal",), 0), ("e_sheet", ("e_sheet",), 0), ("e_axis", ("e_axis",), 0),
          ("all three, from voxel 0", ("e_normal", "e_axis", "e_sheet"), 0),
-         ("all three, from voxel 1", ("e_normal", "e_axis", "e_sheet"), 1)]
+         ("all three, from voxel 1", ("e_normal", "e_axis", "e_sheet"), 1),
+         ("e_normal, 1-2-1", ("e_normal",), "smooth"),
+         ("all three, 1-2-1", ("e_normal", "e_axis", "e_sheet"), "smooth")]
 
 
 def pair_average(a: np.ndarray, axis: int, offset: int) -> np.ndarray:
@@ -53,10 +58,29 @@ def pair_average(a: np.ndarray, axis: int, offset: int) -> np.ndarray:
     return a
 
 
-def averaged_grid(grid, axes, offset: int):
-    """The grid with extinction and the classes' scattering pair-averaged along ``axes``."""
+def smooth_121(a: np.ndarray, axis: int) -> np.ndarray:
+    """``a`` filtered by (1/4, 1/2, 1/4) along ``axis`` (zero beyond the grid: the grid's
+    padding is empty)."""
+    a = np.asarray(a, np.float64)
+    out = 0.5 * a
+    n = a.shape[axis]
+    lo = [slice(None)] * a.ndim
+    hi = [slice(None)] * a.ndim
+    lo[axis], hi[axis] = slice(0, n - 1), slice(1, n)
+    out[tuple(hi)] += 0.25 * a[tuple(lo)]
+    out[tuple(lo)] += 0.25 * a[tuple(hi)]
+    return out
+
+
+def averaged_grid(grid, axes, offset):
+    """The grid with extinction and the classes' scattering pair-averaged along ``axes``
+    (``offset`` 0 or 1), or 1-2-1 filtered (``offset = "smooth"``)."""
     st, ss = grid.sigma_t, grid.sigma_s_by_class
     for name in axes:
+        if offset == "smooth":
+            st = smooth_121(st, AXES[name])
+            ss = smooth_121(ss, AXES[name] + 1)
+            continue
         st = pair_average(st, AXES[name], offset)
         ss = pair_average(ss, AXES[name] + 1, offset)
     alb = np.divide(ss.sum(0), st, out=np.zeros_like(st), where=st > 0)
@@ -69,7 +93,11 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--times-ms", type=float, nargs="+", default=[0.25, 0.5, 1.0])
     ap.add_argument("--spp", type=int, default=512)
+    ap.add_argument("--only", nargs="+", default=None, help="run these cases, merged into the existing results")
     args = ap.parse_args()
+    cases = [c for c in CASES if args.only is None or c[0] in args.only]
+    if args.only is not None and len(cases) != len(args.only):
+        ap.error(f"--only: unknown case among {args.only}; cases: {[c[0] for c in CASES]}")
     load_start = os.getloadavg()
     base = scene.default_scene()
     fine = scene.with_overrides(base, {"grid.voxel_size_mm": 0.15})
@@ -86,11 +114,19 @@ def main():
 
         ref = [image(fine, g15, s) for s in SEEDS]
         res = {"seed to seed (0.15 mm)": against(ref[1], ref[0])}
-        for key, axes, off in CASES:
+        for key, axes, off in cases:
             res[key] = against(image(fine, averaged_grid(g15, axes, off)), ref[0])
             print(t_ms, key, res[key]["total"], flush=True)
-        res["genuine 0.3 mm grid"] = against(image(coarse, None), ref[0])
+        if args.only is None:
+            res["genuine 0.3 mm grid"] = against(image(coarse, None), ref[0])
         rows[f"{t_ms:g} ms"] = res
+    if args.only is not None:  # merged: the other cases' and snapshots' results are kept
+        old = json.loads((OUT / "voxel_axes.json").read_text())
+        for t, r in rows.items():
+            old["rows"].setdefault(t, {}).update(r)
+        rows = old["rows"]
+        if old.get("spp") != args.spp:
+            raise SystemExit(f"--only with --spp {args.spp}: the existing results are at {old.get('spp')} spp")
     write(rows, args.spp, load_start)  # once, at the end: a failed run keeps the last results
 
 
