@@ -22,7 +22,7 @@ from mitsuspray.engine.inputs import (RADIANCE_UNIT, RenderError, RenderInputs, 
                                       single_scattering_mu_nodes)
 from mitsuspray.engine.ms_field import FieldSettings, field_image
 from mitsuspray.engine.scene_dict import mitsuba_scene
-from mitsuspray.engine.settings import RenderSettings
+from mitsuspray.engine.settings import MAX_PHOTONS, RenderSettings, RenderSettingsError
 
 tqdm = _lazy.load("tqdm")
 
@@ -78,6 +78,17 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
         raise TypeError(f"settings must be a RenderSettings, got {type(settings).__name__} "
                         "(spp, seed, ... are keywords)")
     if inputs is not None:
+        if not isinstance(inputs, RenderInputs):
+            raise TypeError(f"inputs must be a RenderInputs (from mitsuspray.engine.prepare), "
+                            f"got {type(inputs).__name__}")
+        given = [name for name, v in (("grid", grid), ("geometry", geometry), ("optics", optics)) if v is not None]
+        if given:
+            raise RenderError(f"render_snapshot: {', '.join(given)} and inputs= were both given; inputs already "
+                              "holds its geometry, grid and optics (pass one or the other)")
+        if cloud is not None and cloud is not inputs.cloud and (
+                len(cloud) != len(inputs.cloud) or str(cloud.source) != str(inputs.cloud.source)):
+            raise RenderError(f"render_snapshot: the cloud ({cloud.source}, {len(cloud)} parcels) is not the one "
+                              f"inputs= was prepared from ({inputs.cloud.source}, {len(inputs.cloud)} parcels)")
         scene = inputs.scene
     else:
         scene = scene_mod.as_scene(scene)
@@ -86,6 +97,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
                 else settings.with_overrides(**overrides))
     s = settings
     resolution = s.resolution
+    _light_pass_photons(s, scene)  # too many photons cost no optics or voxels either
     if inputs is None:
         # the film is checked before optics and voxels are built, like the grid
         _check_film_memory(*(resolution if resolution is not None else scene.camera.image_shape),
@@ -113,6 +125,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
                         round(spp * rows_ * cols_ * s.light_photons_per_sample)))
     hybrid = estimator == "hybrid" and method == "sheet" and order > 1
     field_ms = estimator == "field" and method == "sheet" and order > 1
+    field_photons = _light_pass_photons(s, scene)[1]
     cone_deg = s.forward_cone_deg
     cos_cone = math.cos(math.radians(cone_deg))
     chain = None
@@ -132,6 +145,9 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
     passes = min(passes, spp)
     base, extra = divmod(spp, passes)
     counts = [base + (1 if i < extra else 0) for i in range(passes)]
+    # Mitsuba indexes one call's samples with 32-bit integers: a larger call crashes the process
+    per_call = max(1, MAX_SAMPLES_PER_CALL // (int(rows_) * int(cols_)))
+    counts = [min(per_call, n - k) for n in counts for k in range(0, n, per_call)]
     sampler = "multijitter" if method == "sheet" else "independent"
     if sampler == "multijitter":  # Mitsuba rounds n up to a*ceil(n/a), a = floor(sqrt(n)):
         counts = [c for n in counts for c in _multijitter_split(n)]  # split to keep spp exact
@@ -172,8 +188,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
         t2 = time.perf_counter()
         ms, field_info = field_image(
             inputs, inputs.grid, image.shape[0], image.shape[1], math.tan(half_angle),
-            FieldSettings(photons=int(light_photons if light_photons is not None else spp * s.field_photons_per_spp),
-                          forward_cone_deg=cone_deg, band_deg=s.field_band_deg,
+            FieldSettings(photons=field_photons, forward_cone_deg=cone_deg, band_deg=s.field_band_deg,
                           seed=pass_seed(seed, LIGHT_PASS), max_order=order))
         image = image + ms
         t_light = time.perf_counter() - t2
@@ -190,10 +205,16 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
     if not np.isfinite(image).all():
         raise RenderError(f"{inputs.cloud.source}: the render produced non-finite pixels")
     if float(image.max()) <= 0.0:
+        crop = ""
+        r0, c0 = inputs.geometry.image_shape
+        if resolution is not None and int(resolution[0]) * c0 < r0 * int(resolution[1]):
+            kept = resolution[0] * c0 / (resolution[1] * r0)
+            crop = (f"; resolution {tuple(resolution)} keeps only the top {kept:.0%} of the {r0}x{c0} camera's "
+                    "field of view (the pixel size follows the columns)")
         raise RenderError(
             f"{inputs.cloud.source}: the render is all zero: no lit droplet is seen by the "
             f"camera (coverage {inputs.geometry.coverage}); check the sheet position/height and "
-            f"the camera's field of view in {scene.source}")
+            f"the camera's field of view in {scene.source}{crop}")
     meta = _metadata(inputs, mi, method=method, spp=spp, seed=seed, order=order, passes=len(counts),
                      seconds=seconds, load_seconds=t_load, variant=variant,
                      shape=image.shape, single_scattering=single_scattering,
@@ -264,6 +285,28 @@ def _check_film_memory(rows: int, cols: int, scene) -> None:
             f"for the film and the render's working arrays ({FILM_BYTES_PER_PIXEL} B per pixel), "
             f"above grid.memory_limit_MB = {limit / 2**20:.0f}; use a smaller camera.resolution "
             "or raise grid.memory_limit_MB")
+
+
+def _light_pass_photons(s: RenderSettings, scene) -> tuple[int, int]:
+    """Photons of the hybrid's and of the field's light pass for settings ``s``; a
+    :class:`RenderSettingsError` where the one the render traces exceeds :data:`MAX_PHOTONS`."""
+    rows, cols = s.resolution if s.resolution is not None else scene.camera.image_shape
+    lp = s.light_photons
+    hyb = int(lp if lp is not None else max(MIN_PHOTONS_PER_SPP * s.spp,
+                                            round(s.spp * rows * cols * s.light_photons_per_sample)))
+    fld = int(lp if lp is not None else s.spp * s.field_photons_per_spp)
+    if s.method == "sheet" and s.max_scattering_order > 1 and s.estimator in ("hybrid", "field"):
+        traced, how = ((hyb, "light_photons_per_sample x pixels") if s.estimator == "hybrid"
+                       else (fld, "field_photons_per_spp"))
+        if traced > MAX_PHOTONS:
+            raise RenderSettingsError(
+                f"{scene.source}: the light pass would trace {traced:.3g} photons (light_photons, or spp x {how}), "
+                f"more than {MAX_PHOTONS:.3g} (about a day on a 2-core machine); use fewer")
+    return hyb, fld
+
+
+#: Most camera samples (spp x pixels) of one Mitsuba render call; more spp are split over passes.
+MAX_SAMPLES_PER_CALL = 1 << 30
 
 
 def _multijitter_count(n: int) -> int:

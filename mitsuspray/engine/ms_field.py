@@ -75,7 +75,7 @@ from mitsuspray.medium.grid import GridTooLargeError
 from mitsuspray.medium.weights import deposit_weights, slice_for
 from mitsuspray.engine.plugins._data import face_cells
 from mitsuspray.engine.camera import camera_data
-from mitsuspray.engine.inputs import SCENE_UNIT_M
+from mitsuspray.engine.inputs import SCENE_UNIT_M, RenderError
 
 ndimage = _lazy.load("scipy.ndimage")
 sparse = _lazy.load("scipy.sparse")
@@ -369,7 +369,21 @@ def _overlap(n_pix: int, px: float, u0: float, n_int: int, s: float) -> np.ndarr
     return np.clip(np.minimum(a + px, b + s) - np.maximum(a, b), 0.0, None) / px
 
 
-def _aligned_grid(cam, med, rows: int, cols: int, step: float):
+def check_pass_memory(rows: int, cols: int, ri: int, ci: int, limit_bytes: int, source: str = "") -> None:
+    """Refuse a camera pass whose internal grid (ri x ci cells, three float64 images) and pixel
+    weights (rows x ri and cols x ci) exceed ``limit_bytes``, before they are allocated: an
+    image far wider or taller than the scene's field of view at its pixel size (the pixel
+    size follows the columns) would need more cells than any voxel grid."""
+    need = 8 * (3 * int(ri) * int(ci) + int(rows) * int(ri) + int(cols) * int(ci))
+    if need > int(limit_bytes):
+        raise RenderError(
+            f"{source}: a {int(rows)} x {int(cols)} px image needs a {int(ri)} x {int(ci)} cell camera pass "
+            f"({need / 2**20:.0f} MiB), above grid.memory_limit_MB = {int(limit_bytes) / 2**20:.0f}: the pixel "
+            "size is the field of view's width / cols, so rows / cols far from the camera's own aspect ratio "
+            "reach far beyond the field of view; check resolution (rows, cols)")
+
+
+def _aligned_grid(cam, med, rows: int, cols: int, step: float, limit_bytes: int, source: str = ""):
     """An internal pass grid whose cells nest in the voxel columns, where the image axes run
     along two grid axes of equal voxel edge: (its camera, row and column area weights onto the
     pixels), else None. Footprint points at fixed fractions of pixels that straddle voxel edges
@@ -396,6 +410,7 @@ def _aligned_grid(cam, med, rows: int, cols: int, step: float):
     u0, v0 = start(a_c, e_c), start(a_r, e_r)
     ci = int(math.ceil((cols * px - u0) / s - 1e-9))
     ri = int(math.ceil((rows * px - v0) / s - 1e-9))
+    check_pass_memory(rows, cols, ri, ci, limit_bytes, source)
     cam_i = replace(cam, image_origin=org + u0 * e_c + v0 * e_r, pixel_size=s)
     return cam_i, _overlap(rows, px, v0, ri, s), _overlap(cols, px, u0, ci, s)
 
@@ -511,6 +526,20 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
     """
     t0 = time.perf_counter()
     med, sheet = inputs.medium, inputs.sheet
+    cam = camera_data(inputs, rows, cols, lens_tan)
+    # the camera pass on an internal grid no finer than half a voxel, resampled to the pixels (checked
+    # before the photons are traced)
+    px = float(cam.pixel_size)
+    step = max(px, 0.5 * float(med.voxel.min()))
+    limit, src = int(inputs.scene.grid.memory_limit_bytes), str(inputs.scene.source)
+    aligned = _aligned_grid(cam, med, rows, cols, step, limit, src) if settings.align else None
+    if aligned is not None:
+        cam_i, Wr, Wc = aligned
+        ri, ci = Wr.shape[1], Wc.shape[1]
+    else:
+        ri, ci = max(1, int(round(rows * px / step))), max(1, int(round(cols * px / step)))
+        check_pass_memory(0, 0, ri, ci, limit, src)
+        cam_i = camera_data(inputs, ri, ci, lens_tan) if (ri, ci) != (rows, cols) else cam
     n0, n1, n2 = med.shape
     u = SCENE_UNIT_M
     lens_half = math.atan(float(lens_tan))
@@ -532,7 +561,6 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
     sig_eff = np.clip(sig_t - fwd, 0.0, None)
     t1 = time.perf_counter()
 
-    cam = camera_data(inputs, rows, cols, lens_tan)
     tele = cam.projection == "telecentric"
     cam_vec = np.asarray(cam.camera_dir if tele else cam.camera_position, float)
     rng = np.random.default_rng([int(settings.seed), 0xF1E1D])
@@ -578,16 +606,6 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
                   / np.linalg.norm(v, axis=0))
     j_ss = _sheet_source(inputs, mu_cam).ravel()
 
-    # the pass on an internal grid no finer than half a voxel, resampled to the pixels
-    px = float(cam.pixel_size)
-    step = max(px, 0.5 * float(med.voxel.min()))
-    aligned = _aligned_grid(cam, med, rows, cols, step) if settings.align else None
-    if aligned is not None:
-        cam_i, Wr, Wc = aligned
-        ri, ci = Wr.shape[1], Wc.shape[1]
-    else:
-        ri, ci = max(1, int(round(rows * px / step))), max(1, int(round(cols * px / step)))
-        cam_i = camera_data(inputs, ri, ci, lens_tan) if (ri, ci) != (rows, cols) else cam
     out = np.zeros((3, ri, ci))
     fk.camera_pass(ri, ci, np.asarray(cam_i.image_origin, float), np.asarray(cam_i.e_col, float),
                    np.asarray(cam_i.e_row, float), float(cam_i.pixel_size), tele, cam_vec,

@@ -21,7 +21,17 @@ from mitsuspray._llvm import DEFAULT_VARIANT
 from mitsuspray.engine.inputs import RenderError
 
 __all__ = ["RenderSettings", "DBISettings", "RenderSettingsError", "SCENE_KEYS", "METHODS",
-           "ESTIMATORS", "LENSES", "FORWARD_CHAINS"]
+           "ESTIMATORS", "LENSES", "FORWARD_CHAINS", "MAX_PHOTONS", "FIELD_MAX_CONE_DEG"]
+
+
+#: Most photons one light pass traces (``light_photons``, or what the per-sample and per-spp
+#: counts give): 2^36, about a day at the photon pass's ~10^6 photons/s on 2 cores.
+MAX_PHOTONS = 1 << 36
+
+#: Widest forward cone of the field estimator, deg: inside it a droplet's scattering stays in the
+#: camera ray, an approximation whose bias grows about as the cone cubed (orders >= 2: -1.6 % at
+#: 20 deg against 10 deg, validation/results/field_cone.md; -65 % at 89 deg against the hybrid).
+FIELD_MAX_CONE_DEG = 20.0
 
 
 class RenderSettingsError(RenderError, ArgumentError):
@@ -128,7 +138,8 @@ class RenderSettings:
     light_photons_per_sample : photons the hybrid traces per camera sample, > 0
         [photons / (pixel sample)]. Scene: ``[integrator] light_photons_per_sample``.
     forward_cone_deg : half angle of the forward cone that splits the hybrid's paths (and the
-        field's camera-ray share), in (0, 90) [deg]. Scene: ``[integrator] forward_cone_deg``.
+        field's camera-ray share), in (0, 90) [deg], at most :data:`FIELD_MAX_CONE_DEG` with the
+        field estimator. Scene: ``[integrator] forward_cone_deg``.
     forward_chain : 2, 3, 4 or ``"auto"`` (forward scatterings the hybrid leaves to the camera
         walk). Scene: ``[integrator] forward_chain``.
     field_photons_per_spp : photons the field estimator traces per spp, >= 1 [photons].
@@ -136,11 +147,13 @@ class RenderSettings:
     field_band_deg : width of the field estimator's angular bands, in [0.05, 10] [deg].
         Scene: ``[integrator] field_band_deg``.
     lens : ``"pinhole"`` or ``"thin"``. Scene: ``[camera] lens``.
-    resolution : (rows, cols) pixels to render over the scene's field of view, each >= 1;
-        None: the scene's camera resolution.
+    resolution : (rows, cols) pixels, each >= 1; None: the scene's camera resolution. The pixel
+        size is the field of view's width / cols and the image starts at the field's top-left
+        corner, so rows / cols other than the camera's aspect ratio crop the field of view at
+        the bottom (fewer rows) or extend it beyond (more).
     passes : render passes the spp are split into, >= 1 (at most spp are used); None: about
         8 spp per pass with a progress bar, one pass otherwise.
-    light_photons : photons the hybrid or field estimator traces in all, >= 1; None: from
+    light_photons : photons the hybrid or field estimator traces in all, in [1, 2^36]; None: from
         ``light_photons_per_sample`` (hybrid) or ``field_photons_per_spp`` (field).
     single_scattering : include order 1 (False: orders >= 2 only, for studies).
     variant : Mitsuba variant.
@@ -183,6 +196,10 @@ class RenderSettings:
                                                 lambda v: v > 0))
         put("forward_cone_deg", _number(self.forward_cone_deg, "forward_cone_deg",
                                         "an angle in (0, 90) deg", lambda v: 0 < v < 90))
+        if self.estimator == "field" and self.forward_cone_deg > FIELD_MAX_CONE_DEG:
+            raise _err("forward_cone_deg", f"an angle in (0, {FIELD_MAX_CONE_DEG:g}] deg with estimator = 'field' "
+                       "(its camera ray keeps the cone's scattering, biased beyond; the hybrid takes up to 90)",
+                       self.forward_cone_deg)
         chain = self.forward_chain
         if isinstance(chain, bool) or chain not in FORWARD_CHAINS:
             raise _err("forward_chain", "2, 3, 4 or 'auto'", chain)
@@ -202,7 +219,7 @@ class RenderSettings:
         if self.passes is not None:
             put("passes", _count(self.passes, "passes"))
         if self.light_photons is not None:
-            put("light_photons", _count(self.light_photons, "light_photons"))
+            put("light_photons", _count(self.light_photons, "light_photons", maximum=MAX_PHOTONS))
         if not isinstance(self.single_scattering, bool):
             raise _err("single_scattering", "True or False", self.single_scattering)
         if not isinstance(self.variant, str) or not self.variant:

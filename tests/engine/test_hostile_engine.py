@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mitsuspray.io import read_snapshot, sample_case_path
@@ -22,3 +23,57 @@ def test_film_memory_checked_before_rendering(tmp_path, monkeypatch):
     with pytest.raises(render.RenderError, match=r"16384x16384 pixel film needs about 16384 MiB.*"
                                                   r"grid.memory_limit_MB = 2048"):
         render.render_snapshot(read_snapshot(sample_case_path(), time=0.001), sc)
+
+
+@pytest.fixture(scope="module")
+def small_inputs():
+    from mitsuspray import engine as render
+    from mitsuspray.scene import load_scene
+
+    cloud = read_snapshot(sample_case_path(), time=0.001)
+    return cloud, render.prepare(cloud, load_scene(Path(__file__).parents[2] / "scenes" / "small_test.toml"))
+
+
+def test_inputs_must_be_prepared_inputs_of_the_cloud_and_stand_alone(small_inputs):
+    from mitsuspray import engine as render
+
+    cloud, inp = small_inputs
+    kw = dict(spp=1, light_photons=1000, resolution=(16, 16))
+    with pytest.raises(TypeError, match="inputs must be a RenderInputs .* got str"):
+        render.render_snapshot(cloud, inputs="inputs.npz", **kw)
+    with pytest.raises(render.RenderError, match="grid and inputs= were both given"):
+        render.render_snapshot(cloud, inputs=inp, grid=inp.grid, **kw)
+    with pytest.raises(render.RenderError, match=r"100 parcels\) is not the one inputs= was prepared from"):
+        render.render_snapshot(cloud.subset(list(range(100))), inputs=inp, **kw)
+    assert render.render_snapshot(cloud, inputs=inp, **kw).image.shape == (16, 16)
+
+
+def test_samples_beyond_one_mitsuba_call_are_split_into_passes(small_inputs, monkeypatch):
+    # Mitsuba crashed the process past 2^31 samples in one call; each call now holds at most
+    # MAX_SAMPLES_PER_CALL: with room for two spp, 5 spp run as passes of 2, 2 and 1, the
+    # image of passes=3 exactly (same counts, same pass seeds)
+    from mitsuspray import engine as render
+
+    cloud, inp = small_inputs
+    kw = dict(spp=5, seed=3, max_scattering_order=1, resolution=(16, 16))
+    monkeypatch.setattr(render.driver, "MAX_SAMPLES_PER_CALL", 2 * 16 * 16)
+    split = render.render_snapshot(cloud, inputs=inp, **kw)
+    monkeypatch.undo()
+    three = render.render_snapshot(cloud, inputs=inp, passes=3, **kw)
+    one = render.render_snapshot(cloud, inputs=inp, **kw)
+    assert split.metadata["integrator"]["passes"] == 3
+    assert one.metadata["integrator"]["passes"] == 2  # 4 + 1: the multijitter sampler's own split
+    np.testing.assert_array_equal(split.image, three.image)
+    assert not np.array_equal(split.image, one.image)
+
+
+def test_a_camera_pass_far_beyond_the_field_of_view_is_refused_before_the_photons(small_inputs, monkeypatch):
+    # the pixel size follows the columns: 5000 x 1 px spans 5000 fields of view in height
+    from mitsuspray import engine as render
+    from mitsuspray.engine import _field_kernels
+
+    cloud, inp = small_inputs
+    monkeypatch.setattr(_field_kernels, "trace_source", lambda *a: pytest.fail("photons traced first"))
+    with pytest.raises(render.RenderError, match=r"5000 x 1 px image needs a .* cell camera pass.*check resolution"):
+        render.render_snapshot(cloud, inputs=inp, spp=1, light_photons=1000, resolution=(5000, 1),
+                               single_scattering=False)

@@ -93,6 +93,7 @@ BAD = [
     ("resolution", (8,), "(rows, cols)"), ("passes", 0, ">= 1"), ("light_photons", 0.5, ">= 1"),
     ("single_scattering", 1, "True or False"), ("variant", "", "variant"),
     ("integrator_extra", [1], "dict"),
+    ("forward_cone_deg", 30.0, "with estimator = 'field'"), ("light_photons", 2**40, "<= 68719476736"),
 ]
 
 
@@ -302,3 +303,17 @@ def test_a_sample_count_past_the_scene_bound_is_refused_before_rendering(spp, tm
                    "--out", str(out), "--spp", str(spp)])
     assert rc == 2 and "<= 16777216" in capsys.readouterr().err
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_the_field_cone_bound_is_the_field_estimators_only():
+    # the hybrid is unbiased at any cone; the field keeps the cone's scattering in the camera ray
+    assert RenderSettings(estimator="hybrid", forward_cone_deg=30.0).forward_cone_deg == 30.0
+    assert RenderSettings(estimator="field", forward_cone_deg=20.0).forward_cone_deg == 20.0
+
+
+def test_too_many_light_pass_photons_are_refused_before_any_work():
+    # 2^20 spp x 2^17 photons per spp = 2^37 photons, each factor inside its own range
+    with pytest.raises(RenderSettingsError, match=r"would trace 1.37e\+11 photons .*field_photons_per_spp"):
+        render.render_snapshot(None, SMALL, spp=2**20, field_photons_per_spp=2**17)
+    with pytest.raises(RenderSettingsError, match=r"light_photons_per_sample x pixels"):
+        render.render_snapshot(None, SMALL, spp=2**24, estimator="hybrid", light_photons_per_sample=100.0)
