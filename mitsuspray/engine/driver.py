@@ -21,7 +21,7 @@ from mitsuspray.engine.camera import camera_data, lens_half_angle_rad, rescaled_
 from mitsuspray.engine.inputs import (RADIANCE_UNIT, RenderError, RenderInputs, beta_angles_cover, prepare,
                                       single_scattering_mu_nodes)
 from mitsuspray.engine.ms_field import FieldSettings, field_image
-from mitsuspray.engine.scene_dict import mitsuba_scene
+from mitsuspray.engine.scene_dict import load_mitsuba, mitsuba_scene
 from mitsuspray.engine.settings import MAX_PHOTONS, RenderSettings, RenderSettingsError
 
 tqdm = _lazy.load("tqdm")
@@ -98,6 +98,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
     s = settings
     resolution = s.resolution
     _light_pass_photons(s, scene)  # too many photons cost no optics or voxels either
+    _check_variant(s.variant)
     if inputs is None:
         # the film is checked before optics and voxels are built, like the grid
         _check_film_memory(*(resolution if resolution is not None else scene.camera.image_shape),
@@ -285,6 +286,16 @@ def _check_film_memory(rows: int, cols: int, scene) -> None:
             f"for the film and the render's working arrays ({FILM_BYTES_PER_PIXEL} B per pixel), "
             f"above grid.memory_limit_MB = {limit / 2**20:.0f}; use a smaller camera.resolution "
             "or raise grid.memory_limit_MB")
+
+
+def _check_variant(variant: str) -> None:
+    """Mitsuba set to ``variant`` now, so that a variant this machine lacks (or cannot run: a
+    CUDA one without a GPU) is a :class:`RenderSettingsError` before optics and voxels."""
+    try:
+        load_mitsuba(variant)
+    except (RuntimeError, ImportError) as exc:
+        raise RenderSettingsError(f"variant must be a Mitsuba variant this machine runs, got {variant!r}: "
+                                  f"{str(exc).strip().splitlines()[-1]}") from None
 
 
 def _light_pass_photons(s: RenderSettings, scene) -> tuple[int, int]:

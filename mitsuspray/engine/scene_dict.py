@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 
 from mitsuspray._llvm import DEFAULT_VARIANT, import_mitsuba
-from mitsuspray.engine.plugins import register_all, register_data
+from mitsuspray.engine.plugins import register_all, register_data, release_data
 from mitsuspray.engine.camera import rescaled_geometry, sensor_dict
 from mitsuspray.engine.inputs import RenderError, RenderInputs
 
@@ -80,7 +80,16 @@ def mitsuba_scene(inputs: RenderInputs, *, method: str = "sheet", spp: int = 16,
         "sheet": {"type": "sheet_emitter", "data_key": skey},
     }
     if method == "sheet":  # the sheet integrator reads the grid itself: no Mitsuba medium copy
-        return mi, mi.load_dict(scene_dict), (mkey, skey)
+        try:
+            return mi, mi.load_dict(scene_dict), (mkey, skey)
+        except RuntimeError as exc:
+            if not integrator_extra:
+                raise
+            release_data(mkey)
+            release_data(skey)
+            why = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+            raise RenderError(f"integrator_extra {sorted(integrator_extra)}: the sheet integrator refused them "
+                              f"({why[-300:]})") from None
     sig_t = med.sigma_t
     alb = np.where(sig_t > 0, med.sigma_s / np.where(sig_t > 0, sig_t, 1.0), 0.0)
     scene_dict.update({

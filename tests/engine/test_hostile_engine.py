@@ -77,3 +77,20 @@ def test_a_camera_pass_far_beyond_the_field_of_view_is_refused_before_the_photon
     with pytest.raises(render.RenderError, match=r"5000 x 1 px image needs a .* cell camera pass.*check resolution"):
         render.render_snapshot(cloud, inputs=inp, spp=1, light_photons=1000, resolution=(5000, 1),
                                single_scattering=False)
+
+
+def test_a_variant_the_machine_cannot_run_is_refused_before_any_work(monkeypatch):
+    from mitsuspray import engine as render
+
+    monkeypatch.setattr(render.driver, "prepare", lambda *a, **k: pytest.fail("optics/voxels built first"))
+    with pytest.raises(render.RenderSettingsError, match=r"variant must be a Mitsuba variant .* got 'bogus'"):
+        render.render_snapshot(None, Path(__file__).parents[2] / "scenes" / "small_test.toml", variant="bogus")
+
+
+def test_an_unknown_integrator_property_names_integrator_extra(small_inputs):
+    from mitsuspray import engine as render
+
+    cloud, inp = small_inputs
+    with pytest.raises(render.RenderError, match=r"integrator_extra \['no_such_property'\].*unreferenced"):
+        render.render_snapshot(cloud, inputs=inp, spp=1, light_photons=1000, resolution=(16, 16),
+                               integrator_extra={"no_such_property": 1})
