@@ -193,6 +193,12 @@ def _band_weights(edges: np.ndarray, lens_half_angle: float):
     return th, sm / om_b[None], plain
 
 
+#: (rows x bands) elements of the float64 arrays a chunk of :func:`last_scattering_bands` makes at
+#: once (~32 MB): its parcels' bands and each block of its product on the voxels it touches, which
+#: a kernel of m^3 voxels makes up to m^3 times as many as its parcels.
+BAND_BLOCK = 1 << 22
+
+
 def last_scattering_bands_bytes(n_parcels: int, n_voxels: int, n_occupied: int, n_bands: int,
                                 n_sub: int, kernel_voxels: int, chunk: int, n_sizes: int | None = None) -> int:
     """Most bytes :func:`last_scattering_bands` allocates beyond the grid, from its sizes: the
@@ -201,13 +207,17 @@ def last_scattering_bands_bytes(n_parcels: int, n_voxels: int, n_occupied: int, 
     (~120 bytes); the node table of at most :data:`MAX_EXACT_BAND_DIAMETERS` sizes at the
     ``n_sub`` sub-angles (``n_sizes``, default as many as parcels up to that), with the Mie
     evaluation's and the re-ordered copy; the sub-angle
-    weights; and one chunk of ``chunk`` parcels, each touching ``kernel_voxels`` voxels
-    (indices, weights, the sparse product) and holding its bands.
+    weights; one chunk of ``chunk`` parcels, each touching ``kernel_voxels`` voxels
+    (indices, weights, the sparse matrix: ~100 bytes per pair) and holding its bands; and one
+    block of the chunk's product on the voxels it touches (at most ``n_occupied`` and ``chunk x
+    kernel_voxels``, in blocks of :data:`BAND_BLOCK` / ``n_bands`` rows): float64, with the
+    float32 copy of those rows of the bands.
     tests/engine/test_ms_field.py checks it against the traced peak."""
     per_parcel = 120
     k = min(int(n_parcels if n_sizes is None else n_sizes), MAX_EXACT_BAND_DIAMETERS)
     nodes = 4 * k * n_sub * 8
-    chunk_b = chunk * (kernel_voxels * 100 + n_bands * 24)
+    rows = min(n_occupied, chunk * kernel_voxels, max(1, BAND_BLOCK // max(n_bands, 1)))
+    chunk_b = chunk * (kernel_voxels * 100 + n_bands * 24) + rows * (n_bands * 12 + 8)
     return int(n_occupied * (n_bands * 4 + 8) + n_voxels * 8 + n_parcels * per_parcel + nodes
                + 3 * n_sub * n_bands * 8 + chunk_b)
 
@@ -223,7 +233,7 @@ def _bands_plan(cloud, grid, edges: np.ndarray, lens_half_angle: float, n_occupi
     half_all = None if kw is None else np.asarray(kw, float) / (2.0 * float(grid.voxel_size_m))
     # a chunk's (parcels x bands) rows stay ~32 MB; the parcels in the order of their voxels, so
     # that each chunk adds to few voxels' rows
-    S = max(1, min(slice_for(half_all, int(_weights.DEPOSIT_SLICE), grid.kernel), (1 << 22) // max(B, 1)))
+    S = max(1, min(slice_for(half_all, int(_weights.DEPOSIT_SLICE), grid.kernel), BAND_BLOCK // max(B, 1)))
     m = _weights.kernel_voxels_per_axis(_weights.kernel_support(grid.kernel)
                                         * np.asarray(0.5 if half_all is None else half_all))
     need = grid.nbytes + last_scattering_bands_bytes(len(cloud), nz * ny * nx, n_occupied, B, th.size,
@@ -287,6 +297,7 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     acc = np.zeros((V, B), np.float32)  # each chunk's sums in float64, added in float32
     acc_fwd = np.zeros(V)
     dims = np.array([nx, ny, nz], dtype=np.int64)
+    R = max(1, BAND_BLOCK // max(B, 1))  # voxels per block of a chunk's product
     # dC/dOmega is linear in the node values (the distinct diameters, or the table's sizes with
     # each parcel linear in size parameter between two), and so are the band averages and the
     # forward cone's remainder: both once per node, then each parcel's interpolation of them
@@ -319,8 +330,15 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
         ww = w[okt]
         # sum over the chunk's (voxel, parcel) pairs as a sparse product (np.add.at is slow)
         vu, vk = np.unique(vi, return_inverse=True)
-        acc[vu] += sparse.csr_matrix((ww, (vk, rows[0])), shape=(vu.size, band.shape[0])) @ band
         acc_fwd += np.bincount(vi, weights=ww * fwd[rows[0]], minlength=V)
+        prod = sparse.csr_matrix((ww, (vk, rows[0])), shape=(vu.size, band.shape[0]))
+        del ci, cw, li, ok, w, okt, rows, vi, ww, vk
+        # the product in blocks of voxels: a wide kernel touches up to m^3 voxels per parcel,
+        # and (voxels x bands) float64 with its float32 copy of acc would outgrow the chunk
+        for r in range(0, vu.size, R):
+            part = prod if vu.size <= R else prod[r:r + R]
+            acc[vu[r:r + R]] += part @ band
+        del prod, part, vu, band, fwd
     inv_v = 1.0 / h**3
     acc *= np.float32(inv_v)
     return occupied, acc, np.clip(acc_fwd * inv_v, 0.0, None)

@@ -227,15 +227,18 @@ def test_last_scattering_bands_memory_check_bounds_what_it_allocates():
     """The bytes last_scattering_bands checks against grid.memory_limit before allocating
     cover what it allocates (the peak traced by tracemalloc, which numpy reports to, beyond the
     grid it is given) and are not a vacuous overestimate (under 3x); a limit one byte short is
-    refused before any allocation, with the GridTooLargeError the grid's own limit raises."""
+    refused before any allocation, with the GridTooLargeError the grid's own limit raises. The
+    fine grid's kernel spans 4 voxels per axis: its chunk touches ~20x more voxels than parcels
+    (the estimate was 0.44x the peak when it counted the product by parcels)."""
     sample = io.read_snapshot(io.sample_case_path(), time=2.5e-4)
     d = sample.diameter
     binned = dataclasses.replace(sample, diameter=np.geomspace(d.min(), d.max(), 48)[
         np.clip(np.searchsorted(np.geomspace(d.min(), d.max(), 48), d), 0, 47)])  # 48 distinct sizes
     sc = scene.load_scene("scenes/small_test.toml")
+    fine = dataclasses.replace(sc, grid=dataclasses.replace(sc.grid, voxel_size_m=0.15e-3))
     edges = ms_field.band_edges_rad(10.0, 1.0)
-    for cloud in (sample, binned):
-        inp = render.prepare(cloud, sc)
+    for cloud, spec in ((sample, sc), (binned, sc), (binned, fine)):
+        inp = render.prepare(cloud, spec)
         need = ms_field.last_scattering_bands_memory(cloud, inp.grid, edges, 0.0)
         with pytest.raises(GridTooLargeError, match="last-scattering bands"):
             ms_field.last_scattering_bands(cloud, inp.grid, inp.geometry, edges, 0.0, memory_limit_bytes=need - 1)
@@ -248,6 +251,31 @@ def test_last_scattering_bands_memory_check_bounds_what_it_allocates():
             tracemalloc.stop()
         beyond_grid = need - inp.grid.nbytes
         assert peak <= beyond_grid < 3 * peak, (np.unique(cloud.diameter).size, peak, beyond_grid)
+
+
+def test_last_scattering_bands_in_small_chunks_and_blocks_are_the_same_and_bounded(monkeypatch):
+    """Chunks of parcels and blocks of the product's voxels 64x smaller than the default (7
+    chunks, each product in 17-33 blocks, on the fine grid whose kernel spans 4 voxels per
+    axis) give the same bands to float32 rounding, and their peak stays within the estimate."""
+    sample = io.read_snapshot(io.sample_case_path(), time=2.5e-4)
+    sc = scene.load_scene("scenes/small_test.toml")
+    inp = render.prepare(sample, dataclasses.replace(sc, grid=dataclasses.replace(sc.grid, voxel_size_m=0.15e-3)))
+    edges = ms_field.band_edges_rad(10.0, 1.0)
+    occ, beta, fwd = ms_field.last_scattering_bands(sample, inp.grid, inp.geometry, edges, 0.0)
+    monkeypatch.setattr(ms_field, "BAND_BLOCK", ms_field.BAND_BLOCK // 64)
+    need = ms_field.last_scattering_bands_memory(sample, inp.grid, edges, 0.0)
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        occ2, beta2, fwd2 = ms_field.last_scattering_bands(sample, inp.grid, inp.geometry, edges, 0.0,
+                                                           memory_limit_bytes=need)
+        peak = tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+    assert peak <= need - inp.grid.nbytes
+    np.testing.assert_array_equal(occ2, occ)
+    np.testing.assert_allclose(beta2, beta, rtol=1e-5, atol=1e-6 * float(beta.max()))
+    np.testing.assert_allclose(fwd2, fwd, rtol=1e-12, atol=1e-12 * float(fwd.max()))
 
 def _per_parcel_bands(cloud, grid, geometry, edges, lens_half, max_exact):
     """The band coefficients as last_scattering_bands computed them parcel by parcel: every
