@@ -7,6 +7,7 @@ that a bad argument never costs a render and never leaves a partial output behin
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from pathlib import Path
@@ -61,10 +62,65 @@ def check_count(value, arg: str, minimum: int = 1, maximum: int | None = None) -
     return int(value)
 
 
+#: Bytes the atomic writers' hidden temporary name (``.<name>.<pid>.<8 hex>.tmp``,
+#: :func:`mitsuspray._files.temporary_name`) adds to its target's name, for pids of up to 7
+#: digits (Linux's most, 2**22).
+TEMPORARY_NAME_EXTRA = len(".") + len(".4194304.0123abcd.tmp")
+
+#: Longest file name where the file system does not say (``PC_NAME_MAX``), bytes.
+DEFAULT_NAME_MAX = 255
+
+
+def _exists(p: Path) -> bool:
+    try:
+        return p.exists()
+    except OSError as exc:  # a name too long for its folder (Python 3.11 raises): not there
+        if exc.errno != errno.ENAMETOOLONG:
+            raise
+        return False
+
+
 def _nearest_existing(path: Path) -> Path:
     p = path
-    while not p.exists() and p != p.parent:
+    while not _exists(p) and p != p.parent:
         p = p.parent
+    return p
+
+
+def _name_max(folder: Path) -> int:
+    """Longest file name ``folder``'s file system takes, bytes (:data:`DEFAULT_NAME_MAX` where
+    it does not say)."""
+    try:
+        n = os.pathconf(folder, "PC_NAME_MAX")
+    except (OSError, ValueError, AttributeError):  # no pathconf (Windows), or no such key
+        return DEFAULT_NAME_MAX
+    return int(n) if n and n > 0 else DEFAULT_NAME_MAX
+
+
+def check_output_name(path, arg: str = "--out", temporary: bool = True) -> Path:
+    """An output path whose names fit its file system; else :class:`OutputPathError`.
+
+    Checked: each folder still to be created and the final name are at most the nearest
+    existing folder's ``PC_NAME_MAX`` bytes, and with ``temporary`` so is the hidden temporary
+    name the atomic writers write under first (:data:`TEMPORARY_NAME_EXTRA` bytes longer): a
+    name that fits but whose temporary does not failed at the end of a render, after all its
+    work (``[Errno 36] File name too long``).
+    """
+    p = Path(path).expanduser()
+    base = _nearest_existing(p)
+    limit = _name_max(base if base.is_dir() else base.parent)
+    parts = p.relative_to(base).parts if base != p else ()
+    for part in parts[:-1]:
+        if (n := len(os.fsencode(part))) > limit:
+            raise OutputPathError(f"{arg} {p}: a folder name in it is {n} bytes, longer than the {limit} "
+                                  "its file system allows; choose a shorter name")
+    n = len(os.fsencode(p.name))
+    most = limit - TEMPORARY_NAME_EXTRA if temporary else limit
+    if n > most:
+        why = (f"; it is written first under a hidden temporary name {TEMPORARY_NAME_EXTRA} bytes longer, "
+               f"so at most {most} bytes fit" if temporary else "")
+        raise OutputPathError(f"{arg} {p}: the name is {n} bytes, and its folder's file system allows "
+                              f"{limit}{why}; choose a shorter name")
     return p
 
 
@@ -93,9 +149,11 @@ def check_output_dir(path, arg: str = "--out") -> Path:
     """An output folder that exists as a folder, or can be created; else :class:`OutputPathError`.
 
     Checked: the path is not a file or device, its nearest existing ancestor is a writable
-    folder (or the folder itself is writable when it exists).
+    folder (or the folder itself is writable when it exists), and its names fit the file
+    system (:func:`check_output_name`; a folder written whole under a temporary name and
+    renamed into place checks that name with it).
     """
-    p = Path(path).expanduser()
+    p = check_output_name(path, arg, temporary=False)
     if p.exists():
         if not p.is_dir():
             raise OutputPathError(f"{arg} {p}: is {_describe(p)}, expected an output folder")
@@ -113,10 +171,11 @@ def check_output_dir(path, arg: str = "--out") -> Path:
 def check_output_file(path, arg: str = "--out") -> Path:
     """An output file that can be (re)written; else :class:`OutputPathError`.
 
-    Checked: the path is not a folder or device, and its folder exists and is writable or
-    can be created.
+    Checked: the path is not a folder or device, its folder exists and is writable or can
+    be created, and its name and the hidden temporary name it is written under first fit the
+    file system (:func:`check_output_name`).
     """
-    p = Path(path).expanduser()
+    p = check_output_name(path, arg)
     if p.exists() and not p.is_file():
         raise OutputPathError(f"{arg} {p}: is {_describe(p)}, expected a file to write")
     if p.exists() and (why := _can_write_in(p.parent)):

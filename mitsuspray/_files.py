@@ -21,14 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from mitsuspray._checks import check_output_file
+from mitsuspray._checks import check_output_file, check_output_name
 
 __all__ = ["temporary_name", "remove_dead_temporaries", "atomic_path", "atomic_write_bytes", "atomic_write_text",
            "json_default", "json_default_repr", "json_object_hook", "plain_json", "atomic_savefig"]
 
 
 def temporary_name(path: Path) -> Path:
-    """Hidden name next to ``path`` ending in ``.tmp`` (unique per process and call)."""
+    """Hidden name next to ``path`` ending in ``.tmp`` (unique per process and call), at most
+    :data:`mitsuspray._checks.TEMPORARY_NAME_EXTRA` bytes longer than its name."""
     return path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
 
 
@@ -79,9 +80,11 @@ def atomic_path(path: str | os.PathLike, *, fsync: bool = False):
     """Yield a temporary path next to ``path``; on success rename it to ``path``.
 
     Writers must name the file format explicitly (the temporary name ends in ``.tmp``).
-    On an exception the temporary file is removed and ``path`` is left as it was.
+    On an exception the temporary file is removed and ``path`` is left as it was. A name whose
+    temporary is too long for its folder is an :class:`mitsuspray._checks.OutputPathError`.
     """
     path = Path(path)
+    check_output_name(path, "output")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_name(path)
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from mitsuspray._checks import check_output_dir, check_output_file
+from mitsuspray._checks import check_output_dir, check_output_file, check_output_name
 from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.io import read_snapshot
 from mitsuspray.scene import as_scene
@@ -65,6 +65,8 @@ def run(args) -> int:
     fdir = None
     if args.frames:
         fdir = Path(args.frames_dir) if args.frames_dir else Path(str(args.out)[:-4] + "_frames")
+        # written under a temporary name first: it must fit too (a default 3 bytes longer than --out)
+        check_output_name(fdir, "--frames-dir" if args.frames_dir else "--out's frames folder")
         if fdir.exists() and not (fdir / "frames.json").is_file():  # checked before rendering
             raise RenderError(f"--frames-dir {fdir}: exists and is not a frames folder written by "
                               "mitsuspray (no frames.json); choose another folder")

@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mitsuspray._checks import check_output_name
 from mitsuspray._files import remove_dead_temporaries, temporary_name
 from mitsuspray.instrument.frames import write_tiff_frames
 from mitsuspray.scene.sensor import SensorError, SensorSpec
@@ -465,6 +466,7 @@ def write_camera_frames(render_result, scene, out_dir, n: int, sensor: SensorSpe
     if geom is None:
         raise SensorError("the render result carries no camera geometry; cannot state a calibration")
     out = Path(out_dir)
+    check_output_name(out, "--frames-dir")  # written under a temporary name first: it must fit too
     if out.exists() and not (out / "frames.json").is_file():
         raise SensorError(f"--frames-dir {out}: exists and is not a frames folder written by "
                           "mitsuspray (no frames.json); choose another folder")

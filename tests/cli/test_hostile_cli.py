@@ -92,6 +92,64 @@ def test_output_on_a_file_system_that_refuses_writes_is_refused_before_any_work(
     assert rc == 2 and "cannot create the folder, /proc is not writable" in err
 
 
+def test_output_names_too_long_for_their_temporary_are_refused_before_any_work(tmp_path, capsys, scene_file,
+                                                                              monkeypatch):
+    """A 244-byte --out fits a 255-byte file system but its hidden temporary does not: the
+    render ran to its end and died with '[Errno 36] File name too long'. Refused up front,
+    naming the option, as are a folder name too long, a --frames-dir and a figure --out."""
+    from mitsuspray import engine as render
+
+    if os.pathconf(tmp_path, "PC_NAME_MAX") != 255:
+        pytest.skip("the names below are sized for a 255-byte file name limit")
+
+    def must_not_run(*a, **k):
+        raise AssertionError("work started before the output was checked")
+
+    monkeypatch.setattr(render, "render_snapshot", must_not_run)
+    out = tmp_path / "out2"
+    out.mkdir()  # a name too long in an existing folder: Path.exists() raises (Python 3.11)
+    long = "x" * 240
+    case = [sample_case_path(), "--time", "0.001", "--scene", scene_file]
+    for argv, fragment in (
+            (["render", *case, "--out", out / f"{long}.exr"], f"--out {out / long}.exr: the name is 244 bytes"),
+            (["render", *case, "--out", out / ("y" * 300) / "r.exr"], "a folder name in it is 300 bytes"),
+            (["render", *case, "--out", out / "r.exr", "--frames", "1", "--frames-dir", out / long],
+             f"--frames-dir {out / long}: the name is 240 bytes"),
+            (["render", *case, "--out", out / f"{'z' * 228}.exr", "--frames", "1"],  # fits, its .json too
+             f"--out's frames folder {out / ('z' * 228)}_frames: the name is 235 bytes"),
+            (["figure", "mie-intensity", "--out", out / f"{long}.png"], f"--out {out / long}.png: the name")):
+        rc, _, err = run(capsys, *argv)
+        assert rc == 2 and fragment in err and "Traceback" not in err, err
+    assert not any(out.iterdir())  # nothing made, not even a folder
+
+
+def test_the_longest_name_that_fits_is_written_atomically(tmp_path, monkeypatch):
+    """check_output_file passes the longest name whose temporary fits (atomic_write_bytes
+    writes it) and refuses one byte more, as atomic_write_text does; where the file system does
+    not say its limit, 255 bytes."""
+    from mitsuspray import _files
+
+    limit = os.pathconf(tmp_path, "PC_NAME_MAX")
+    fits = tmp_path / ("a" * (limit - _checks.TEMPORARY_NAME_EXTRA - 4) + ".bin")
+    assert len(_files.temporary_name(fits).name) <= limit
+    _checks.check_output_file(fits)
+    assert _files.atomic_write_bytes(fits, b"ok").read_bytes() == b"ok"
+    over = fits.with_name("a" + fits.name)
+    with pytest.raises(_checks.OutputPathError, match=r"--out .*: the name is .* bytes"):
+        _checks.check_output_file(over)
+    with pytest.raises(_checks.OutputPathError, match=r"output .*: the name is"):
+        _files.atomic_write_text(over, "no")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [fits.name]
+
+    def no_pathconf(*a):
+        raise OSError("not supported")
+
+    monkeypatch.setattr(os, "pathconf", no_pathconf)
+    _checks.check_output_file(tmp_path / ("b" * (255 - _checks.TEMPORARY_NAME_EXTRA)))
+    with pytest.raises(_checks.OutputPathError, match="allows 255"):
+        _checks.check_output_file(tmp_path / ("b" * (256 - _checks.TEMPORARY_NAME_EXTRA)))
+
+
 def test_render_outputs_all_or_none(tmp_path, capsys, scene_file):
     target = tmp_path / "x.exr"
     target.mkdir()  # --out names a folder
