@@ -250,6 +250,23 @@ def last_scattering_bands_memory(cloud, grid, edges: np.ndarray, lens_half_angle
     return _bands_plan(cloud, grid, edges, lens_half_angle, V)[-1]
 
 
+def _refuse_bands(cloud, n_bands: int, n_occupied: int, need: int, limit: int) -> None:
+    if need > limit:
+        raise GridTooLargeError(
+            f"{getattr(cloud, 'source', '<cloud>')}: the last-scattering bands ({n_bands} bands x {n_occupied} "
+            f"voxels, {len(cloud)} parcels: {need / 2**20:.1f} MiB with the grid) exceed grid.memory_limit_MB = "
+            f"{limit / 2**20:.1f}; use a larger grid.voxel_size_mm or integrator.field_band_deg")
+
+
+def check_last_scattering_bands_memory(cloud, grid, edges: np.ndarray, lens_half_angle: float,
+                                       memory_limit_bytes: int) -> None:
+    """The :class:`GridTooLargeError` :func:`last_scattering_bands` would raise for these
+    arguments (the occupied voxels: sigma_t > 0), raised now: before a render's other passes."""
+    V = int(np.count_nonzero(np.asarray(grid.sigma_t) > 0))
+    _refuse_bands(cloud, edges.size - 1, V, _bands_plan(cloud, grid, edges, lens_half_angle, V)[-1],
+                  int(memory_limit_bytes))
+
+
 def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_angle: float = 0.0,
                           occupied=None, *, memory_limit_bytes: int | None = None):
     """Exact per-droplet band coefficients on the voxels that hold droplets.
@@ -284,11 +301,7 @@ def last_scattering_bands(cloud, grid, geometry, edges: np.ndarray, lens_half_an
     mem = int(memory_limit_bytes if memory_limit_bytes is not None else
               geometry.scene.grid.memory_limit_bytes)
     th, W_sm, W_plain, half_all, S, need = _bands_plan(cloud, grid, edges, lens_half_angle, V)
-    if need > mem:
-        raise GridTooLargeError(
-            f"{getattr(cloud, 'source', '<cloud>')}: the last-scattering bands ({B} bands x {V} "
-            f"voxels, {len(cloud)} parcels: {need / 2**20:.1f} MiB with the grid) exceed grid.memory_limit_MB = "
-            f"{mem / 2**20:.1f}; use a larger grid.voxel_size_mm or integrator.field_band_deg")
+    _refuse_bands(cloud, B, V, need, mem)
     lut = np.full(nz * ny * nx, -1, np.int64)
     lut[occupied] = np.arange(V)
     mu_sub = np.cos(th)

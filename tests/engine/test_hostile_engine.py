@@ -94,3 +94,20 @@ def test_an_unknown_integrator_property_names_integrator_extra(small_inputs):
     with pytest.raises(render.RenderError, match=r"integrator_extra \['no_such_property'\].*unreferenced"):
         render.render_snapshot(cloud, inputs=inp, spp=1, light_photons=1000, resolution=(16, 16),
                                integrator_extra={"no_such_property": 1})
+
+
+def test_the_bands_memory_is_checked_before_the_mitsuba_passes(monkeypatch):
+    # 0.05-deg bands (their documented lower bound) on a tight memory limit: refused before the
+    # single-scattering pass costs its time
+    from mitsuspray import engine as render
+    from mitsuspray.medium.grid import GridTooLargeError
+    from mitsuspray.scene import load_scene, with_overrides
+
+    sc = with_overrides(load_scene(Path(__file__).parents[2] / "scenes" / "small_test.toml"),
+                        {"grid.memory_limit_MB": 400})
+    cloud = read_snapshot(sample_case_path(), time=0.001)
+    inp = render.prepare(cloud, sc)
+    assert render.render_snapshot(cloud, inputs=inp, spp=1, light_photons=1000, resolution=(16, 16)).image.any()
+    monkeypatch.setattr(render.driver, "mitsuba_scene", lambda *a, **k: pytest.fail("Mitsuba pass first"))
+    with pytest.raises(GridTooLargeError, match=r"last-scattering bands \(3400 bands .*grid.memory_limit_MB = 400"):
+        render.render_snapshot(cloud, inputs=inp, spp=1, light_photons=1000, resolution=(16, 16), field_band_deg=0.05)
