@@ -720,3 +720,21 @@ def test_an_output_inside_the_measurement_folders_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "is the folder of the measurement file" in err[0], err
     assert toml.read_bytes() == before and sorted(toml.parent.iterdir()) == [toml]
+
+
+def test_an_output_folder_that_cannot_be_one_is_refused_before_any_work(tmp_path, capsys):
+    """--out on a file, or a folder name longer than the file system takes, is one line naming
+    --out and exit 2, before frames or the snapshot are read."""
+    from mitsuspray.cli import main
+
+    pattern, bg = _plume_frames(tmp_path / "m", name="shots")
+    args = ["compare", str(io.sample_case_path()), "--images", pattern, "--background", str(bg), "--time",
+            str(PLUME_T), "--pixel-size-mm", "0.15", "--injector-px", "2.5,32", "--models", "eq12",
+            "--scene", str(scene.scenes_dir() / "small_test.toml")]
+    (tmp_path / "a_file").write_text("x")
+    for out, why in ((tmp_path / "a_file", "expected an output folder"), (tmp_path / ("d" * 300), "bytes")):
+        rc = main(args + ["--out", str(out)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1, err
+        assert err[0].startswith(f"mitsuspray compare: error: --out {out}") and why in err[0], err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "m"] and (tmp_path / "a_file").read_text() == "x"
