@@ -20,8 +20,8 @@ from mitsuspray.engine.plugins.light_tracer import light_trace
 from mitsuspray.engine.camera import camera_data, lens_half_angle_rad, rescaled_geometry
 from mitsuspray.engine.inputs import (RADIANCE_UNIT, RenderError, RenderInputs, beta_angles_cover, prepare,
                                       single_scattering_mu_nodes)
-from mitsuspray.engine.ms_field import (FieldSettings, band_edges_rad, check_last_scattering_bands_memory,
-                                        field_image)
+from mitsuspray.engine.ms_field import (FieldSettings, band_edges_rad, camera_pass_grid,
+                                        check_last_scattering_bands_memory, field_image)
 from mitsuspray.engine.scene_dict import load_mitsuba, mitsuba_scene
 from mitsuspray.engine.settings import MAX_PHOTONS, RenderSettings, RenderSettingsError
 
@@ -156,9 +156,13 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
 
     _check_film_memory(*(resolution if resolution is not None else inputs.geometry.image_shape),
                        scene)
-    if field_ms and inputs.grid is not None and len(inputs.cloud):  # before the Mitsuba passes
-        check_last_scattering_bands_memory(inputs.cloud, inputs.grid, band_edges_rad(cone_deg, s.field_band_deg),
-                                           half_angle, scene.grid.memory_limit_bytes)
+    if field_ms:  # the field's memory checked before the Mitsuba passes
+        field_settings = FieldSettings(photons=field_photons, forward_cone_deg=cone_deg, band_deg=s.field_band_deg,
+                                       seed=pass_seed(seed, LIGHT_PASS), max_order=order)
+        camera_pass_grid(inputs, int(rows_), int(cols_), math.tan(half_angle), field_settings)
+        if inputs.grid is not None and len(inputs.cloud):
+            check_last_scattering_bands_memory(inputs.cloud, inputs.grid, band_edges_rad(cone_deg, s.field_band_deg),
+                                               half_angle, scene.grid.memory_limit_bytes)
     t0 = time.perf_counter()
     mi, mscene, keys = mitsuba_scene(inputs, method=method, spp=counts[0],
                                      max_scattering_order=1 if field_ms else order, variant=variant,
@@ -191,10 +195,8 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
     field_info = None
     if field_ms:  # orders >= 2 as a field, imaged deterministically (mitsuspray.engine.ms_field)
         t2 = time.perf_counter()
-        ms, field_info = field_image(
-            inputs, inputs.grid, image.shape[0], image.shape[1], math.tan(half_angle),
-            FieldSettings(photons=field_photons, forward_cone_deg=cone_deg, band_deg=s.field_band_deg,
-                          seed=pass_seed(seed, LIGHT_PASS), max_order=order))
+        ms, field_info = field_image(inputs, inputs.grid, image.shape[0], image.shape[1], math.tan(half_angle),
+                                     field_settings)
         image = image + ms
         t_light = time.perf_counter() - t2
     if hybrid:  # the paths the camera-side walk left out, traced from the sheet (no roulette:

@@ -530,6 +530,26 @@ def _sheet_source(inputs, mu_cam) -> np.ndarray:
     return out
 
 
+def camera_pass_grid(inputs, rows: int, cols: int, lens_tan: float, settings: FieldSettings):
+    """The camera pass's internal grid, no finer than half a voxel, resampled to the rows x
+    cols pixels: (the pixels' camera, the internal grid's, the aligned grid's (camera, row and
+    column weights) or None, internal rows, internal columns). Its memory is checked against
+    ``grid.memory_limit_MB`` first (:func:`check_pass_memory`): the render calls this before
+    its other passes."""
+    med = inputs.medium
+    cam = camera_data(inputs, rows, cols, lens_tan)
+    px = float(cam.pixel_size)
+    step = max(px, 0.5 * float(med.voxel.min()))
+    limit, src = int(inputs.scene.grid.memory_limit_bytes), str(inputs.scene.source)
+    aligned = _aligned_grid(cam, med, rows, cols, step, limit, src) if settings.align else None
+    if aligned is not None:
+        return cam, aligned[0], aligned, aligned[1].shape[1], aligned[2].shape[1]
+    ri, ci = max(1, int(round(rows * px / step))), max(1, int(round(cols * px / step)))
+    check_pass_memory(0, 0, ri, ci, limit, src)
+    cam_i = camera_data(inputs, ri, ci, lens_tan) if (ri, ci) != (rows, cols) else cam
+    return cam, cam_i, None, ri, ci
+
+
 def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: FieldSettings):
     """Orders >= 2 of ``inputs`` on a rows x cols image by the field estimator.
 
@@ -557,20 +577,9 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
     """
     t0 = time.perf_counter()
     med, sheet = inputs.medium, inputs.sheet
-    cam = camera_data(inputs, rows, cols, lens_tan)
-    # the camera pass on an internal grid no finer than half a voxel, resampled to the pixels (checked
-    # before the photons are traced)
-    px = float(cam.pixel_size)
-    step = max(px, 0.5 * float(med.voxel.min()))
-    limit, src = int(inputs.scene.grid.memory_limit_bytes), str(inputs.scene.source)
-    aligned = _aligned_grid(cam, med, rows, cols, step, limit, src) if settings.align else None
+    cam, cam_i, aligned, ri, ci = camera_pass_grid(inputs, rows, cols, lens_tan, settings)
     if aligned is not None:
-        cam_i, Wr, Wc = aligned
-        ri, ci = Wr.shape[1], Wc.shape[1]
-    else:
-        ri, ci = max(1, int(round(rows * px / step))), max(1, int(round(cols * px / step)))
-        check_pass_memory(0, 0, ri, ci, limit, src)
-        cam_i = camera_data(inputs, ri, ci, lens_tan) if (ri, ci) != (rows, cols) else cam
+        _, Wr, Wc = aligned
     n0, n1, n2 = med.shape
     u = SCENE_UNIT_M
     lens_half = math.atan(float(lens_tan))

@@ -67,16 +67,16 @@ def test_samples_beyond_one_mitsuba_call_are_split_into_passes(small_inputs, mon
     assert not np.array_equal(split.image, one.image)
 
 
-def test_a_camera_pass_far_beyond_the_field_of_view_is_refused_before_the_photons(small_inputs, monkeypatch):
+def test_a_camera_pass_far_beyond_the_field_of_view_is_refused_before_any_pass(small_inputs, monkeypatch):
     # the pixel size follows the columns: 5000 x 1 px spans 5000 fields of view in height
     from mitsuspray import engine as render
     from mitsuspray.engine import _field_kernels
 
     cloud, inp = small_inputs
     monkeypatch.setattr(_field_kernels, "trace_source", lambda *a: pytest.fail("photons traced first"))
+    monkeypatch.setattr(render.driver, "mitsuba_scene", lambda *a, **k: pytest.fail("Mitsuba pass first"))
     with pytest.raises(render.RenderError, match=r"5000 x 1 px image needs a .* cell camera pass.*check resolution"):
-        render.render_snapshot(cloud, inputs=inp, spp=1, light_photons=1000, resolution=(5000, 1),
-                               single_scattering=False)
+        render.render_snapshot(cloud, inputs=inp, spp=1, light_photons=1000, resolution=(5000, 1))
 
 
 def test_a_variant_the_machine_cannot_run_is_refused_before_any_work(monkeypatch):
