@@ -23,7 +23,7 @@ from mitsuspray.engine.inputs import (RADIANCE_UNIT, RenderError, RenderInputs, 
 from mitsuspray.engine.ms_field import (FieldSettings, band_edges_rad, camera_pass_grid,
                                         check_last_scattering_bands_memory, field_image)
 from mitsuspray.engine.scene_dict import load_mitsuba, mitsuba_scene
-from mitsuspray.engine.settings import MAX_PHOTONS, RenderSettings, RenderSettingsError
+from mitsuspray.engine.settings import FIELD_MAX_CONE_DEG, MAX_PHOTONS, RenderSettings, RenderSettingsError
 
 tqdm = _lazy.load("tqdm")
 
@@ -86,7 +86,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
         if given:
             raise RenderError(f"render_snapshot: {', '.join(given)} and inputs= were both given; inputs already "
                               "holds its geometry, grid and optics (pass one or the other)")
-        if cloud is not None and cloud is not inputs.cloud and (
+        if cloud is not None and cloud is not inputs.cloud and len(inputs.cloud) and (
                 len(cloud) != len(inputs.cloud) or str(cloud.source) != str(inputs.cloud.source)):
             raise RenderError(f"render_snapshot: the cloud ({cloud.source}, {len(cloud)} parcels) is not the one "
                               f"inputs= was prepared from ({inputs.cloud.source}, {len(inputs.cloud)} parcels)")
@@ -99,6 +99,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
     s = settings
     resolution = s.resolution
     _light_pass_photons(s, scene)  # too many photons cost no optics or voxels either
+    check_field_cone(s, scene)
     _check_variant(s.variant)
     if inputs is None:
         # the film is checked before optics and voxels are built, like the grid
@@ -111,6 +112,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
     rr, frac, estimator = s.roulette_order, s.sheet_lobe_fraction, s.estimator
     single_scattering, variant, light_photons = s.single_scattering, s.variant, s.light_photons
     integrator_extra = dict(s.integrator_extra) or None
+    user_extra = tuple(sorted(s.integrator_extra))
     half_angle = lens_half_angle_rad(scene, lens)
     beta_mu = getattr(inputs.medium, "beta_mu", None) if getattr(inputs.medium, "beta", None) is not None else None
     if (single_scattering and beta_mu is not None
@@ -170,7 +172,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
                                      sampler=sampler, roulette_order=rr, sheet_lobe_fraction=frac,
                                      lens_tan_half_angle=math.tan(half_angle),
                                      walk_lobe_fraction=0.4 * frac,
-                                     integrator_extra=integrator_extra)
+                                     integrator_extra=integrator_extra, user_keys=user_extra)
     t_load = time.perf_counter() - t0
     acc = None
     bar = None
@@ -292,6 +294,19 @@ def _check_film_memory(rows: int, cols: int, scene) -> None:
             f"for the film and the render's working arrays ({FILM_BYTES_PER_PIXEL} B per pixel), "
             f"above grid.memory_limit_MB = {limit / 2**20:.0f}; use a smaller camera.resolution "
             "or raise grid.memory_limit_MB")
+
+
+def check_field_cone(s: RenderSettings, scene) -> None:
+    """Refuse a forward cone over :data:`FIELD_MAX_CONE_DEG` where the field pass runs (estimator
+    ``"field"``, method ``"sheet"``, orders > 1): it keeps the cone's scattering in the camera
+    ray, an approximation biased beyond (validation/results/field_cone.md); the hybrid and
+    single scattering take any cone in (0, 90)."""
+    if (s.estimator == "field" and s.method == "sheet" and s.max_scattering_order > 1
+            and s.forward_cone_deg > FIELD_MAX_CONE_DEG):
+        raise RenderSettingsError(
+            f"{scene.source}: forward_cone_deg (integrator.forward_cone_deg) must be an angle in "
+            f"(0, {FIELD_MAX_CONE_DEG:g}] deg with estimator = 'field', got {s.forward_cone_deg!r}: the field keeps "
+            "the cone's scattering in the camera ray, biased beyond (estimator = 'hybrid' takes up to 90)")
 
 
 def _check_variant(variant: str) -> None:

@@ -27,7 +27,8 @@ def mitsuba_scene(inputs: RenderInputs, *, method: str = "sheet", spp: int = 16,
                   resolution: tuple[int, int] | None = None, single_scattering: bool = True,
                   sampler: str | None = None, roulette_order: int | None = None,
                   sheet_lobe_fraction: float = 0.5, lens_tan_half_angle: float = 0.0,
-                  walk_lobe_fraction: float | None = None, integrator_extra: dict | None = None):
+                  walk_lobe_fraction: float | None = None, integrator_extra: dict | None = None,
+                  user_keys: tuple = ()):
     """Load the Mitsuba scene for ``inputs``; returns (mi, scene, keys).
 
     ``method``: "sheet" (the sheet-sampling integrator) or "volpath" (stock Mitsuba volumetric
@@ -37,7 +38,8 @@ def mitsuba_scene(inputs: RenderInputs, *, method: str = "sheet", spp: int = 16,
     ``sampler``: Mitsuba sampler; default "multijitter" (stratified pixel positions, any
     sample count) for the sheet integrator, whose remaining noise is the pixel-footprint
     variation, and "independent" for volpath. ``integrator_extra``: further properties of the
-    sheet integrator (studies: ``next_event_segments``, ``diagnostics``, ...).
+    sheet integrator (studies: ``next_event_segments``, ``diagnostics``, ...); ``user_keys``:
+    those of them the caller's settings gave (an unknown one is a RenderError naming it).
     """
     if sampler is None:
         sampler = "multijitter" if method == "sheet" else "independent"
@@ -83,12 +85,13 @@ def mitsuba_scene(inputs: RenderInputs, *, method: str = "sheet", spp: int = 16,
         try:
             return mi, mi.load_dict(scene_dict), (mkey, skey)
         except RuntimeError as exc:
-            if not integrator_extra:
+            why = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+            named = [k for k in user_keys if f'"{k}"' in why]
+            if "unreferenced propert" not in why or not named:
                 raise
             release_data(mkey)
             release_data(skey)
-            why = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
-            raise RenderError(f"integrator_extra {sorted(integrator_extra)}: the sheet integrator refused them "
+            raise RenderError(f"integrator_extra {named}: the sheet integrator has no such properties "
                               f"({why[-300:]})") from None
     sig_t = med.sigma_t
     alb = np.where(sig_t > 0, med.sigma_s / np.where(sig_t > 0, sig_t, 1.0), 0.0)

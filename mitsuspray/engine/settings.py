@@ -138,8 +138,9 @@ class RenderSettings:
     light_photons_per_sample : photons the hybrid traces per camera sample, > 0
         [photons / (pixel sample)]. Scene: ``[integrator] light_photons_per_sample``.
     forward_cone_deg : half angle of the forward cone that splits the hybrid's paths (and the
-        field's camera-ray share), in (0, 90) [deg], at most :data:`FIELD_MAX_CONE_DEG` with the
-        field estimator. Scene: ``[integrator] forward_cone_deg``.
+        field's camera-ray share), in (0, 90) [deg]; a render whose field pass runs (estimator
+        ``"field"``, method ``"sheet"``, orders > 1) takes at most :data:`FIELD_MAX_CONE_DEG`.
+        Scene: ``[integrator] forward_cone_deg``.
     forward_chain : 2, 3, 4 or ``"auto"`` (forward scatterings the hybrid leaves to the camera
         walk). Scene: ``[integrator] forward_chain``.
     field_photons_per_spp : photons the field estimator traces per spp, >= 1 [photons].
@@ -196,10 +197,6 @@ class RenderSettings:
                                                 lambda v: v > 0))
         put("forward_cone_deg", _number(self.forward_cone_deg, "forward_cone_deg",
                                         "an angle in (0, 90) deg", lambda v: 0 < v < 90))
-        if self.estimator == "field" and self.forward_cone_deg > FIELD_MAX_CONE_DEG:
-            raise _err("forward_cone_deg", f"an angle in (0, {FIELD_MAX_CONE_DEG:g}] deg with estimator = 'field' "
-                       "(its camera ray keeps the cone's scattering, biased beyond; the hybrid takes up to 90)",
-                       self.forward_cone_deg)
         chain = self.forward_chain
         if isinstance(chain, bool) or chain not in FORWARD_CHAINS:
             raise _err("forward_chain", "2, 3, 4 or 'auto'", chain)

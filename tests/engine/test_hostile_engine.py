@@ -91,9 +91,10 @@ def test_an_unknown_integrator_property_names_integrator_extra(small_inputs):
     from mitsuspray import engine as render
 
     cloud, inp = small_inputs
-    with pytest.raises(render.RenderError, match=r"integrator_extra \['no_such_property'\].*unreferenced"):
-        render.render_snapshot(cloud, inputs=inp, spp=1, light_photons=1000, resolution=(16, 16),
-                               integrator_extra={"no_such_property": 1})
+    for est in ("field", "hybrid"):  # the hybrid adds its own properties: only the caller's are named
+        with pytest.raises(render.RenderError, match=r"integrator_extra \['no_such_property'\]: .*unreferenced"):
+            render.render_snapshot(cloud, inputs=inp, spp=1, light_photons=1000, resolution=(16, 16),
+                                   estimator=est, integrator_extra={"no_such_property": 1})
 
 
 def test_the_bands_memory_is_checked_before_the_mitsuba_passes(monkeypatch):

@@ -93,7 +93,7 @@ BAD = [
     ("resolution", (8,), "(rows, cols)"), ("passes", 0, ">= 1"), ("light_photons", 0.5, ">= 1"),
     ("single_scattering", 1, "True or False"), ("variant", "", "variant"),
     ("integrator_extra", [1], "dict"),
-    ("forward_cone_deg", 30.0, "with estimator = 'field'"), ("light_photons", 2**40, "<= 68719476736"),
+    ("light_photons", 2**40, "<= 68719476736"),
 ]
 
 
@@ -305,10 +305,24 @@ def test_a_sample_count_past_the_scene_bound_is_refused_before_rendering(spp, tm
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
-def test_the_field_cone_bound_is_the_field_estimators_only():
-    # the hybrid is unbiased at any cone; the field keeps the cone's scattering in the camera ray
-    assert RenderSettings(estimator="hybrid", forward_cone_deg=30.0).forward_cone_deg == 30.0
-    assert RenderSettings(estimator="field", forward_cone_deg=20.0).forward_cone_deg == 20.0
+def test_the_field_cone_bound_holds_where_the_field_pass_runs_only():
+    # the hybrid is unbiased at any cone, single scattering does not use it; the field keeps the
+    # cone's scattering in the camera ray
+    from mitsuspray.engine.driver import check_field_cone
+    from mitsuspray.scene import with_overrides
+
+    sc = load_scene(SMALL)
+    for kw in (dict(estimator="hybrid"), dict(max_scattering_order=1), dict(method="volpath"),
+               dict(estimator="field", forward_cone_deg=20.0)):
+        check_field_cone(RenderSettings.from_scene(sc, **{"forward_cone_deg": 30.0, **kw}), sc)
+    with pytest.raises(RenderSettingsError, match=r"small_test.toml: forward_cone_deg \(integrator.forward_cone_deg\) "
+                       r"must be an angle in \(0, 20\] deg with estimator = 'field', got 30"):
+        check_field_cone(RenderSettings.from_scene(sc, forward_cone_deg=30.0), sc)
+    # a scene's own cone of 30 deg is overridden to the hybrid: accepted
+    sc30 = with_overrides(sc, {"integrator.forward_cone_deg": 30.0})
+    check_field_cone(RenderSettings.from_scene(sc30, estimator="hybrid"), sc30)
+    with pytest.raises(render.RenderError, match="forward_cone_deg"):
+        render.render_snapshot(None, SMALL, forward_cone_deg=30.0)  # before any work (cloud=None)
 
 
 def test_too_many_light_pass_photons_are_refused_before_any_work():
