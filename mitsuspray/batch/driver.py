@@ -23,6 +23,7 @@ from mitsuspray import _files, _lazy
 from mitsuspray.optics import cache as _cache
 from mitsuspray import models as _models
 from mitsuspray._checks import check_output_dir
+from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.pipeline import blank_row
 from mitsuspray.scene import as_scene
 from mitsuspray.batch.plan import (
@@ -225,6 +226,7 @@ def run_batch(
     """
     t_start = time.perf_counter()
     out = check_output_dir(out_dir, "out_dir").resolve()
+    check_output_outside_input(out_dir, [c for c in cases if isinstance(c, (str, os.PathLike))], "out_dir")
     out.mkdir(parents=True, exist_ok=True)
     with _exclusive(out):
         return _run_batch(

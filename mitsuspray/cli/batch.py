@@ -8,6 +8,7 @@ import sys
 
 from mitsuspray import models
 from mitsuspray._checks import check_output_dir
+from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.io import read_case
 from mitsuspray.batch import run_batch
 from mitsuspray.cli.options import count, floats, models_help, reader_arguments, reader_options
@@ -78,6 +79,7 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     check_output_dir(args.out, "--out")
+    check_output_outside_input(args.out, args.cases, "--out")
     sweep = {}
     for name, values in args.sweep:
         if name in sweep:

@@ -6,14 +6,20 @@ from pathlib import Path
 
 from mitsuspray._checks import OutputPathError
 from mitsuspray.io.openfoam.case import locate_case_root
+from mitsuspray.io.registry import input_files
 
 __all__ = ["input_folder", "check_output_outside_input"]
 
 
 def input_folder(path) -> Path | None:
     """The folder an input occupies: a case or snapshot folder (an OpenFOAM case's root also
-    for ``<case>/<time>`` or ``.../lagrangian/<cloud>``), or None for a single file."""
+    for ``<case>/<time>`` or ``.../lagrangian/<cloud>``), the folder of an index file that
+    names other files in it (an EnSight ``.case``, a VTK ``.series``: its reader's
+    ``index_suffixes``), or None for a single self-contained file."""
     p = Path(path).expanduser()
+    if p.is_file():
+        base, files = input_files(p)
+        return None if [Path(f) for f in files] == [p] else Path(base)
     if not p.is_dir():
         return None
     return locate_case_root(p)[0]

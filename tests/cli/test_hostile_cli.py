@@ -218,6 +218,38 @@ def test_outputs_inside_an_input_case_are_refused(tmp_path, capsys):
     assert not (tmp_path / "r.exr").exists()
 
 
+def test_outputs_beside_an_index_file_or_inside_a_batch_case_are_refused(tmp_path, capsys):
+    # an EnSight .case names the files in its folder: validate --out that folder wrote its report
+    # and snapshots among them; batch checked no input at all (its results went into a time folder)
+    import shutil
+
+    from mitsuspray.io import sample_dir
+
+    ens = tmp_path / "EnSight"
+    shutil.copytree(sample_dir() / "EnSight", ens)
+    case = tmp_path / "case"
+    shutil.copytree(sample_case_path(), case)
+    before = {d: sorted(str(p.relative_to(d)) for p in d.rglob("*")) for d in (ens, case)}
+    index = ens / "paper_isooctane_10MPa.case"
+    runs = [
+        (["validate", str(index), "--out", str(ens), "--origin", "0,0,0", "--axis", "0,-1,0", "--models", "raw"],
+         ens, ens),
+        (["render", str(index), "--out", str(ens / "r.exr")], ens / "r.exr", ens),
+        (["batch", str(case), "--out", str(case / "0.0005"), "--models", "raw", "--workers", "1"],
+         case / "0.0005", case),
+    ]
+    for argv, target, folder in runs:
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"mitsuspray {argv[0]}: error: --out {target}: is inside the input case "
+                       f"{folder}; nothing is written into an input folder, choose a place outside it"], argv
+    assert {d: sorted(str(p.relative_to(d)) for p in d.rglob("*")) for d in (ens, case)} == before
+    # a self-contained file's folder is not an input folder
+    from mitsuspray.io.folders import input_folder
+
+    assert input_folder(sample_dir() / "sprayCloud_0.001.csv") is None and input_folder(index) == ens
+
+
 def test_compare_bad_models_exit_cleanly_under_an_address_space_limit(tmp_path):
     # `compare --models nonexistent` under `ulimit -v` printed the right error, then aborted in
     # 3 of 32 runs ("terminate called without an active exception", rc 134): the model names
