@@ -109,7 +109,8 @@ def liquid_penetration(cloud: ParcelCloud, fraction: float = 0.99, origin=None, 
     Returns
     -------
     float
-        Penetration ``s_f``. [m]
+        Penetration ``s_f``, >= 0; a :class:`mitsuspray.parcels.ParcelDataError` where it would
+        be negative (the liquid upstream of ``origin`` along ``axis``: a reversed axis). [m]
 
     Notes
     -----
@@ -119,7 +120,12 @@ def liquid_penetration(cloud: ParcelCloud, fraction: float = 0.99, origin=None, 
     fraction = _check_fraction(fraction)
     cloud.require_nonempty()
     s = axial_distance(cloud, origin, axis)
-    return _mass_quantile(s, cloud.parcel_mass, fraction)
+    pen = _mass_quantile(s, cloud.parcel_mass, fraction)
+    if pen < 0:  # a reversed axis or a wrong origin: no penetration to report
+        raise ParcelDataError(
+            f"{cloud.source}: {fraction:.4g} of the liquid mass lies upstream of the injector along the axis "
+            f"(penetration {pen:.4g} m); check the origin and that the axis points from the injector into the spray")
+    return pen
 
 
 @dataclass(frozen=True)

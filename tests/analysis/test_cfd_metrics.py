@@ -51,6 +51,10 @@ def test_penetration_errors():
     empty = ParcelCloud(position=np.zeros((0, 3)), diameter=[], count=[], origin=(0, 0, 0), axis=(0, 0, 1))
     with pytest.raises(ParcelDataError, match="no parcels"):
         liquid_penetration(empty)
+    # a reversed axis put the liquid at -1..-10 mm: refused, not a negative penetration
+    with pytest.raises(ParcelDataError, match=r"upstream of the injector .*penetration -0.001 m\); check the origin"):
+        liquid_penetration(cl, axis=(0, 1, 0))
+    assert liquid_penetration(line_cloud(np.zeros(3))) == 0.0  # all at the nozzle: 0, not an error
 
 
 def test_plv_single_parcel_and_conservation():
