@@ -57,7 +57,8 @@ freedom; not estimated, and flagged, at 1 sample per pixel); ``cfd``, the stated
 calibration check fails (status "suspect" or "axis", :data:`run.CALIBRATION_FAILED`) the model
 rows give no ``z`` (NaN, ``null`` in compare.json, "n/a (calibration failed)" in the tables),
 ``calibration_failed`` is true and the flag says that the deviation includes the calibration's
-error; a check that is "not usable" leaves ``z`` with a flag.
+error; a check that is "not usable", or "not checked" (no image model among the models),
+leaves ``z`` with a flag.
 
 Background
 ----------

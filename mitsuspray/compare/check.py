@@ -110,8 +110,9 @@ def axis_hypotheses(store: list, cal: Calibration, shape, smooth_px: float, refe
 
 def calibration_check(reg_rows: list[dict], cal: Calibration, reference, shape=None) -> dict:
     if not reg_rows:
-        return {"reference": reference, "suspect": False, "usable": False, "status": "passed",
-                "message": "no image model to register"}
+        return {"reference": reference, "suspect": False, "usable": False, "status": "not checked",
+                "message": ("calibration not checked: no image model to register on the measurement (add "
+                            "render_quick or render to the models); the pixel size and the injector are as stated")}
     for r in reg_rows:
         r["problem"] = registration_problem(r, cal, shape).replace("{ref}", str(reference))
     scales = np.array([r["scale"] for r in reg_rows])
@@ -132,7 +133,9 @@ def calibration_check(reg_rows: list[dict], cal: Calibration, reference, shape=N
     parts = []
     # a wrong pixel size magnifies the whole spray about the injector, its tip included; a
     # registration scale that the tips do not share comes from the brightness distribution
-    tips = np.array([r.get("tip_ratio", float("nan")) for r in reg_rows], float)
+    # the tips of the times that registered only: a time that did not (a wrong label, a wrong
+    # pixel size there) says nothing of the others' sizes
+    tips = np.array([r.get("tip_ratio", float("nan")) for r in reg_rows if not r["problem"]], float)
     tip = float(np.median(tips[np.isfinite(tips)])) if np.isfinite(tips).any() else float("nan")
     unsupported = bad_scale and np.isfinite(tip) and abs(tip - 1.0) < 0.5 * abs(scale - 1.0)
     if unsupported:  # the shift is fitted with that scale: neither says anything of calibration

@@ -39,7 +39,8 @@ COMPARE_SET = "pipeline"
 
 #: Calibration-check statuses that say the calibration is wrong (a pixel size, injector or axis
 #: that the reference image does not fit): the model rows then give no ``z``. A check that is
-#: "not usable" says nothing either way, and ``z`` stays (flagged).
+#: "not usable" (or "not checked": no image model to register) says nothing either way, and
+#: ``z`` stays (flagged).
 CALIBRATION_FAILED = ("suspect", "axis")
 
 

@@ -562,6 +562,25 @@ def test_a_registration_that_explains_nothing_is_not_usable():
     assert "no better than none" in calibration_check([moved], cal, "render", (512, 512))["message"]
     good = {"time_s": 1e-3, "scale": 1.0, "shift_px": [0.1, 0.0], "nrmse_before": 0.05, "nrmse_after": 0.05}
     assert calibration_check([good], cal, "render", (512, 512))["status"] == "passed"
+    # without an image model nothing is checked: not "passed"
+    none = calibration_check([], cal, "render", (512, 512))
+    assert none["status"] == "not checked" and "calibration not checked" in none["message"]
+
+
+def test_the_tip_of_a_time_that_did_not_register_does_not_excuse_the_others_scale():
+    # two times with their labels swapped: only one registered (scale 1.86, tip 1.64); the other's
+    # tip (0.61) made the median 1.12, read as "the images differ in brightness, not in size", and
+    # the check "passed"
+    from mitsuspray.compare.check import calibration_check
+
+    cal = compare.Calibration(1.2e-3, (2.0, 32.0))
+    big = {"time_s": 2.5e-4, "scale": 1.863, "shift_px": [0.5, 0.0], "nrmse_before": 0.4, "nrmse_after": 0.08,
+           "tip_ratio": 1.64}
+    lost = {"time_s": 5e-4, "scale": 0.3, "shift_px": [0.0, 0.0], "nrmse_before": 0.5, "nrmse_after": 0.4,
+            "tip_ratio": 0.61}
+    chk = calibration_check([big, lost], cal, "render", (64, 64))
+    assert chk["status"] == "suspect" and chk["scale_suspect"], chk["message"]
+    assert chk["tip_ratio"] == pytest.approx(1.64) and "registration not usable at t = 0.0005 s" in chk["message"]
 
 
 def test_frames_too_large_for_the_memory_limit_are_refused_before_decoding(case, small_scene, tmp_path,
