@@ -145,6 +145,18 @@ def _describe(path: Path) -> str:
     return "not a regular file or directory (a device, socket or pipe)"
 
 
+def check_output_files(folder, names, arg: str = "--out") -> None:
+    """Refuse, before any work, an output folder where one of the files ``names`` will be
+    written but something else (a folder, a device) stands at that name: the write would fail
+    after the work, with the other outputs already in place."""
+    f = Path(folder).expanduser()
+    for name in names:
+        p = f / name
+        if (p.exists() or p.is_symlink()) and not p.is_file():
+            raise OutputPathError(f"{arg} {folder}: {name} there is {_describe(p)}, where a file of that name is "
+                                  f"written; move it or choose another {arg}")
+
+
 def check_output_dir(path, arg: str = "--out") -> Path:
     """An output folder that exists as a folder, or can be created; else :class:`OutputPathError`.
 

@@ -22,7 +22,7 @@ from typing import Any, Mapping, Sequence
 from mitsuspray import _files, _lazy
 from mitsuspray.optics import cache as _cache
 from mitsuspray import models as _models
-from mitsuspray._checks import check_output_dir
+from mitsuspray._checks import check_output_dir, check_output_files
 from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.pipeline import blank_row
 from mitsuspray.scene import as_scene
@@ -164,6 +164,10 @@ def _scene_or_default(scene: Any) -> Any:
     return scene
 
 
+#: The files :func:`run_batch` writes at the top of its output folder.
+BATCH_FILES = ("batch.json", "results.csv", "results.parquet", "errors.log")
+
+
 def run_batch(
     cases: Sequence[str | os.PathLike],
     out_dir: str | os.PathLike,
@@ -227,6 +231,7 @@ def run_batch(
     t_start = time.perf_counter()
     out = check_output_dir(out_dir, "out_dir").resolve()
     check_output_outside_input(out_dir, [c for c in cases if isinstance(c, (str, os.PathLike))], "out_dir")
+    check_output_files(out, BATCH_FILES, "out_dir")
     out.mkdir(parents=True, exist_ok=True)
     with _exclusive(out):
         return _run_batch(

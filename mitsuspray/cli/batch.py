@@ -7,7 +7,8 @@ import functools
 import sys
 
 from mitsuspray import models
-from mitsuspray._checks import check_output_dir
+from mitsuspray._checks import check_output_dir, check_output_files
+from mitsuspray.batch.driver import BATCH_FILES
 from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.io import read_case
 from mitsuspray.batch import run_batch
@@ -79,6 +80,7 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     check_output_dir(args.out, "--out")
+    check_output_files(args.out, BATCH_FILES, "--out")
     check_output_outside_input(args.out, args.cases, "--out")
     sweep = {}
     for name, values in args.sweep:

@@ -9,7 +9,8 @@ import os
 import sys
 
 from mitsuspray import analysis, models
-from mitsuspray._checks import check_output_dir
+from mitsuspray._checks import check_output_dir, check_output_files
+from mitsuspray.report.validation import output_files
 from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.analysis import ImageAnalysisError, check_threshold
 from mitsuspray.io import read_case
@@ -59,6 +60,7 @@ def run_validation(args, case, out, command) -> int:
     except ImageAnalysisError as exc:
         raise ValueError(f"--threshold {args.threshold}: {exc}") from None
     check_output_dir(out, "--out")
+    check_output_files(out, output_files(), "--out")
     check_output_outside_input(out, [case if isinstance(case, (str, os.PathLike)) else None], "--out")
     sc = load_scene_arg(args.scene, scene_overrides(args.set))
     try:  # before any work: a blur wider than the camera's image only allocates (sigma 1e9: 60 GiB)

@@ -76,6 +76,11 @@ def jsonable(o):
     return o
 
 
+#: The files :func:`write_outputs` writes into its folder.
+COMPARE_FILES = ("compare.csv", "shots.csv", "compare_images.png", "compare_penetration.png", "compare.json",
+                 "report.md")
+
+
 def write_outputs(result: CompareResult, out: Path, measurement: Measurement, models, reference,
                    figures: bool, *, command: str, seconds: float, analysis: dict,
                    cli_overrides: dict | None = None) -> None:

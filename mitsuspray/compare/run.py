@@ -15,10 +15,10 @@ from mitsuspray import io as _io
 from mitsuspray import models as _models
 from mitsuspray import pipeline as _pipeline
 from mitsuspray import scene as _scene
-from mitsuspray._checks import MAX_SPP, check_count
+from mitsuspray._checks import MAX_SPP, check_count, check_output_files
 from mitsuspray.compare.calibration import CompareError, scene_for_calibration, to_measurement_grid
 from mitsuspray.compare.measurement import Measurement
-from mitsuspray.compare.outputs import ROW_COLUMNS, CompareResult, write_outputs
+from mitsuspray.compare.outputs import COMPARE_FILES, ROW_COLUMNS, CompareResult, write_outputs
 from mitsuspray.compare.check import axis_hypotheses, calibration_check, principal_axis
 from mitsuspray.compare.registration import register
 from mitsuspray.compare.shots import (BACKGROUND_LEFT, DARK_SNR, background_mismatch, border_median, check_frame_memory,
@@ -113,6 +113,8 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     names = {"smooth_px": "smooth_px", **(names or {})}
     spp, quick_spp = check_count(spp, "spp", maximum=MAX_SPP), check_count(quick_spp, "quick_spp", maximum=MAX_SPP)
     t_start = time.perf_counter()
+    if out_dir is not None:
+        check_output_files(out_dir, COMPARE_FILES, (names or {}).get("out_dir", "out_dir"))
     sc0 = _scene.as_scene(scene)
     cs = _io.read_case(case) if isinstance(case, (str, os.PathLike)) else case
     models = _models.names(COMPARE_SET) if models is None else tuple(models)

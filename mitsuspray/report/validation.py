@@ -19,7 +19,8 @@ from mitsuspray import analysis as _analysis
 from mitsuspray import models as _models
 from mitsuspray import pipeline as _pipeline
 from mitsuspray import scene as _scene
-from mitsuspray._checks import MAX_SPP, SEED_LIMIT, ArgumentError, check_count, check_output_dir, check_seed
+from mitsuspray._checks import (MAX_SPP, SEED_LIMIT, ArgumentError, OutputPathError, check_count, check_output_dir,
+                                check_output_files, check_seed)
 from mitsuspray._files import atomic_write_bytes, remove_dead_temporaries
 from mitsuspray.io import read_case
 from mitsuspray.io.times import nearest_time_index
@@ -204,6 +205,10 @@ def validate(case, out_dir, scene=None, models: Sequence[str] | None = None, *, 
     """
     t_start = time.perf_counter()
     final = check_output_dir(out_dir, "out_dir")
+    check_output_files(final, output_files(), "out_dir")
+    for name in snapshot_folders():  # folders of their own: a file of that name is in the way
+        if (final / name).exists() and not (final / name).is_dir():
+            raise OutputPathError(f"out_dir {final}: {name} there is a file, where validate writes a folder")
     spp, quick_spp = check_count(spp, "spp", maximum=MAX_SPP), check_count(quick_spp, "quick_spp", maximum=MAX_SPP)
     seed = check_seed(seed, "seed")
     if not isinstance(reference_noise, (bool, np.bool_)):

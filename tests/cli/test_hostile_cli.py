@@ -250,6 +250,20 @@ def test_outputs_beside_an_index_file_or_inside_a_batch_case_are_refused(tmp_pat
     assert input_folder(sample_dir() / "sprayCloud_0.001.csv") is None and input_folder(index) == ens
 
 
+def test_a_folder_where_an_output_file_goes_is_refused_before_any_work(tmp_path, capsys):
+    # validate installed its figures and then died on report.md (IsADirectoryError); batch wrote
+    # its tasks and then died on results.csv
+    for cmd, name in (("validate", "report.md"), ("batch", "results.csv")):
+        out = tmp_path / cmd
+        (out / name).mkdir(parents=True)
+        argv = [cmd, str(sample_case_path()), "--out", str(out), "--models", "raw"]
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"mitsuspray {cmd}: error: --out {out}: {name} there is a directory, where a file of "
+                       "that name is written; move it or choose another --out"], err
+        assert [p.name for p in out.iterdir()] == [name]
+
+
 def test_compare_bad_models_exit_cleanly_under_an_address_space_limit(tmp_path):
     # `compare --models nonexistent` under `ulimit -v` printed the right error, then aborted in
     # 3 of 32 runs ("terminate called without an active exception", rc 134): the model names

@@ -751,9 +751,13 @@ def test_an_output_folder_that_cannot_be_one_is_refused_before_any_work(tmp_path
             str(PLUME_T), "--pixel-size-mm", "0.15", "--injector-px", "2.5,32", "--models", "eq12",
             "--scene", str(scene.scenes_dir() / "small_test.toml")]
     (tmp_path / "a_file").write_text("x")
-    for out, why in ((tmp_path / "a_file", "expected an output folder"), (tmp_path / ("d" * 300), "bytes")):
+    (tmp_path / "o" / "compare_images.png").mkdir(parents=True)  # a folder where a figure goes
+    for out, why in ((tmp_path / "a_file", "expected an output folder"), (tmp_path / ("d" * 300), "bytes"),
+                     (tmp_path / "o", "compare_images.png there is a directory")):
         rc = main(args + ["--out", str(out)])
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) == 1, err
         assert err[0].startswith(f"mitsuspray compare: error: --out {out}") and why in err[0], err[0]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "m"] and (tmp_path / "a_file").read_text() == "x"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "m", "o"]
+    assert (tmp_path / "a_file").read_text() == "x"
+    assert [p.name for p in (tmp_path / "o").iterdir()] == ["compare_images.png"]  # nothing written beside it
