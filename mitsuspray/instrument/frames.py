@@ -1,8 +1,8 @@
 """Camera frames from disk: one file or a set of shots, read robustly.
 
-:func:`read_frames` reads every frame a file holds -- a TIFF (one page or a multi-page stack,
-8/12/16-bit integer or float), PNG (8/16-bit), EXR (float), or NumPy ``.npy`` (2-D, or a 3-D
-stack ``(frames, rows, cols)``) -- as float64 with what is known of the recording: the
+:func:`read_frames` reads every frame a file holds -- a TIFF (one page or a multi-page stack, also
+one written page by page; 8/12/16-bit integer or float), PNG (8/16-bit), EXR (float), or NumPy
+``.npy`` (2-D, or a 3-D stack ``(frames, rows, cols)``) -- as float64 with what is known of the recording: the
 container's integer type, the bit depth, and the count at which the camera saturates.
 :func:`read_shot_set` reads a set of files (a glob pattern or a list) and checks that they are
 one measurement: every frame the same size and bit depth, none constant (a frame whose every
@@ -89,36 +89,60 @@ def _bits_of_dtype(dtype: np.dtype) -> int | None:
     return None
 
 
-def _read_tiff(path: Path):
-    TiffFile = tifffile.TiffFile  # a missing tifffile is an ImportError, not an unreadable file
-    try:
-        with TiffFile(str(path)) as tif:
-            series = tif.series[0]
-            data = series.asarray()
-            axes = series.axes
-            page = tif.pages[0]
-            desc = getattr(page, "description", "") or ""
-            bps = getattr(page, "bitspersample", None)
-    except Exception as exc:  # tifffile raises many types for corrupt/unsupported files
-        raise FrameError(f"{path}: cannot read as a TIFF ({type(exc).__name__}: {exc}); packed "
-                         "12-bit TIFFs need the imagecodecs package") from None
-    if "S" in axes:  # colour samples: average R, G, B (a monochrome camera); drop alpha
-        s = axes.index("S")
-        data = np.moveaxis(data, s, -1)
-        data = data[..., :3].astype(np.float64).mean(axis=-1) if data.shape[-1] >= 3 else data[..., 0]
-        axes = axes.replace("S", "")
-    if data.ndim > 3:  # e.g. TZYX: all leading axes are frames
-        data = data.reshape((-1,) + data.shape[-2:])
+def _tiff_bits(page, dtype: np.dtype) -> int | None:
+    """The bit depth a TIFF page states: a JSON ImageDescription's ``bit_depth``, else a
+    BitsPerSample below the integer container's size; None where it states neither."""
+    desc = getattr(page, "description", "") or ""
+    bps = getattr(page, "bitspersample", None)
     bits = None
     try:
         meta = json.loads(desc) if desc.strip().startswith("{") else {}
         bits = int(meta["bit_depth"]) if "bit_depth" in meta else None
     except (ValueError, TypeError, KeyError):
         bits = None
-    if (bits is None and isinstance(bps, int) and np.asarray(data).dtype.kind in "ui"
-            and bps < 8 * np.asarray(data).dtype.itemsize):
+    if bits is None and isinstance(bps, int) and dtype.kind in "ui" and bps < 8 * dtype.itemsize:
         bits = bps
-    return np.asarray(data), bits
+    return bits
+
+
+def _series_frames(data: np.ndarray, axes: str) -> np.ndarray:
+    """One TIFF series as frames: colour samples averaged (a monochrome camera), leading axes flattened."""
+    if "S" in axes:  # colour samples: average R, G, B (a monochrome camera); drop alpha
+        s = axes.index("S")
+        data = np.moveaxis(data, s, -1)
+        data = data[..., :3].astype(np.float64).mean(axis=-1) if data.shape[-1] >= 3 else data[..., 0]
+    if data.ndim > 3:  # e.g. TZYX: all leading axes are frames
+        data = data.reshape((-1,) + data.shape[-2:])
+    return data
+
+
+def _read_tiff(path: Path):
+    """Every page of every series: a file written page by page (one series per page) is a
+    stack like one written as a multi-page series.  Series that differ in frame shape, type
+    or stated bit depth are an error naming the file."""
+    TiffFile = tifffile.TiffFile  # a missing tifffile is an ImportError, not an unreadable file
+    parts = []  # (frames, stored dtype, stated bits) per series
+    try:
+        with TiffFile(str(path)) as tif:
+            for series in tif.series:
+                data = np.asarray(series.asarray())
+                parts.append((_series_frames(data, series.axes), data.dtype,
+                              _tiff_bits(series.pages[0], data.dtype)))
+    except Exception as exc:  # tifffile raises many types for corrupt/unsupported files
+        raise FrameError(f"{path}: cannot read as a TIFF ({type(exc).__name__}: {exc}); packed "
+                         "12-bit TIFFs need the imagecodecs package") from None
+    if not parts:
+        raise FrameError(f"{path}: the TIFF holds no image")
+    data, dtype, bits = parts[0]
+    for k, (d, t, b) in enumerate(parts[1:], 1):
+        for what, mine, first in (("frame shape", d.shape[-2:], data.shape[-2:]), ("type", t, dtype),
+                                  ("stated bit depth", b, bits)):
+            if mine != first:
+                raise FrameError(f"{path}: TIFF series {k} has {what} {mine}, series 0 has {first}; "
+                                 "the pages of one file must be frames of one camera")
+    if len(parts) > 1:
+        data = np.concatenate([d if d.ndim == 3 else d[None] for d, _, _ in parts])
+    return data, bits
 
 
 def _read_plain(path: Path):
@@ -143,10 +167,10 @@ def declared_shape(path: str | os.PathLike) -> tuple[int, int, int] | None:
     try:
         if suffix in (".tif", ".tiff"):
             with tifffile.TiffFile(str(path)) as tif:
-                series = tif.series[0]
-                shape, axes = tuple(int(n) for n in series.shape), series.axes
-            if "S" in axes:
-                shape = tuple(n for n, a in zip(shape, axes) if a != "S")
+                shapes = [tuple(int(n) for n, a in zip(se.shape, se.axes) if a != "S") for se in tif.series]
+            if not shapes or any(len(sh) < 2 or sh[-2:] != shapes[0][-2:] for sh in shapes):
+                return None  # reading the file names the problem
+            shape = (sum(int(np.prod(sh[:-2], dtype=np.int64)) for sh in shapes),) + shapes[0][-2:]
         elif suffix == ".npy":
             shape = tuple(int(n) for n in np.load(path, mmap_mode="r", allow_pickle=False).shape)
         elif suffix in (".png", ".jpg", ".jpeg", ".bmp"):

@@ -51,6 +51,36 @@ def test_multipage_tiff_and_npy_stacks(tmp_path):
     assert json.loads(tifffile.TiffFile(tmp_path / "stack.tif").pages[0].description)["bit_depth"] == 12
 
 
+def test_tiff_written_page_by_page_is_a_stack(tmp_path):
+    # each appending imwrite makes its own TIFF series: every page of every series is a shot
+    stack = np.stack([np.rint(spot(peak=p)).astype(np.uint16) for p in (300, 500, 700, 900, 1100)])
+    for fr in stack:
+        tifffile.imwrite(tmp_path / "pages.tif", fr, append=True, description='{"bit_depth": 12}')
+    assert len(tifffile.TiffFile(tmp_path / "pages.tif").series) == 5
+    st = F.read_frames(tmp_path / "pages.tif")
+    assert st.frames.shape == (5, 40, 30) and st.bit_depth == 12 and st.saturation == 4095
+    np.testing.assert_array_equal(st.frames, stack.astype(float))
+    assert F.declared_shape(tmp_path / "pages.tif") == (5, 40, 30)
+    shots = F.read_shot_set([tmp_path / "pages.tif"])
+    assert len(shots) == 5 and shots.sources[4].endswith("pages.tif#4")
+    # a single image and one multi-page series read as before
+    tifffile.imwrite(tmp_path / "one.tif", stack[0])
+    assert F.read_frames(tmp_path / "one.tif").frames.shape == (1, 40, 30)
+    tifffile.imwrite(tmp_path / "series.tif", stack)
+    assert F.read_frames(tmp_path / "series.tif").frames.shape == (5, 40, 30)
+    assert F.declared_shape(tmp_path / "series.tif") == (5, 40, 30)
+    # pages that are not frames of one camera: an error naming the file
+    tifffile.imwrite(tmp_path / "shape.tif", stack[0], append=True)
+    tifffile.imwrite(tmp_path / "shape.tif", stack[1, :-2], append=True)
+    with pytest.raises(F.FrameError, match=r"shape\.tif: TIFF series 1 has frame shape \(38, 30\)"):
+        F.read_frames(tmp_path / "shape.tif")
+    assert F.declared_shape(tmp_path / "shape.tif") is None
+    tifffile.imwrite(tmp_path / "type.tif", stack[0], append=True)
+    tifffile.imwrite(tmp_path / "type.tif", stack[1].astype(np.float32), append=True)
+    with pytest.raises(F.FrameError, match=r"type\.tif: TIFF series 1 has type float32"):
+        F.read_frames(tmp_path / "type.tif")
+
+
 def test_exr_frame(tmp_path):
     from mitsuspray import engine as render
 
