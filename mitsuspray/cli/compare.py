@@ -11,6 +11,7 @@ from mitsuspray._checks import OutputPathError, check_output_dir
 from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.compare import (COMPARE_SET, Calibration, CompareError, compare, load_measurement,
     measurement_from_pattern)
+from mitsuspray.compare.measurement import PLACEHOLDERS
 from mitsuspray.pipeline import PipelineError, check_models
 from mitsuspray.cli.options import (PIPELINE_KEYS, cli_overrides, floats, fraction, load_scene_arg, models_help,
     nonneg, positive, render_options, scene_overrides)
@@ -118,6 +119,11 @@ def run(args) -> int:
             raise CompareError(f"{name}: expected {n} comma-separated numbers, got {len(value)}")
     if args.bit_depth is not None and not 1 <= args.bit_depth <= 32:
         raise CompareError(f"--bit-depth must be in 1..32, got {args.bit_depth}")
+    if args.images and args.time is not None:
+        ph = [p for p in PLACEHOLDERS if p in args.images]
+        if ph:
+            raise CompareError(f"--time {args.time:g} with --images {args.images!r}: the pattern's {ph[0]} placeholder "
+                               "gives the times; drop --time, or the placeholder for one time")
     px = None if args.pixel_size_mm is None else args.pixel_size_mm * 1e-3
     if args.measurement:
         meas = load_measurement(args.measurement)

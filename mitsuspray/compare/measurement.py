@@ -56,7 +56,7 @@ def measurement_from_pattern(pattern: str, calibration: Calibration, *, backgrou
 
     ``<time>`` (or ``<time_s>``) is read as seconds unless the text carries a unit
     (``0.5ms``, ``500us``); ``<time_ms>`` and ``<time_us>`` read bare numbers in those units.
-    A pattern without a placeholder is one time: ``time_s`` must then be given.
+    A pattern without a placeholder is one time: ``time_s`` must then be given (and only then).
     """
     pattern = str(pattern)
     found = [p for p in PLACEHOLDERS if p in pattern]
@@ -69,6 +69,9 @@ def measurement_from_pattern(pattern: str, calibration: Calibration, *, backgrou
                            Path(background) if background else None, bit_depth, f"{argname} {pattern}")
     if len(found) > 1 or pattern.count(found[0]) != 1:
         raise CompareError(f"{argname} {pattern!r}: use one time placeholder once")
+    if time_s is not None:
+        raise CompareError(f"{argname} {pattern!r}: its {found[0]} gives the times, a time ({time_s:g} s) "
+                           "is for a pattern without placeholder")
     ph = found[0]
     unit = PLACEHOLDERS[ph]
     head, tail = pattern.split(ph)

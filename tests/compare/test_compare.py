@@ -436,6 +436,32 @@ def test_a_blur_wider_than_the_frames_is_refused_by_name(case, small_scene, tmp_
     assert rc == 2 and "--smooth-px = 1e+09 px is a blur wider" in err and not (tmp_path / "o").exists()
 
 
+def test_time_with_a_placeholder_pattern_is_refused(tmp_path, capsys, monkeypatch):
+    # --time with 'ph/<time_us>us/*.tif' was ignored: the folder names' 0.25 and 0.5 ms were compared
+    from mitsuspray.cli import main
+
+    for t in ("250", "500"):
+        _plume_frames(tmp_path, name=f"ph/{t}us")
+    pattern = str(tmp_path / "ph" / "<time_us>us" / "*.tif")
+    cal = compare.Calibration(1.5e-4, PLUME_INJ)
+    with pytest.raises(compare.CompareError, match=r"<time_us>us/\*\.tif'.*<time_us> gives the times"):
+        compare.measurement_from_pattern(pattern, cal, time_s=0.001)
+    assert compare.measurement_from_pattern(pattern, cal).times_s == (0.00025, 0.0005)
+
+    def no_read(*a, **k):
+        raise AssertionError("a frame was read")
+
+    monkeypatch.setattr(frames, "read_frames", no_read)
+    monkeypatch.setattr(frames, "declared_shape", no_read)
+    rc = main(["compare", str(io.sample_case_path()), "--images", pattern, "--time", "0.001",
+               "--pixel-size-mm", "0.15", "--injector-px", "2.5,32", "--models", "eq12",
+               "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1 and "--time 0.001" in err and "--images" in err and "<time_us>" in err
+    assert not (tmp_path / "o").exists()
+
+
 def test_pixel_size_messages_speak_millimetres_and_stay_short(tmp_path, capsys):
     # "-1.2" in an mm option was reported as "got -0.0012" (metres); 1e300 printed 300 digits
     from mitsuspray.cli import main
