@@ -345,7 +345,8 @@ def test_cli_reports_failures_with_exit_code(tmp_path, client, capsys):
                      "--no-progress"]) == 1
     err = capsys.readouterr().err
     assert "nope" in err and "no such case" in err
-    assert cli.main(["batch", str(tmp_path), "--out", str(tmp_path / "o"), "--models", "eq13",
+    (tmp_path / "c").mkdir()
+    assert cli.main(["batch", str(tmp_path / "c"), "--out", str(tmp_path / "o"), "--models", "eq13",
                      "--no-progress"]) == 2
     assert "unknown model" in capsys.readouterr().err
 
