@@ -126,6 +126,9 @@ def run(args) -> int:
         if ph:
             raise CompareError(f"--time {args.time:g} with --images {args.images!r}: the pattern's {ph[0]} placeholder "
                                "gives the times; drop --time, or the placeholder for one time")
+    if args.measurement and args.time is not None:
+        raise CompareError(f"--time {args.time:g} with --measurement {args.measurement}: the measurement's TOML "
+                           "gives the times (time_s of each [[time]], or its images pattern); drop --time")
     px = None if args.pixel_size_mm is None else args.pixel_size_mm * 1e-3
     if args.measurement:
         meas = load_measurement(args.measurement)

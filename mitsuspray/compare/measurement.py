@@ -187,5 +187,13 @@ def load_measurement(path) -> Measurement:
             if same_time(times[i], times[j]):
                 raise CompareError(f"{src}: time[{j}] and time[{i}] ({times[j]:g} and {times[i]:.10g} s) "
                                    "are the same snapshot time; list each time once in [[time]]")
+    seen = {}
+    for k, files in enumerate(shots):  # one camera frame is of one time
+        for f in files:
+            key = os.path.realpath(f)
+            if key in seen and seen[key] != k:
+                raise CompareError(f"{src}: {f} is listed for time[{seen[key]}] ({times[seen[key]]:g} s) and for "
+                                   f"time[{k}] ({times[k]:g} s); each shot belongs to one time")
+            seen[key] = k
     order = np.argsort(times)
     return Measurement(tuple(times[i] for i in order), tuple(shots[i] for i in order), cal, bgp, bits, src)

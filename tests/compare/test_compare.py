@@ -460,6 +460,26 @@ def test_time_with_a_placeholder_pattern_is_refused(tmp_path, capsys, monkeypatc
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert rc == 2 and len(lines) == 1 and "--time 0.001" in err and "--images" in err and "<time_us>" in err
     assert not (tmp_path / "o").exists()
+    # a measurement TOML gives its own times too
+    toml = tmp_path / "m.toml"
+    toml.write_text(f'images = "{pattern}"\n[calibration]\npixel_size_mm = 0.15\ninjector_px = [2.5, 32]\n')
+    rc = main(["compare", str(io.sample_case_path()), "--measurement", str(toml), "--time", "0.001",
+               "--models", "eq12", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--time 0.001 with --measurement" in err[0], err
+    assert not (tmp_path / "o").exists()
+
+
+def test_one_shot_listed_for_two_times_is_refused(tmp_path):
+    # the same files for 0.5 and 0.25 ms were compared, and the check then blamed the pixel size
+    pattern, bg = _plume_frames(tmp_path)
+    toml = tmp_path / "m.toml"
+    toml.write_text(f'background = "{bg}"\n[[time]]\ntime_s = 0.0005\nimages = "{pattern}"\n'
+                    f'[[time]]\ntime_s = 0.00025\nimages = "{pattern}"\n'
+                    '[calibration]\npixel_size_mm = 0.15\ninjector_px = [2.5, 32]\n')
+    with pytest.raises(compare.CompareError, match=r"is listed for time\[0\] \(0.0005 s\) and for time\[1\] "
+                                                   r"\(0.00025 s\); each shot belongs to one time"):
+        compare.load_measurement(toml)
 
 
 def test_pixel_size_messages_speak_millimetres_and_stay_short(tmp_path, capsys):
