@@ -7,8 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from mitsuspray import models
-from mitsuspray._checks import OutputPathError, check_output_dir, check_output_files
-from mitsuspray.compare.outputs import COMPARE_FILES
+from mitsuspray._checks import OutputPathError, check_output_dir
 from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.compare import (COMPARE_SET, Calibration, CompareError, compare, load_measurement,
     measurement_from_pattern)
@@ -114,7 +113,6 @@ def run(args) -> int:
         raise CompareError(f"--models: {exc}") from None
     check_output_outside_input(args.out, [args.case], "--out")
     check_output_dir(args.out, "--out")  # a file in its place, or names the file system refuses
-    check_output_files(args.out, COMPARE_FILES, "--out")
     flags = {"pixel_size_m": "--pixel-size-mm", "injector_px": "--injector-px", "axis_px": "--axis-px"}
     for name, value, n in (("--injector-px", args.injector_px, 2), ("--axis-px", args.axis_px, 2)):
         if value is not None and len(value) != n:

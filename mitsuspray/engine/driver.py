@@ -98,7 +98,8 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
                 else settings.with_overrides(**overrides))
     s = settings
     resolution = s.resolution
-    _light_pass_photons(s, scene)  # too many photons cost no optics or voxels either
+    # too many photons cost no optics or voxels either
+    _light_pass_photons(s, scene, resolution if resolution is not None else scene.camera.image_shape)
     check_field_cone(s, scene)
     _check_variant(s.variant)
     if inputs is None:
@@ -110,7 +111,7 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
                          acceptance_half_angle_rad=lens_half_angle_rad(scene, s.lens))
     spp, seed, method, order, lens = s.spp, s.seed, s.method, s.max_scattering_order, s.lens
     rr, frac, estimator = s.roulette_order, s.sheet_lobe_fraction, s.estimator
-    single_scattering, variant, light_photons = s.single_scattering, s.variant, s.light_photons
+    single_scattering, variant = s.single_scattering, s.variant
     integrator_extra = dict(s.integrator_extra) or None
     user_extra = tuple(sorted(s.integrator_extra))
     half_angle = lens_half_angle_rad(scene, lens)
@@ -124,12 +125,9 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
             f"{lens!r} (acceptance half angle {math.degrees(half_angle):.3g} deg); build them with "
             f"prepare(cloud, scene, acceptance_half_angle_rad=lens_half_angle_rad(scene, {lens!r}))")
     rows_, cols_ = resolution if resolution is not None else inputs.geometry.image_shape
-    n_photons = int(light_photons if light_photons is not None else
-                    max(MIN_PHOTONS_PER_SPP * spp,
-                        round(spp * rows_ * cols_ * s.light_photons_per_sample)))
+    n_photons, field_photons = _light_pass_photons(s, scene, (rows_, cols_))
     hybrid = estimator == "hybrid" and method == "sheet" and order > 1
     field_ms = estimator == "field" and method == "sheet" and order > 1
-    field_photons = _light_pass_photons(s, scene)[1]
     cone_deg = s.forward_cone_deg
     cos_cone = math.cos(math.radians(cone_deg))
     chain = None
@@ -319,10 +317,11 @@ def _check_variant(variant: str) -> None:
                                   f"{str(exc).strip().splitlines()[-1]}") from None
 
 
-def _light_pass_photons(s: RenderSettings, scene) -> tuple[int, int]:
-    """Photons of the hybrid's and of the field's light pass for settings ``s``; a
-    :class:`RenderSettingsError` where the one the render traces exceeds :data:`MAX_PHOTONS`."""
-    rows, cols = s.resolution if s.resolution is not None else scene.camera.image_shape
+def _light_pass_photons(s: RenderSettings, scene, shape) -> tuple[int, int]:
+    """Photons of the hybrid's and of the field's light pass for settings ``s`` on a ``shape``
+    (rows, cols) image; a :class:`RenderSettingsError` where the one the render traces exceeds
+    :data:`MAX_PHOTONS`."""
+    rows, cols = (int(v) for v in shape)
     lp = s.light_photons
     hyb = int(lp if lp is not None else max(MIN_PHOTONS_PER_SPP * s.spp,
                                             round(s.spp * rows * cols * s.light_photons_per_sample)))
