@@ -40,6 +40,9 @@ OUT = Path(__file__).parent / "results"
 N_SIZES = 48
 BLOCK_PX = 7
 SEEDS = (20, 21)
+#: the models held against the reference: the hybrid with the default classes separates the
+#: classes' share of a block's deviation from the field estimator's
+MODELS = ("hybrid, 8 classes", "render", "render, 48 classes")
 
 
 def per_size_cloud(cloud, n=N_SIZES):
@@ -61,7 +64,7 @@ def blocks(img, b=BLOCK_PX):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--times-ms", type=float, nargs="+", default=[0.5, 1.0])
+    ap.add_argument("--times-ms", type=float, nargs="+", default=[0.25, 0.5, 1.0])
     ap.add_argument("--spp", type=int, default=1024, help="the reference's samples per pixel")
     args = ap.parse_args()
     load_start = os.getloadavg()
@@ -75,6 +78,7 @@ def main():
         ss = render.render_snapshot(cloud, spec, geometry=geom, spp=1024, seed=5, max_scattering_order=1).image
         ms = {}
         for key, kw in (("reference", dict(estimator="hybrid", spp=args.spp, optics=opt48)),
+                        ("hybrid, 8 classes", dict(estimator="hybrid", spp=args.spp)),
                         ("render", dict()),
                         ("render, 48 classes", dict(optics=opt48))):
             ms[key] = [blocks(render.render_snapshot(cloud, spec, geometry=geom, seed=s, **kw).image - ss)
@@ -88,17 +92,28 @@ def main():
         res = {"n_blocks": int(strong.sum()), "reference_se_per_block": se_rel,
                "reference_seed_to_seed_rms": float(np.sqrt(np.average(diff ** 2, weights=ref[strong]))),
                "reference_total_orders2": float(ref.sum()), "ss_share": float(ss.sum() / (ss.sum() + ref.sum()))}
-        for key in ("render", "render, 48 classes"):
+        rr, cc = np.nonzero(strong)
+        for key in MODELS:
             m = 0.5 * (ms[key][0] + ms[key][1])
             dev = m[strong] / ref[strong] - 1
             z = dev / se_rel
+            w = int(np.argmax(np.abs(dev)))
             res[key] = {"total": float(m.sum() / ref.sum() - 1),
                         "rms_light_weighted": float(np.sqrt(np.average(dev ** 2, weights=ref[strong]))),
                         "worst_block": float(dev[np.argmax(np.abs(dev))]),
                         "blocks_over_5pct": int((np.abs(dev) > 0.05).sum()),
-                        "worst_block_in_se": float(z[np.argmax(np.abs(dev))])}
+                        "worst_block_in_se": float(z[w]),
+                        # the worst block's place: its centre in pixels from the image's top left
+                        "worst_block_px": [int(rr[w] * BLOCK_PX + BLOCK_PX // 2),
+                                           int(cc[w] * BLOCK_PX + BLOCK_PX // 2)],
+                        "worst_block_light_share": float(ref[strong][w] / ref[strong].sum()),
+                        "deviation_map": [[None if not strong[i, j] else round(float(m[i, j] / ref[i, j] - 1), 4)
+                                           for j in range(ref.shape[1])] for i in range(ref.shape[0])]}
         rows[f"{t_ms:g} ms"] = res
-    write(rows, args.spp, load_start)  # once, at the end: a failed run keeps the last results
+    old = OUT / "per_size_blocks.json"
+    if old.exists():  # runs of some snapshots replace their rows only
+        rows = {**json.loads(old.read_text())["rows"], **rows}
+    write(dict(sorted(rows.items(), key=lambda kv: float(kv[0].split()[0]))), args.spp, load_start)
 
 
 def write(rows, spp, load_start):
@@ -110,15 +125,21 @@ def write(rows, spp, load_start):
          f"192 x 320 px (0.3 mm), the scene's lens and voxels; reference: the unbiased hybrid with {N_SIZES} "
          f"per-size classes at {spp} spp; models at their defaults (2^22 photons); two seeds each. Blocks of "
          f"{BLOCK_PX} x {BLOCK_PX} px (2.1 mm) above 5 % of the brightest; light-weighted RMS of the relative "
-         "deviation; the worst block also in the reference's standard error per block (pooled over the blocks).", "",
+         "deviation; the worst block also in the reference's standard error per block (pooled over the blocks) "
+         "and its centre (row, column from the top left). 'hybrid, 8 classes': the unbiased hybrid with the "
+         "default classes, so a block's deviation splits into the classes' share and the field estimator's.", "",
          "| snapshot | model | blocks | total | light-weighted RMS | worst block (in s.e.) | blocks > 5 % | "
          "reference s.e. per block |", "|---|---|---:|---:|---:|---:|---:|---:|"]
     for t, r in rows.items():
-        for key in ("render", "render, 48 classes"):
+        for key in MODELS:
+            if key not in r:  # a row from before the hybrid was held against it
+                continue
             d = r[key]
+            at = d.get("worst_block_px")
+            at = "" if at is None else f" at px ({at[0]}, {at[1]})"
             L.append(f"| {t} | {key} | {r['n_blocks']} | {100 * d['total']:+.2f} % | "
                      f"{100 * d['rms_light_weighted']:.2f} % | {100 * d['worst_block']:+.1f} % "
-                     f"({d['worst_block_in_se']:+.1f}) | {d['blocks_over_5pct']} | "
+                     f"({d['worst_block_in_se']:+.1f}){at} | {d['blocks_over_5pct']} | "
                      f"{100 * r['reference_se_per_block']:.2f} % |")
     (OUT / "per_size_blocks.md").write_text("\n".join(L) + "\n")
 
