@@ -472,11 +472,60 @@ def _sheet_rows(x0, sig, corner, h, n0, n1, n2):
     return ta[:L], tb[:L], iv[:L], cum
 
 
+@njit(cache=True, inline="always")
+def _phase_density(cp, k, mu0, dmu, mu):
+    """Class k's phase function per steradian at cosine ``mu`` (the piecewise-linear table that
+    :func:`_sample_mu` inverts, over its total times 2 pi)."""
+    M = cp.shape[1]
+    x = (mu - mu0) / dmu
+    i = min(max(int(math.floor(x)), 0), M - 2)
+    r = min(max(x - i, 0.0), 1.0)
+    return (cp[k, i, 1] * (1.0 - r) + cp[k, i + 1, 1] * r) / (2.0 * math.pi * cp[k, M - 1, 0])
+
+
+@njit(cache=True)
+def _aimed_direction(st, dx, dy, dz, x0, x1, x2, tele, cam_vec, cp, guide, k, mu0, dmu, aim, cos_in, cos_out):
+    """A scattering's new direction from the mixture ``(1 - aim) p_k + aim q`` (p_k: class k's
+    phase function about d, per sr; q: uniform in angle and azimuth between the angles
+    ``acos(cos_in)`` < ``acos(cos_out)`` from the direction toward the camera, per sr
+    ``1 / (2 pi sin(theta) (theta_out - theta_in))``; uniform in angle rather than in solid angle
+    puts more of them near the forward cone, where the band coefficients are largest) and its
+    weight factor ``p_k / mixture``. Returns (state, direction, factor)."""
+    if tele:
+        cx, cy, cz = cam_vec[0], cam_vec[1], cam_vec[2]
+    else:
+        cx, cy, cz = cam_vec[0] - x0, cam_vec[1] - x1, cam_vec[2] - x2
+        cn = math.sqrt(cx * cx + cy * cy + cz * cz)
+        cx /= cn
+        cy /= cn
+        cz /= cn
+    st, u = _uniform(st)
+    if u < aim:
+        st, u = _uniform(st)
+        th_in = math.acos(cos_in)
+        th_out = math.acos(cos_out)
+        cc = math.cos(th_in + u * (th_out - th_in))
+        st, u = _uniform(st)
+        ox, oy, oz = _rotate(cx, cy, cz, cc, 2.0 * math.pi * u)
+        mu = min(max(dx * ox + dy * oy + dz * oz, -1.0), 1.0)
+    else:
+        st, u = _uniform(st)
+        mu = _sample_mu(cp, guide, k, mu0, dmu, u)
+        st, u = _uniform(st)
+        ox, oy, oz = _rotate(dx, dy, dz, mu, 2.0 * math.pi * u)
+        cc = ox * cx + oy * cy + oz * cz
+    p = _phase_density(cp, k, mu0, dmu, mu)
+    q = 0.0
+    if cos_out <= cc <= cos_in:
+        q = 1.0 / (2.0 * math.pi * math.sqrt(max(1.0 - cc * cc, 1e-300)) * (math.acos(cos_out) - math.acos(cos_in)))
+    return st, ox, oy, oz, p / ((1.0 - aim) * p + aim * q)
+
+
 @njit(cache=True, parallel=True)
 def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, e_par, d0, seed,
                  sig_t, sig_s_vk, cp, guide, mu0, dmu, corner, h, shape, tele, cam_vec,
                  theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight, n_chunks, out, sig_eff,
-                 shelter, inv_m, expected):
+                 shelter, inv_m, expected, aim=0.0, aim_cos_in=1.0, aim_cos_out=1.0):
     """Trace ``n_ph`` photons from the sheet, made by :func:`_emit` from the emission tables
     ``e_*`` (start on the entry face, weight before the forced first collision), along ``d0``;
     every flight after a scattering adds its track's ``w x length / V x beta_b`` per voxel up to
@@ -487,7 +536,12 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
     ``sig_s_vk`` (voxels, K): the classes' sigma_s per voxel; ``cp`` (K, M, 2): each phase
     function's node CDF and node values side by side; ``guide``: :func:`phase_guide` of the
     CDFs; ``beta_t`` (B, V): the band coefficients band-major; ``sig_eff``, ``shelter``, ``inv_m``: see
-    :func:`_fly`. Returns the segments recorded per chunk."""
+    :func:`_fly`. ``aim`` > 0: each scattering's direction is drawn with probability ``aim``
+    uniformly in angle between ``acos(aim_cos_in)`` and ``acos(aim_cos_out)`` from the
+    direction toward the camera, else from the droplet's phase function, and the
+    weight carries the phase function over that mixture's density (importance sampling of the
+    directions whose light the camera sees most, :func:`_aimed_direction`).
+    Returns the segments recorded per chunk."""
     n0, n1, n2 = shape[0], shape[1], shape[2]
     K = sig_s_vk.shape[1]
     inv_vol = 1.0 / (h[0] * h[1] * h[2])
@@ -581,10 +635,17 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
                     if t < csum:
                         kk = k
                         break
-                st, u = _uniform(st)
-                mu = _sample_mu(cp, guide, kk, mu0, dmu, u)
-                st, u = _uniform(st)
-                dx, dy, dz = _rotate(dx, dy, dz, mu, 2.0 * math.pi * u)
+                if aim > 0.0:
+                    st, dx, dy, dz, f = _aimed_direction(st, dx, dy, dz, x0, x1, x2, tele, cam_vec, cp, guide, kk,
+                                                         mu0, dmu, aim, aim_cos_in, aim_cos_out)
+                    w *= f
+                    if not w > 0.0:
+                        break
+                else:
+                    st, u = _uniform(st)
+                    mu = _sample_mu(cp, guide, kk, mu0, dmu, u)
+                    st, u = _uniform(st)
+                    dx, dy, dz = _rotate(dx, dy, dz, mu, 2.0 * math.pi * u)
                 st, u = _uniform(st)
                 goal = -math.log(1.0 - u)
                 band = -1

@@ -158,7 +158,8 @@ def render_snapshot(cloud: ParcelCloud, scene=None, settings: RenderSettings | N
                        scene)
     if field_ms:  # the field's memory checked before the Mitsuba passes
         field_settings = FieldSettings(photons=field_photons, forward_cone_deg=cone_deg, band_deg=s.field_band_deg,
-                                       seed=pass_seed(seed, LIGHT_PASS), max_order=order)
+                                       seed=pass_seed(seed, LIGHT_PASS), max_order=order, aim=s.field_aim,
+                                       aim_deg=s.field_aim_deg)
         camera_pass_grid(inputs, int(rows_), int(cols_), math.tan(half_angle), field_settings)
         if inputs.grid is not None and len(inputs.cloud):
             check_last_scattering_bands_memory(inputs.cloud, inputs.grid, band_edges_rad(cone_deg, s.field_band_deg),
@@ -305,6 +306,12 @@ def check_field_cone(s: RenderSettings, scene) -> None:
             f"{scene.source}: forward_cone_deg (integrator.forward_cone_deg) must be an angle in "
             f"(0, {FIELD_MAX_CONE_DEG:g}] deg with estimator = 'field', got {s.forward_cone_deg!r}: the field keeps "
             "the cone's scattering in the camera ray, biased beyond (estimator = 'hybrid' takes up to 90)")
+    if (s.estimator == "field" and s.method == "sheet" and s.max_scattering_order > 1 and s.field_aim > 0
+            and s.field_aim_deg <= s.forward_cone_deg):
+        raise RenderSettingsError(
+            f"{scene.source}: field_aim_deg (integrator.field_aim_deg) must exceed forward_cone_deg = "
+            f"{s.forward_cone_deg:g} deg where field_aim > 0, got {s.field_aim_deg!r} (the aimed directions lie "
+            "between the two)")
 
 
 def _check_variant(variant: str) -> None:

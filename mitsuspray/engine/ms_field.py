@@ -20,7 +20,12 @@ estimator of :func:`mitsuspray.engine.render_snapshot`):
    :func:`mitsuspray.engine._field_kernels.trace_source`): photons leave the sheet as in
    :func:`mitsuspray.engine.plugins.light_tracer.light_trace` (forced first collision, exact
    free flight through the voxels, the size classes' tabulated phase functions for
-   transport, albedo weighting, Russian roulette on weight). Every flight after a scattering
+   transport, albedo weighting, Russian roulette on weight; with probability ``aim`` a
+   scattering's direction is drawn toward the camera instead, uniformly in angle from the
+   forward cone to ``aim_deg``, and the weight carries the phase function over the mixture's
+   density: the light the camera sees most comes from the rare flights 10-45 deg from the
+   direction toward it, and aiming some flights there cuts the photons a noise needs
+   1.9-3.1x on the sample, validation/results/field_aim.md). Every flight after a scattering
    (weight w, direction d) adds, in each voxel v it crosses up to its next collision, the
    track length estimate of the fluence ``w x length in v / V`` times ``beta_b(v)`` of the band
    of d to the voxel's emission ``j(v)`` toward the camera, W m^-2 per unit length and sr
@@ -115,6 +120,12 @@ class FieldSettings:
     track : the photon pass's fluence estimator along each flight: ``"collision"`` (the
         default: the flight's own track up to its next collision) or ``"expected"`` (the
         expected track along the whole line to the grid's exit; see the module docstring).
+    aim : probability, in [0, 1), of drawing a scattering's direction uniformly in angle between
+        the forward cone and ``aim_deg`` about the direction toward the camera instead of from
+        the droplet's phase function, the photon's weight times the phase function over the
+        mixture's density (unbiased for any value; 0.1, the default, cuts the photons a noise
+        needs 1.9-3.1x on the sample, validation/results/field_aim.md).
+    aim_deg : outer angle of the aimed directions, deg (> ``forward_cone_deg`` where aim > 0).
     """
 
     photons: int = 1 << 21
@@ -129,10 +140,17 @@ class FieldSettings:
     shelter: bool = True
     align: bool = True
     track: str = "collision"
+    aim: float = 0.1
+    aim_deg: float = 60.0
 
     def __post_init__(self):
         if self.track not in TRACK_ESTIMATORS:
             raise ValueError(f"FieldSettings.track must be one of {TRACK_ESTIMATORS}, got {self.track!r}")
+        if not 0.0 <= self.aim < 1.0:
+            raise ValueError(f"FieldSettings.aim must be a probability in [0, 1), got {self.aim!r}")
+        if self.aim > 0 and not self.forward_cone_deg < self.aim_deg <= 180.0:
+            raise ValueError(f"FieldSettings.aim_deg must be in (forward_cone_deg = {self.forward_cone_deg:g}, 180] "
+                             f"deg where aim > 0, got {self.aim_deg!r}")
 
 
 def band_edges_rad(forward_cone_deg: float, band_deg: float) -> np.ndarray:
@@ -627,7 +645,9 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
                                  np.ascontiguousarray(beta_r.T), int(settings.max_order),
                                  float(settings.rr_weight), nt, acc, sig_eff, bool(settings.shelter),
                                  fk.shelter_inverse_mean(sig_eff, med.voxel, cam_vec) if tele and settings.shelter
-                                 else np.zeros(0), settings.track == "expected")
+                                 else np.zeros(0), settings.track == "expected", float(settings.aim),
+                                 math.cos(math.radians(settings.forward_cone_deg)),
+                                 math.cos(math.radians(settings.aim_deg)))
         n_coll = int(counts.sum())
     j_ms = np.zeros(n0 * n1 * n2)
     j_ms[occ_r] = acc.sum(axis=0)
@@ -667,6 +687,7 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
     info = {"estimator": "field", "photons": n_ph, "collisions_recorded": n_coll,
             "bands": int(edges.size - 1), "band_deg": float(settings.band_deg),
             "forward_cone_deg": float(settings.forward_cone_deg), "track": settings.track,
+            "aim": float(settings.aim), "aim_deg": float(settings.aim_deg),
             "occupied_voxels": int(occ_r.size),
             "per_droplet": bool(grid is not None and len(inputs.cloud)), "internal_shape": [ri, ci],
             "single_scattering_pass_mean": float(out[2].mean()),

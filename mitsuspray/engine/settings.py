@@ -61,6 +61,8 @@ SCENE_KEYS = {
     "forward_chain": "integrator.forward_chain",
     "field_photons_per_spp": "integrator.field_photons_per_spp",
     "field_band_deg": "integrator.field_band_deg",
+    "field_aim": "integrator.field_aim",
+    "field_aim_deg": "integrator.field_aim_deg",
     "lens": "camera.lens",
 }
 
@@ -147,6 +149,12 @@ class RenderSettings:
         Scene: ``[integrator] field_photons_per_spp``.
     field_band_deg : width of the field estimator's angular bands, in [0.05, 10] [deg].
         Scene: ``[integrator] field_band_deg``.
+    field_aim : probability, in [0, 1), that the field's photon pass draws a scattering's
+        direction toward the camera instead of from the phase function (weight-corrected).
+        Scene: ``[integrator] field_aim``.
+    field_aim_deg : outer angle of the aimed directions about the direction toward the camera,
+        in (0, 180] [deg], above ``forward_cone_deg`` where ``field_aim`` > 0.
+        Scene: ``[integrator] field_aim_deg``.
     lens : ``"pinhole"`` or ``"thin"``. Scene: ``[camera] lens``.
     resolution : (rows, cols) pixels, each >= 1; None: the scene's camera resolution. The pixel
         size is the field of view's width / cols and the image starts at the field's top-left
@@ -174,6 +182,8 @@ class RenderSettings:
     forward_chain: int | str = _SCENE.integrator.forward_chain
     field_photons_per_spp: int = _SCENE.integrator.field_photons_per_spp
     field_band_deg: float = _SCENE.integrator.field_band_deg
+    field_aim: float = _SCENE.integrator.field_aim
+    field_aim_deg: float = _SCENE.integrator.field_aim_deg
     lens: str = _SCENE.camera.lens
     resolution: tuple[int, int] | None = None
     passes: int | None = None
@@ -204,6 +214,9 @@ class RenderSettings:
         put("field_photons_per_spp", _count(self.field_photons_per_spp, "field_photons_per_spp", maximum=MAX_SPP))
         put("field_band_deg", _number(self.field_band_deg, "field_band_deg",
                                       "an angle in [0.05, 10] deg", lambda v: 0.05 <= v <= 10))
+        put("field_aim", _number(self.field_aim, "field_aim", "a probability in [0, 1)", lambda v: 0.0 <= v < 1.0))
+        put("field_aim_deg", _number(self.field_aim_deg, "field_aim_deg", "an angle in (0, 180] deg",
+                                     lambda v: 0 < v <= 180))
         put("lens", _choice(self.lens, "lens", LENSES))
         if self.resolution is not None:
             res = self.resolution

@@ -431,13 +431,16 @@ def _parse_integrator(sec: Section) -> IntegratorSpec:
         chain = int(chain)
     f_photons = sec.number("field_photons_per_spp", d.field_photons_per_spp, ge=1, le=1 << 24, integer=True)
     f_band = sec.number("field_band_deg", d.field_band_deg, ge=0.05, le=10)
+    f_aim = sec.number("field_aim", d.field_aim, ge=0, lt=1)
+    f_aim_deg = sec.number("field_aim_deg", d.field_aim_deg, gt=0, le=180)
     sec.done()
     return IntegratorSpec(method=method, spp=int(spp), seed=int(seed),
                           max_scattering_order=int(order), roulette_order=int(rr),
                           sheet_lobe_fraction=float(frac), estimator=est,
                           light_photons_per_sample=float(photons), forward_cone_deg=float(cone),
                           forward_chain=chain, field_photons_per_spp=int(f_photons),
-                          field_band_deg=float(f_band))
+                          field_band_deg=float(f_band), field_aim=float(f_aim),
+                          field_aim_deg=float(f_aim_deg))
 
 
 def _check_materials(source: str, wavelength_m: float, fuel: MaterialSpec,

@@ -282,6 +282,12 @@ class IntegratorSpec:
         1/sqrt of the photons, independent of the pixel count).
     field_band_deg : width of the angular bands of the ``"field"`` estimator's last
         scattering toward the camera, deg.
+    field_aim : probability, in [0, 1), that the ``"field"`` estimator's photon pass draws a
+        scattering's direction toward the camera (uniformly in angle between the forward cone
+        and ``field_aim_deg`` from the direction toward the camera) rather than from the
+        droplet's phase function, the weight corrected (unbiased for any value; 0: the phase
+        function alone; see :mod:`mitsuspray.engine.ms_field`).
+    field_aim_deg : outer angle of that aimed cone, deg (above ``forward_cone_deg``).
     forward_chain : 2, 3, 4 or ``"auto"``: the hybrid leaves to the camera-side walk the paths
         whose last ``forward_chain`` scatterings all lie in the forward cone (the light tracer
         connects the rest through up to ``forward_chain - 1`` forward scatterings). ``"auto"``:
@@ -302,6 +308,8 @@ class IntegratorSpec:
     forward_chain: int | str = "auto"
     field_photons_per_spp: int = 16384
     field_band_deg: float = 1.0
+    field_aim: float = 0.1
+    field_aim_deg: float = 60.0
 
     @property
     def max_depth(self) -> int:

@@ -111,21 +111,82 @@ def test_dense_core_matches_volpath_only_with_the_in_voxel_shelter():
     ref = _volpath(inp, 3)
     chi2, segments = {}, {}
     # the default track (each flight's own, to its next collision) and the expected track to the
-    # grid's exit are both unbiased: both must match volpath, the former crossing fewer segments
-    for shelter, track in ((True, "collision"), (True, "expected"), (False, "collision")):
+    # grid's exit are both unbiased: both must match volpath, the former crossing fewer segments;
+    # so must the directions aimed toward the camera (the default 0.1, none, and half of them)
+    for shelter, track, aim in ((True, "collision", 0.1), (True, "expected", 0.1), (False, "collision", 0.1),
+                                (True, "collision", 0.0), (True, "collision", 0.5)):
         runs = [ms_field.field_image(inp, None, 16, 16, 0.0, ms_field.FieldSettings(
-            photons=200_000, seed=s, forward_cone_deg=2.0, max_order=3, shelter=shelter, track=track))
+            photons=200_000, seed=s, forward_cone_deg=2.0, max_order=3, shelter=shelter, track=track, aim=aim))
             for s in range(3)]
         ours = np.array([single + img for img, _ in runs])
-        segments[shelter, track] = sum(info["collisions_recorded"] for _, info in runs)
-        z, chi2[shelter, track], ratio = _z_chi2(ours, ref)
-        print(f"dense core, shelter {shelter}, track {track}: field / volpath {ratio:.4f} z={z:.2f} "
-              f"chi2={chi2[shelter, track]:.1f} segments {segments[shelter, track]}")
+        key = shelter, track, aim
+        segments[key] = sum(info["collisions_recorded"] for _, info in runs)
+        z, chi2[key], ratio = _z_chi2(ours, ref)
+        print(f"dense core, shelter {shelter}, track {track}, aim {aim}: field / volpath {ratio:.4f} z={z:.2f} "
+              f"chi2={chi2[key]:.1f} segments {segments[key]}")
         if shelter:
             assert abs(ratio - 1) < 0.02 and abs(z) < 4
-            assert chi2[shelter, track] < 40.0
-    assert chi2[False, "collision"] > 2 * chi2[True, "collision"]  # the medium does show the voxel mean's bias
-    assert segments[True, "collision"] < 0.8 * segments[True, "expected"]
+            assert chi2[key] < 40.0
+    assert chi2[False, "collision", 0.1] > 2 * chi2[True, "collision", 0.1]  # the medium shows the voxel mean's bias
+    assert segments[True, "collision", 0.1] < 0.8 * segments[True, "expected", 0.1]
+
+
+def _hg_kernel_table(g, M=20001):
+    """An HG phase table in the photon pass's layout: (node CDF and value, guide, mu0, dmu)."""
+    pdf, cdf, mu0, dmu = ms_field._phase_cdf(_hg([g], M=M))
+    return np.ascontiguousarray(np.stack([cdf, pdf], -1)), fk.phase_guide(cdf), mu0, dmu
+
+
+def _hg_per_sr(g, mu):
+    """Henyey-Greenstein phase function, analytic, normalised over 4 pi sr."""
+    return (1 - g * g) / (4 * np.pi * (1 + g * g - 2 * g * mu) ** 1.5)
+
+
+def test_phase_density_is_the_tabulated_phase_function_per_steradian():
+    """The density the aimed directions are weighted by: HG g = 0.9 tabulated on 20001 cosines,
+    read between the nodes, against the analytic function; and its integral over the sphere
+    (a trapezoid 20x finer than the table) is 1."""
+    cp, _, mu0, dmu = _hg_kernel_table(0.9)
+    mu = np.linspace(-1, 1, 997)
+    ours = np.array([fk._phase_density(cp, 0, mu0, dmu, m) for m in mu])
+    assert np.allclose(ours, _hg_per_sr(0.9, mu), rtol=2e-3)
+    fine = np.linspace(-1, 1, 400_001)
+    dens = np.array([fk._phase_density(cp, 0, mu0, dmu, m) for m in fine])
+    assert abs(2 * np.pi * np.sum(0.5 * (dens[1:] + dens[:-1]) * np.diff(fine)) - 1) < 1e-6
+
+
+def test_aimed_directions_with_their_weights_are_the_phase_function():
+    """Half the directions drawn toward the camera (10-60 deg about it), half from HG g = 0.7
+    about a flight across the camera direction: with their weight factors, the histogram of the
+    cosine to the camera is the phase function's own. Reference: for a flight across the camera
+    direction that cosine is sin(theta) cos(phi), theta from HG, phi uniform, whose bin
+    probabilities are a quadrature over mu of HG x the arc of phi (analytic)."""
+    g, n = 0.7, 300_000
+    cp, guide, mu0, dmu = _hg_kernel_table(g)
+    cam = np.array([0.0, 0.0, 1.0])
+    cos_in, cos_out = math.cos(math.radians(10.0)), math.cos(math.radians(60.0))
+    st = np.uint64(12345)
+    cc, w = np.empty(n), np.empty(n)
+    for i in range(n):
+        st, ox, oy, oz, f = fk._aimed_direction(st, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, cam, cp, guide, 0,
+                                                mu0, dmu, 0.5, cos_in, cos_out)
+        st = np.uint64(st)  # a Python int below 2^63 would compile an int64 state
+        cc[i], w[i] = oz, f
+    edges = np.linspace(-1, 1, 41)
+    mu = np.linspace(-1, 1, 400_001)
+    s = np.sqrt(np.clip(1 - mu * mu, 1e-300, None))
+    dens_mu = 2 * np.pi * _hg_per_sr(g, mu)
+    arc = np.arccos(np.clip(edges[:, None] / s, -1, 1)) / np.pi  # P(cos phi >= e / s)
+    prob = np.array([np.trapezoid(dens_mu * (arc[b] - arc[b + 1]), mu) for b in range(edges.size - 1)])
+    idx = np.clip(np.digitize(cc, edges) - 1, 0, edges.size - 2)
+    hist = np.bincount(idx, w, edges.size - 1) / n
+    var = (np.bincount(idx, w * w, edges.size - 1) / n - hist ** 2) / n
+    z = (hist - prob) / np.sqrt(var)
+    print(f"aimed HG: max |z| {np.abs(z).max():.2f}, chi2 {np.sum(z * z):.1f} over {z.size} bins, "
+          f"weights {w.min():.3f}-{w.max():.3f}, aimed share {np.mean((cc >= cos_out) & (cc <= cos_in)):.3f}")
+    assert abs(prob.sum() - 1) < 1e-6  # the reference's own quadrature
+    assert np.abs(z).max() < 4.5 and np.sum(z * z) < 80
+    assert np.mean((cc >= cos_out) & (cc <= cos_in)) > 0.5  # the draws do go toward the camera
 
 
 def test_shelter_weight_is_the_quadrature_of_the_in_voxel_transmittance():

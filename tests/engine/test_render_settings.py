@@ -31,7 +31,7 @@ NON_DEFAULT = {"integrator": {"method": "volpath", "spp": 7, "seed": 4000000000,
                               "sheet_lobe_fraction": 0.25, "estimator": "camera",
                               "light_photons_per_sample": 0.5, "forward_cone_deg": 20.0,
                               "forward_chain": 3, "field_photons_per_spp": 100,
-                              "field_band_deg": 2.0},
+                              "field_band_deg": 2.0, "field_aim": 0.3, "field_aim_deg": 45.0},
                "camera": {"lens": "pinhole"}}
 
 
@@ -89,6 +89,8 @@ BAD = [
     ("estimator", "magic", "'field', 'hybrid', 'camera'"), ("light_photons_per_sample", 0, "> 0"),
     ("forward_cone_deg", 90, "(0, 90)"), ("forward_chain", 5, "2, 3, 4 or 'auto'"),
     ("field_photons_per_spp", 0, ">= 1"), ("field_band_deg", 0.0, "[0.05, 10]"),
+    ("field_aim", 1.0, "[0, 1)"), ("field_aim", -0.1, "[0, 1)"), ("field_aim_deg", 0, "(0, 180]"),
+    ("field_aim_deg", 181.0, "(0, 180]"),
     ("lens", "fisheye", "'pinhole', 'thin'"), ("resolution", (0, 8), "(rows, cols)"),
     ("resolution", (8,), "(rows, cols)"), ("passes", 0, ">= 1"), ("light_photons", 0.5, ">= 1"),
     ("single_scattering", 1, "True or False"), ("variant", "", "variant"),
@@ -323,6 +325,19 @@ def test_the_field_cone_bound_holds_where_the_field_pass_runs_only():
     check_field_cone(RenderSettings.from_scene(sc30, estimator="hybrid"), sc30)
     with pytest.raises(render.RenderError, match="forward_cone_deg"):
         render.render_snapshot(None, SMALL, forward_cone_deg=30.0)  # before any work (cloud=None)
+
+
+def test_the_aimed_cone_must_lie_beyond_the_forward_cone_where_the_field_runs():
+    from mitsuspray.engine.driver import check_field_cone
+
+    sc = load_scene(SMALL)
+    for kw in (dict(estimator="hybrid"), dict(field_aim=0.0), dict(field_aim_deg=15.1)):
+        check_field_cone(RenderSettings.from_scene(sc, **{"forward_cone_deg": 15.0, "field_aim_deg": 12.0, **kw}), sc)
+    with pytest.raises(RenderSettingsError, match=r"small_test.toml: field_aim_deg \(integrator.field_aim_deg\) "
+                       r"must exceed forward_cone_deg = 15 deg where field_aim > 0, got 15.0"):
+        check_field_cone(RenderSettings.from_scene(sc, forward_cone_deg=15.0, field_aim_deg=15.0), sc)
+    with pytest.raises(render.RenderError, match="field_aim_deg"):
+        render.render_snapshot(None, SMALL, field_aim_deg=5.0)  # before any work (cloud=None)
 
 
 def test_too_many_light_pass_photons_are_refused_before_any_work():
