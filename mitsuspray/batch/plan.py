@@ -11,6 +11,7 @@ import itertools
 import json
 import logging
 import math
+import numbers
 import os
 import re
 from pathlib import Path
@@ -22,15 +23,18 @@ from mitsuspray import _files
 from mitsuspray import analysis as _analysis
 from mitsuspray import models as _models
 from mitsuspray import pipeline as _pipeline
+from mitsuspray._checks import MAX_SPP, check_count, check_seed
 from mitsuspray._version import __version__
 from mitsuspray.io import input_files, read_case
 from mitsuspray.io.times import nearest_time_index
+from mitsuspray.models.eq12 import Eq12Params
 from mitsuspray.optics import cache as _cache
 from mitsuspray.scene import with_overrides
 
 __all__ = ["DEFAULT_TASK_FN", "LEADING_COLUMNS", "TRAILING_COLUMNS", "BatchError", "BatchTask",
            "RunConfig", "atomic_write_text", "atomic_write_json", "safe_name", "param_label", "input_fingerprint",
-           "fn_name", "resolve_ref", "replace_field", "scene_for", "default_open_case", "plan_tasks"]
+           "fn_name", "resolve_ref", "replace_field", "scene_for", "default_open_case", "plan_tasks",
+           "pipeline_options", "check_pipeline_value", "check_pipeline_options"]
 
 log = logging.getLogger(__name__)
 
@@ -243,24 +247,136 @@ def scene_for(base: Any, params: Sequence[tuple[str, Any]]) -> tuple[Any, dict[s
     return scene, kwargs
 
 
+def pipeline_options() -> frozenset[str]:
+    """The keyword options of :func:`mitsuspray.pipeline.run_snapshot` a sweep may set (the
+    snapshot, scene, models and output folder are the batch's own)."""
+    return frozenset(inspect.signature(_pipeline.run_snapshot).parameters) - {"cloud", "scene", "models",
+                                                                              "out_dir"}
+
+
+def _real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _count(name: str):
+    def check(value: Any) -> str | None:
+        if not _real(value):
+            return f"{name} must be an integer >= 1, got {value!r}"
+        try:
+            check_count(value, name, maximum=MAX_SPP)
+        except ValueError as exc:
+            return str(exc)
+        return None
+    return check
+
+
+def _seed(value: Any) -> str | None:
+    if not _real(value):
+        return f"seed must be an integer in [0, 2**32), got {value!r}"
+    try:
+        check_seed(value, "seed")
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def _threshold(value: Any) -> str | None:
+    if not (isinstance(value, str) or _real(value)):
+        return f"threshold must be a rule name or an absolute intensity > 0, got {value!r}"
+    try:
+        _analysis.check_threshold(value)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def _in_unit_interval(name: str):
+    def check(value: Any) -> str | None:
+        if not (_real(value) and 0.0 < value <= 1.0):
+            return f"{name} must be in (0, 1], got {value!r}"
+        return None
+    return check
+
+
+def _one_of(name: str, choices: tuple):
+    def check(value: Any) -> str | None:
+        if not (isinstance(value, str) and value in choices):
+            return f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}"
+        return None
+    return check
+
+
+def _smooth_px(value: Any) -> str | None:
+    if not (_real(value) and value >= 0):
+        return f"smooth_px must be a number >= 0, got {value!r}"
+    return None
+
+
+def _cone_distance(value: Any) -> str | None:
+    if value == "half_penetration" or (_real(value) and value > 0):
+        return None
+    return f"cone_distance must be 'half_penetration' or a distance > 0 m, got {value!r}"
+
+
+def _reference(value: Any) -> str | None:
+    if value is None or (isinstance(value, str) and _models.is_registered(value)):
+        return None
+    return f"reference must be a model name (one of {', '.join(_models.names())}), got {value!r}"
+
+
+def _save_images(value: Any) -> str | None:
+    return None if isinstance(value, bool) else f"save_images must be true or false, got {value!r}"
+
+
+def _eq12_params(value: Any) -> str | None:
+    if value is None or isinstance(value, Eq12Params):
+        return None
+    return f"eq12_params must be a mitsuspray.models.eq12.Eq12Params, got {type(value).__name__} {value!r}"
+
+
+#: What :func:`mitsuspray.pipeline.run_snapshot` accepts for each option, checked one value at a
+#: time (threshold and fraction are checked together as well, by :func:`check_pipeline_options`).
+_VALUE_CHECKS: dict[str, Callable[[Any], str | None]] = {
+    "spp": _count("spp"), "quick_spp": _count("quick_spp"), "seed": _seed,
+    "threshold": _threshold, "fraction": _in_unit_interval("fraction"),
+    "mass_fraction": _in_unit_interval("mass_fraction"), "smooth_px": _smooth_px,
+    "region": _one_of("region", ("largest", "all")), "cone_distance": _cone_distance,
+    "on_error": _one_of("on_error", ("raise", "row")), "reference": _reference,
+    "save_images": _save_images, "eq12_params": _eq12_params,
+}
+
+
+def check_pipeline_value(name: str, value: Any) -> None:
+    """Refuse one sweep value of the pipeline option ``name`` that
+    :func:`mitsuspray.pipeline.run_snapshot` would refuse (a :class:`BatchError` naming the
+    option and the value), so that ``--sweep spp=0`` fails before any task runs, not on every
+    worker. Names that are not options are refused too (``scene.<key>`` names are the scene's,
+    checked by :func:`scene_for`)."""
+    allowed = pipeline_options()
+    if name not in allowed:
+        raise BatchError(f"sweep parameter {name!r}: not an option of the pipeline "
+                         f"(choose from {', '.join(sorted(allowed))}, or scene.<key>)")
+    check = _VALUE_CHECKS.get(name)
+    why = check(value) if check is not None else None
+    if why is not None:
+        raise BatchError(f"sweep {name}={value!r}: {why}")
+
+
 def check_pipeline_options(kwargs: Mapping[str, Any]) -> None:
     """Refuse, before any task runs, a sweep point whose options
     :func:`mitsuspray.pipeline.run_snapshot` does not take or would refuse (each bad task used
     to fail on a worker, a traceback in errors.log per task)."""
-    allowed = set(inspect.signature(_pipeline.run_snapshot).parameters) - {"cloud", "scene", "models",
-                                                                          "out_dir"}
+    allowed = pipeline_options()
     bad = sorted(set(kwargs) - allowed)
     if bad:
         raise BatchError(f"sweep parameter(s) {', '.join(map(repr, bad))}: not an option of the pipeline "
                          f"(choose from {', '.join(sorted(allowed))}, or scene.<key>)")
+    for name, value in kwargs.items():
+        check_pipeline_value(name, value)
     try:
         _analysis.check_threshold(kwargs.get("threshold", _analysis.DEFAULT_RULE), kwargs.get("fraction"))
     except ValueError as exc:
         raise BatchError(f"sweep point {dict(kwargs)}: {exc}") from None
-    sp = kwargs.get("smooth_px")
-    if sp is not None and (isinstance(sp, bool) or not isinstance(sp, (int, float))
-                           or not (math.isfinite(sp) and sp >= 0)):
-        raise BatchError(f"sweep point {dict(kwargs)}: smooth_px must be a number >= 0, got {sp!r}")
 
 
 def _unique_labels(paths: Sequence[Path]) -> list[str]:

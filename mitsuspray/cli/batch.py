@@ -12,24 +12,36 @@ from mitsuspray.batch.driver import BATCH_FILES
 from mitsuspray.io.folders import check_output_outside_input
 from mitsuspray.io import read_case
 from mitsuspray.batch import run_batch
+from mitsuspray.batch.plan import BatchError, check_pipeline_value
 from mitsuspray.cli.options import count, floats, models_help, reader_arguments, reader_options
 
 __all__ = ["add_parser", "run", "case_opener"]
 
 
-def _sweep_arg(text: str) -> tuple[str, list]:
-    name, sep, values = text.partition("=")
-    if not sep or not name.strip() or not values.strip():
-        raise argparse.ArgumentTypeError(f"expected NAME=V1,V2,..., got {text!r}")
-    out: list = []
-    for v in values.split(","):
-        v = v.strip()
-        try:
-            out.append(int(v) if v.lstrip("+-").isdigit() else float(v))
-        except ValueError:
-            out.append(v)
-    return name.strip(), out
+def _sweep_value(text: str):
+    if text in ("true", "false"):  # TOML's spelling, as in a scene file
+        return text == "true"
+    try:
+        return int(text) if text.lstrip("+-").isdigit() else float(text)
+    except ValueError:
+        return text
 
+
+def _sweep_arg(text: str) -> tuple[str, list]:
+    """``NAME=V1,V2,...`` as (name, values); a pipeline option's bad name or value is refused
+    here, while the command line is parsed (the tasks would each fail on a worker)."""
+    name, sep, values = text.partition("=")
+    name = name.strip()
+    if not sep or not name or not values.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=V1,V2,..., got {text!r}")
+    out = [_sweep_value(v.strip()) for v in values.split(",")]
+    if not name.startswith("scene."):  # scene keys need the scene (--scene), checked before any task
+        try:
+            for v in out:
+                check_pipeline_value(name, v)
+        except BatchError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    return name, out
 
 
 def case_opener(options: dict):
@@ -64,7 +76,8 @@ def add_parser(sub) -> None:
     p.add_argument("--sweep", type=_sweep_arg, action="append", default=[], metavar="NAME=V1,V2",
                    help="parameter sweep (repeatable; Cartesian product): scene.<key> sets a scene "
                         "key in the file's units (scene.sheet.thickness_mm=0.5,1,2); other names "
-                        "are passed to the pipeline")
+                        "are options of the pipeline (spp=16,64), their values checked here; "
+                        "true/false are booleans")
     p.add_argument("--group-models", action="store_true", default=None,
                    help="one task per snapshot running all models (default: only when 'render' "
                         "is asked for, so that the errors against it are computed; else one "

@@ -267,7 +267,10 @@ def test_plan_rejects_bad_requests_with_clear_errors(tmp_path):
     for sweep, message in (({"smoth_px": [1, 2]}, "'smoth_px': not an option of the pipeline"),
                            ({"threshold": ["abc", "otsu"]}, "unknown threshold rule 'abc'"),
                            ({"fraction": [0.0, 0.05]}, "fraction must be in"),
-                           ({"smooth_px": [-1, 2]}, "smooth_px must be a number >= 0")):
+                           ({"smooth_px": [-1, 2]}, "smooth_px must be a number >= 0"),
+                           ({"spp": [4, 0]}, r"spp=0: spp must be an integer >= 1"),
+                           ({"quick_spp": [2.5]}, r"quick_spp=2.5: quick_spp must be an integer >= 1"),
+                           ({"region": ["biggest"]}, "region must be one of")):
         with pytest.raises(batch.BatchError, match=message):
             batch.plan_tasks([case], models=["eq12"], sweep=sweep)
     tasks, _ = batch.plan_tasks([case], models=["eq12"], sweep={"smooth_px": [0, 2.5], "threshold": ["otsu"]})

@@ -20,7 +20,7 @@ import pytest
 from mitsuspray import batch, cli
 from mitsuspray.io import read_snapshot
 
-from hostile_input import run  # tests/hostile_input.py
+from hostile_input import SAMPLE_CSV, run  # tests/hostile_input.py
 
 
 def test_batch_rerun_recomputes_a_snapshot_whose_input_changed(tmp_path, capsys):
@@ -62,6 +62,36 @@ def test_sweep_collision_names_the_sweep(tmp_path):
         batch.run_batch([case], tmp_path / "out", models=["raw"], task_fn=fake_pipeline,
                         sweep={"threshold": [0.5, 0.5000000001]}, processes=False, n_workers=1,
                         progress=False)
+
+
+@pytest.mark.parametrize("sweep, message", [
+    ("spp=0", "spp=0: spp must be an integer >= 1, got 0"),
+    ("spp=16,-3", "spp=-3: spp must be an integer >= 1"),
+    ("spp=1.5", "spp=1.5: spp must be an integer >= 1"),
+    ("spp=abc", "spp='abc': spp must be an integer"),
+    ("seed=-1", "seed=-1: seed must be in"),
+    ("save_images=no", "save_images='no': save_images must be true or false"),
+    ("smoth_px=1", "'smoth_px': not an option of the pipeline"),
+])
+def test_bad_sweep_value_is_refused_while_parsing(tmp_path, capsys, monkeypatch, sweep, message):
+    # Parsing fails before run(): no case is opened, no cluster starts, no output folder appears.
+    monkeypatch.setattr(cli.batch, "run", lambda args: pytest.fail("the batch ran"))
+    out = tmp_path / "out"
+    rc, _, err = run(capsys, "batch", SAMPLE_CSV, "--out", out, "--models", "eq12", "--sweep", sweep)
+    last = err.strip().splitlines()[-1]
+    assert rc == 2 and last.startswith("mitsuspray batch: error: argument --sweep: ") and message in last
+    assert "Traceback" not in err and not out.exists()
+
+
+def test_sweep_values_a_task_accepts_pass_the_parse_check(capsys, monkeypatch):
+    got = {}
+    monkeypatch.setattr(cli.batch, "run", lambda args: got.update(args.sweep) or 0)
+    rc, _, err = run(capsys, "batch", SAMPLE_CSV, "--out", "unused", "--sweep", "spp=1,16",
+                     "--sweep", "save_images=false", "--sweep", "threshold=otsu,0.5",
+                     "--sweep", "scene.sheet.thickness_mm=0.5")
+    assert rc == 0, err
+    assert got == {"spp": [1, 16], "save_images": [False], "threshold": ["otsu", 0.5],
+                   "scene.sheet.thickness_mm": [0.5]}
 
 
 def test_interrupted_batch_table_includes_every_done_marker(tmp_path):
