@@ -20,7 +20,8 @@ __all__ = ["add_parser", "run", "compare_command", "OPTION_NAMES"]
 
 #: The options that stand for compare()'s keywords in its messages.
 OPTION_NAMES = {"smooth_px": "--smooth-px", "fraction": "--fraction", "threshold": "--threshold",
-                "cfd_penetration_u_m": "--cfd-u-mm", "cfd_cone_u_deg": "--cfd-u-deg", "out_dir": "--out"}
+                "cfd_penetration_u_m": "--cfd-u-mm", "cfd_cone_u_deg": "--cfd-u-deg", "out_dir": "--out",
+                "bit_depth": "--bit-depth (or bit_depth in a measurement TOML)"}
 
 
 def add_parser(sub) -> None:
@@ -42,7 +43,9 @@ def add_parser(sub) -> None:
                    help="the light sheet enters from the left of the spray looking along the axis "
                         "(the scene's camera sees it enter from the right)")
     p.add_argument("--time", type=nonneg, default=None, help="time, s, of an --images pattern without placeholder")
-    p.add_argument("--bit-depth", type=int, default=None, help="ADC bits when the files do not say (e.g. 12)")
+    p.add_argument("--bit-depth", type=int, default=None,
+                   help="ADC bits when the files do not say (e.g. 12; without it a 16-bit file whose counts "
+                        "pile up at 1023, 4095 or 16383 is read as 10, 12 or 14 bits)")
     p.add_argument("--scene", default=None, help="scene TOML (default: the paper's); its camera is "
                    "replaced by the calibration's")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],

@@ -72,6 +72,13 @@ def _reference_among(images: dict, models) -> str | None:
     return absolute[0] if absolute else next((m for m in models if m in images), None)
 
 
+def _same_camera(bg, shots) -> bool:
+    """A background read as 16-bit from its container alone and shots whose pile-up made them
+    k-bit: one camera when the background stays within the k-bit range (it need not saturate)."""
+    return (shots.bit_depth_from == "pile-up" and bg.bit_depth_from == "container" and bg.bit_depth == 16
+            and float(bg.shots.max()) <= shots.saturation)
+
+
 def nan_row(**kw) -> dict:
     row = {k: float("nan") for k in ROW_COLUMNS}
     row.update(flag="", boundary_found=False, n_shots=0, saturated_shots=0, calibration_failed=False)
@@ -110,7 +117,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     for key, v in (("cfd_penetration_u_m", cfd_penetration_u_m), ("cfd_cone_u_deg", cfd_cone_u_deg)):
         if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise CompareError(f"{(names or {}).get(key, key)}: must be an uncertainty >= 0, got {v!r}")
-    names = {"smooth_px": "smooth_px", **(names or {})}
+    names = {"smooth_px": "smooth_px", "bit_depth": "the measurement's bit_depth", **(names or {})}
     spp, quick_spp = check_count(spp, "spp", maximum=MAX_SPP), check_count(quick_spp, "quick_spp", maximum=MAX_SPP)
     t_start = time.perf_counter()
     if out_dir is not None:
@@ -152,10 +159,18 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         if background is not None and background.shape != shape:
             raise CompareError(f"{bg_name}: background of {background.shape[1]}x{background.shape[0]} px "
                                f"differs from the shots' {shape[1]}x{shape[0]} px ({shots.sources[0]})")
-        if background is not None and bg.bit_depth != shots.bit_depth:
+        if background is not None and bg.bit_depth != shots.bit_depth and not _same_camera(bg, shots):
             # counts of another ADC range: subtracting them is no background subtraction at all
             raise CompareError(f"{bg_name}: bit depth {bg.bit_depth or 'float'} differs from the shots' "
-                               f"{shots.bit_depth or 'float'} ({shots.sources[0]})")
+                               f"{shots.bit_depth or 'float'} ({shots.sources[0]})"
+                               + (f" (read from their pile-up at the top; give {names['bit_depth']} to override)"
+                                  if shots.bit_depth_from == "pile-up" else ""))
+        if shots.bit_depth_from == "pile-up":
+            flags.append(f"t = {t:g} s: bit depth {shots.bit_depth} inferred: {shots.sources[0]}"
+                         + (f" and {len(shots) - 1} more" if len(shots) > 1 else "")
+                         + f" state no bit depth, and {int(shots.saturated_px.sum())} px sit at {shots.saturation:g} "
+                         f"= 2**{shots.bit_depth} - 1 in a 16-bit container (a {shots.bit_depth}-bit camera's "
+                         f"saturation); give {names['bit_depth']} to override")
         frame = cal.frame(shape)
         raw_max = shots.shots.reshape(len(shots), -1).max(axis=1)
         for k, shot in enumerate(shots.shots):  # in place: one float64 array per shot in all

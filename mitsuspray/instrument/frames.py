@@ -18,6 +18,16 @@ it is below the container's size; the ``bit_depth`` argument (e.g. ``--bit-depth
 files that do not say, and never above what the integer type holds (an 8-bit file is 8-bit
 whatever the argument); the integer type (8 or 16).  Float images have no saturation level.
 A pixel at ``2**bit_depth - 1`` is saturated.
+
+A 10-, 12- or 14-bit camera saved as a plain 16-bit file (no bit-depth tag, no argument) would
+otherwise be read as 16-bit, and its saturated pixels, at 1023, 4095 or 16383, would pass as
+unsaturated.  So where the bit depth comes from the container alone, :func:`read_shot_set`
+looks for the pile-up that clipping leaves (:func:`pile_up_bit_depth`): when the largest count
+of the whole set is ``2**k - 1`` for k in :data:`PILEUP_BITS`, at least :data:`PILEUP_MIN_PX`
+pixels sit exactly there, and at least :data:`PILEUP_RATIO` times as many as one count below,
+the set is taken as ``k``-bit, those pixels are saturated, and ``bit_depth_from`` says
+``"pile-up"``.  A stated bit depth (the file's, or the argument: ``--bit-depth 16``) is never
+overridden.
 """
 
 from __future__ import annotations
@@ -40,7 +50,8 @@ iio = _lazy.load("imageio.v3")
 PIL_Image = _lazy.load("PIL.Image")
 
 __all__ = ["FrameError", "FrameStack", "ShotSet", "read_frames", "read_shot_set", "declared_shape",
-           "IMAGE_SUFFIXES", "write_tiff_frames"]
+           "IMAGE_SUFFIXES", "write_tiff_frames", "PILEUP_BITS", "PILEUP_MIN_PX", "PILEUP_RATIO",
+           "pile_up_bit_depth"]
 
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".exr", ".npy", ".jpg", ".jpeg", ".bmp")
 
@@ -56,6 +67,8 @@ class FrameStack:
     frames : (n, rows, cols) float64 counts (or radiance for float files).
     source : the file.  dtype : the stored type (``"uint16"``, ``"float32"``, ...).
     bit_depth : ADC bits (None for float data).  saturation : count of a saturated pixel, or None.
+    bit_depth_from : where the bit depth came from: ``"file"`` (a tag of the file),
+    ``"argument"``, ``"container"`` (the integer type alone) or None (float data).
     """
 
     frames: np.ndarray
@@ -63,6 +76,7 @@ class FrameStack:
     dtype: str
     bit_depth: int | None
     saturation: float | None
+    bit_depth_from: str | None = None
 
     def __len__(self) -> int:
         return int(self.frames.shape[0])
@@ -221,13 +235,13 @@ def read_frames(path: str | os.PathLike, *, bit_depth: int | None = None) -> Fra
     frames = _check_stack(np.asarray(raw), path)
     container = _bits_of_dtype(np.dtype(dtype))
     if container is None:  # float data: no ADC range unless stated
-        bits = bit_depth
+        bits, origin = bit_depth, None if bit_depth is None else "argument"
     elif stored_bits is not None:  # the file says: the argument is for files that do not
-        bits = stored_bits
+        bits, origin = stored_bits, "file"
     elif bit_depth is not None:
-        bits = min(int(bit_depth), container)
+        bits, origin = min(int(bit_depth), container), "argument"
     else:
-        bits = container
+        bits, origin = container, "container"
     if bits is not None:
         if not 1 <= int(bits) <= 32:
             raise FrameError(f"{path}: bit depth {bits} outside 1..32")
@@ -239,7 +253,7 @@ def read_frames(path: str | os.PathLike, *, bit_depth: int | None = None) -> Fra
     else:
         sat = None
     return FrameStack(frames=frames, source=str(path), dtype=str(np.dtype(dtype)),
-                      bit_depth=None if bits is None else int(bits), saturation=sat)
+                      bit_depth=None if bits is None else int(bits), saturation=sat, bit_depth_from=origin)
 
 
 @dataclass(eq=False)
@@ -248,7 +262,9 @@ class ShotSet:
 
     shots : (n, rows, cols) float64; sources : the file (and ``#page``) of each shot;
     bit_depth, saturation : as in :class:`FrameStack`; saturated_px : (n,) saturated pixels
-    per shot (0 where the saturation level is unknown).
+    per shot (0 where the saturation level is unknown).  bit_depth_from : as in
+    :class:`FrameStack`, or ``"pile-up"`` where the bit depth was read from the counts piled up
+    at the top of a smaller ADC range (module docstring).
     """
 
     shots: np.ndarray
@@ -256,6 +272,7 @@ class ShotSet:
     bit_depth: int | None
     saturation: float | None
     saturated_px: np.ndarray
+    bit_depth_from: str | None = None
 
     def __len__(self) -> int:
         return int(self.shots.shape[0])
@@ -279,10 +296,39 @@ def expand_pattern(pattern: str | os.PathLike) -> list[Path]:
     return files
 
 
+#: ADC bit depths that cameras store in 16-bit containers, looked for in the pile-up at the top.
+PILEUP_BITS = (10, 12, 14)
+#: Pixels of a set that must sit at ``2**k - 1`` for a pile-up (chosen: noise puts the largest of
+#: a set on one or two pixels; a clipped spray core spans tens to thousands).
+PILEUP_MIN_PX = 8
+#: ...and how many times the count one below: clipping gathers every brighter pixel on the top
+#: value, a smooth peak that just reaches it spreads over both (chosen).
+PILEUP_RATIO = 2.0
+
+
+def pile_up_bit_depth(frames: np.ndarray) -> tuple[int, int] | None:
+    """``(k, n)`` when ``frames`` (counts, any shape) look clipped at ``2**k - 1`` for k in
+    :data:`PILEUP_BITS`: their maximum is that value and ``n`` pixels sit on it, at least
+    :data:`PILEUP_MIN_PX` and :data:`PILEUP_RATIO` x those one count below; else None."""
+    arr = np.asarray(frames)
+    if arr.size == 0:
+        return None
+    top = float(arr.max())
+    for k in PILEUP_BITS:
+        if top == float((1 << k) - 1):
+            n_top, n_below = int((arr == top).sum()), int((arr == top - 1.0).sum())
+            if n_top >= PILEUP_MIN_PX and n_top >= PILEUP_RATIO * n_below:
+                return k, n_top
+            return None
+    return None
+
+
 def read_shot_set(files: str | os.PathLike | Sequence, *, bit_depth: int | None = None) -> ShotSet:
     """Read a set of shots (pattern, folder or list of files; multi-page files give several).
 
     Every frame must have the shape and bit depth of the first; a constant frame is an error.
+    Where every file's bit depth comes from its 16-bit container alone, a pile-up at the top
+    of a 10-, 12- or 14-bit range sets the bit depth (module docstring).
     """
     paths = expand_pattern(files) if isinstance(files, (str, os.PathLike)) else [Path(f) for f in files]
     if not paths:
@@ -290,8 +336,8 @@ def read_shot_set(files: str | os.PathLike | Sequence, *, bit_depth: int | None 
     declared = [declared_shape(p) for p in paths]
     # one float64 stack, filled file by file (a list of frames and its np.stack held both)
     n_decl = sum(d[0] for d in declared) if all(d is not None for d in declared) else None
-    arr, shots, sources, sat = None, [], [], []
-    first = None
+    arr, shots, sources = None, [], []
+    first, origins = None, set()
     for path in paths:
         st = read_frames(path, bit_depth=bit_depth)
         if first is None:
@@ -301,6 +347,7 @@ def read_shot_set(files: str | os.PathLike | Sequence, *, bit_depth: int | None 
         if st.frames.shape[1:] != first.frames.shape[1:]:
             raise FrameError(f"{path}: frame size {st.frames.shape[2]}x{st.frames.shape[1]} px (cols x rows) "
                              f"differs from {first.source}'s {first.frames.shape[2]}x{first.frames.shape[1]}")
+        origins.add(st.bit_depth_from)
         if st.bit_depth != first.bit_depth or (st.bit_depth is None) != (first.bit_depth is None):
             raise FrameError(f"{path}: bit depth {st.bit_depth or st.dtype} differs from "
                              f"{first.source}'s {first.bit_depth or first.dtype}")
@@ -315,14 +362,19 @@ def read_shot_set(files: str | os.PathLike | Sequence, *, bit_depth: int | None 
             else:  # a header that did not tell (or told less): keep the frames and stack them at the end
                 shots.append(fr)
             sources.append(name)
-            sat.append(int((fr >= first.saturation).sum()) if first.saturation is not None else 0)
         del st
     if arr is None:
         arr = np.stack(shots)
     elif len(sources) != len(arr):
         arr = np.concatenate([arr[:min(len(arr), len(sources))], np.asarray(shots).reshape((-1,) + arr.shape[1:])])
-    return ShotSet(shots=np.asarray(arr, dtype=np.float64), sources=sources, bit_depth=first.bit_depth,
-                   saturation=first.saturation, saturated_px=np.asarray(sat, dtype=np.int64))
+    bits, saturation, origin = first.bit_depth, first.saturation, first.bit_depth_from
+    if origins == {"container"} and bits == 16:
+        pile = pile_up_bit_depth(arr)
+        if pile is not None:
+            bits, saturation, origin = pile[0], float((1 << pile[0]) - 1), "pile-up"
+    sat = [int((fr >= saturation).sum()) if saturation is not None else 0 for fr in arr]
+    return ShotSet(shots=np.asarray(arr, dtype=np.float64), sources=sources, bit_depth=bits,
+                   saturation=saturation, saturated_px=np.asarray(sat, dtype=np.int64), bit_depth_from=origin)
 
 
 def write_tiff_frames(path: str | os.PathLike, frames: np.ndarray, *, bit_depth: int,

@@ -562,6 +562,34 @@ def test_a_background_of_another_range_is_named(case, small_scene, tmp_path):
     assert row["boundary_found"] and "edge" not in row["flag"]
 
 
+def test_12_bit_frames_in_plain_16_bit_tiffs_are_flagged_saturated(case, small_scene, tmp_path):
+    # a 12-bit camera saved as plain uint16 TIFFs (no bit-depth tag): a core clipped at 4095
+    # passed as unsaturated 16-bit counts
+    import tifffile
+
+    cal = compare.Calibration(1.5e-4, PLUME_INJ)
+    rng = np.random.default_rng(7)
+    img = _plume(PLUME_SHAPE, PLUME_INJ, (1.0, 0.0))
+    (tmp_path / "s").mkdir()
+    for k in range(5):
+        f = 100.0 + 8000.0 * img / img.max() + rng.normal(0, 5, PLUME_SHAPE)
+        tifffile.imwrite(tmp_path / "s" / f"shot_{k}.tif", np.clip(np.rint(f), 0, 4095).astype(np.uint16))
+    bg = tmp_path / "bg.tif"
+    tifffile.imwrite(bg, np.rint(100.0 + rng.normal(0, 5, (5,) + PLUME_SHAPE)).astype(np.uint16))
+    pattern = str(tmp_path / "s" / "*.tif")
+    m = compare.measurement_from_pattern(pattern, cal, background=bg, time_s=PLUME_T)
+    res = compare.compare(case, m, None, scene=small_scene, models=("eq12",))
+    row = res.row(PLUME_T, "measurement")
+    assert row["saturated_shots"] == 5 and "5 of 5 shots saturated" in row["flag"]
+    assert all(r["saturated_px"] > 0 and r["flag"].startswith("saturated") for r in res.shot_rows)
+    assert any("bit depth 12 inferred" in f and "4095 = 2**12 - 1" in f and "bit_depth" in f for f in res.flags)
+    # the declared bit depth overrides the inference
+    m16 = compare.measurement_from_pattern(pattern, cal, background=bg, time_s=PLUME_T, bit_depth=16)
+    res16 = compare.compare(case, m16, None, scene=small_scene, models=("eq12",))
+    assert res16.row(PLUME_T, "measurement")["saturated_shots"] == 0
+    assert not any("inferred" in f for f in res16.flags)
+
+
 def _model_frames(root, case, small_scene, cal, shape, name, model="eq12"):
     """Frames of ``model``'s own image of the sample at PLUME_T on the calibration's grid."""
     sc, gm = compare.scene_for_calibration(small_scene, cal, shape)

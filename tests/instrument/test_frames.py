@@ -135,6 +135,38 @@ def test_saturated_pixels_counted_per_shot(tmp_path):
     assert shots.saturation == 4095 and list(shots.saturated_px) == [0, 10]
 
 
+@pytest.mark.parametrize("bits", [10, 12, 14])
+def test_a_pile_up_at_a_smaller_adc_top_in_a_plain_16_bit_file_is_saturation(tmp_path, bits):
+    # a 12-bit camera saved as a plain uint16 TIFF: its clipped core at 4095 passed as unsaturated 16-bit
+    top = 2 ** bits - 1
+    clipped = np.clip(np.rint(spot(peak=4.0 * top)), 0, top).astype(np.uint16)
+    n_top = int((clipped == top).sum())
+    below = np.rint(spot(peak=0.5 * top)).astype(np.uint16)  # a shot that does not saturate
+    tifffile.imwrite(tmp_path / "s0.tif", clipped)
+    tifffile.imwrite(tmp_path / "s1.tif", below)
+    shots = F.read_shot_set(str(tmp_path / "s*.tif"))
+    assert n_top >= F.PILEUP_MIN_PX
+    assert (shots.bit_depth, shots.saturation, shots.bit_depth_from) == (bits, top, "pile-up")
+    assert list(shots.saturated_px) == [n_top, 0]
+    # the stated bit depth wins: --bit-depth 16 keeps the 16-bit range
+    kept = F.read_shot_set(str(tmp_path / "s*.tif"), bit_depth=16)
+    assert (kept.bit_depth, kept.saturation, list(kept.saturated_px)) == (16, 65535, [0, 0])
+
+
+def test_a_peak_that_only_touches_a_smaller_adc_top_is_no_pile_up(tmp_path):
+    # a smooth 16-bit peak whose brightest pixels happen to be 4095 is not clipping
+    img = np.rint(spot(peak=4085.0)).astype(np.uint16)  # max 4095 on a handful of pixels
+    assert img.max() == 4095
+    tifffile.imwrite(tmp_path / "a.tif", img)
+    shots = F.read_shot_set([tmp_path / "a.tif"])
+    assert (shots.bit_depth, shots.bit_depth_from, list(shots.saturated_px)) == (16, "container", [0])
+    few = np.rint(spot(peak=3000.0)).astype(np.uint16)
+    few[0, :F.PILEUP_MIN_PX - 1] = 4095  # too few pixels on the top
+    assert F.pile_up_bit_depth(few) is None
+    few[0, :F.PILEUP_MIN_PX] = 4095
+    assert F.pile_up_bit_depth(few) == (12, F.PILEUP_MIN_PX)
+
+
 def test_a_missing_image_library_is_not_reported_as_an_unreadable_file(tmp_path, monkeypatch):
     # A PNG that imageio reads fine; without imageio the error is the missing module, not
     # "cannot read as an image" (which would send the user looking at a good file).
