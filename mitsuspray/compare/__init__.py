@@ -54,11 +54,17 @@ model that reports samples per pixel) is run as two halves of its samples with i
 |x1 - x2| / 2 of the two halves' values its noise (:func:`run.split_noise`, one degree of
 freedom; not estimated, and flagged, at 1 sample per pixel); ``cfd``, the stated CFD uncertainty
 (``cfd_penetration_u_m``, ``--cfd-u-mm``; ``cfd_cone_u_deg``, ``--cfd-u-deg``) if given.  When the
-calibration check fails (status "suspect" or "axis", :data:`run.CALIBRATION_FAILED`) the model
-rows give no ``z`` (NaN, ``null`` in compare.json, "n/a (calibration failed)" in the tables),
-``calibration_failed`` is true and the flag says that the deviation includes the calibration's
-error; a check that is "not usable", or "not checked" (no image model among the models),
-leaves ``z`` with a flag.
+calibration check fails (status "suspect" or "axis", :data:`run.CALIBRATION_FAILED`, or "not
+usable" with tip lengths that point at the pixel size) the model rows give no ``z`` (NaN,
+``null`` in compare.json, "n/a (calibration failed)" in the tables), ``calibration_failed`` is
+true and the flag says that the deviation includes the calibration's error.  A "not usable"
+check (no registration) names the pixel size when the measured spray's length differs from
+the reference image's by more than :data:`check.LENGTH_HINT_FACTOR` (a pixel size off by 2x
+lies beyond the registration's range); otherwise it, or "not checked" (no image model among
+the models), leaves ``z`` with a flag: the images differ in shape, the calibration may be right.
+A camera made from the calibration that sees none of the CFD spray (a pixel size wrong by
+orders of magnitude) is an error naming the pixel size when the measured and CFD lengths
+disagree that way.
 
 Background
 ----------

@@ -12,7 +12,7 @@ from mitsuspray.compare.calibration import CALIBRATION_TOLERANCE, Calibration, t
 from mitsuspray.compare.registration import register
 
 __all__ = ["REG_MAX_NRMSE", "REG_SCALE_RANGE", "REG_MIN_GAIN", "registration_problem", "principal_axis",
-           "axis_hypotheses", "calibration_check"]
+           "axis_hypotheses", "calibration_check", "LENGTH_HINT_FACTOR", "pixel_size_hint"]
 
 
 #: A registration is usable when its fit leaves at most this NRMSE (least-squares gain: 1 means
@@ -23,6 +23,30 @@ __all__ = ["REG_MAX_NRMSE", "REG_SCALE_RANGE", "REG_MIN_GAIN", "registration_pro
 REG_MAX_NRMSE = 0.5
 REG_SCALE_RANGE = (0.5, 2.0)
 REG_MIN_GAIN = 0.8
+
+
+#: A measured spray longer or shorter than the model's (or the CFD's) by more than this factor at
+#: the stated pixel size is blamed on the pixel size in the messages (chosen: the models' and the
+#: CFD's penetrations differ from a measurement by tens of per cent, a wrong scale by more).
+LENGTH_HINT_FACTOR = 1.25
+
+
+def pixel_size_hint(ratio: float, cal: Calibration, what: str, measured_at_edge: bool = False,
+                    other_at_edge: bool = False) -> str:
+    """A sentence naming the pixel size when ``ratio`` (measured spray length / ``what``'s, both at
+    the stated pixel size) is off by more than :data:`LENGTH_HINT_FACTOR`; "" when it is not.
+
+    A tip at the frame edge makes that length a lower bound: the measured one's makes ``ratio``
+    one too (only a long spray counts), the other's an upper bound (only a short one counts)."""
+    if not (np.isfinite(ratio) and ratio > 0) or 1.0 / LENGTH_HINT_FACTOR <= ratio <= LENGTH_HINT_FACTOR:
+        return ""
+    if (measured_at_edge and other_at_edge) or (measured_at_edge and ratio < 1.0) or (other_at_edge and ratio > 1.0):
+        return ""
+    bound = " at least" if measured_at_edge else " at most" if other_at_edge else ""
+    px = cal.pixel_size_m
+    fit = f"{px / ratio * 1e3:.4g} mm" + (" or less" if measured_at_edge else " or more" if other_at_edge else "")
+    return (f"the measured spray is{bound} {ratio:.3g} x as long as {what} at the stated pixel size: the "
+            f"pixel size is the likely cause ({fit} would match the lengths); check {cal.names['pixel_size_m']}")
 
 
 def registration_problem(r: dict, cal: Calibration, shape=None) -> str:
@@ -120,10 +144,20 @@ def calibration_check(reg_rows: list[dict], cal: Calibration, reference, shape=N
     ok = np.array([not r["problem"] for r in reg_rows])
     if not ok.any():
         why = "; ".join(f"t = {r['time_s']:g} s: {r['problem']}" for r in reg_rows)
-        return {"reference": reference, "suspect": False, "usable": False, "status": "not usable",
-                "per_time": reg_rows, "tolerance": dict(CALIBRATION_TOLERANCE),
-                "message": (f"calibration check not usable: the {reference} image does not register on the "
-                            f"measurement ({why}); neither the pixel size nor the injector is checked")}
+        # a scale beyond what the registration searches still shows in the tip lengths
+        tips = np.array([r.get("tip_ratio", float("nan")) for r in reg_rows], float)
+        tip = float(np.median(tips[np.isfinite(tips)])) if np.isfinite(tips).any() else float("nan")
+        hint = pixel_size_hint(tip, cal, f"the {reference} image's", any(r.get("measured_at_edge") for r in reg_rows),
+                               any(r.get("reference_at_edge") for r in reg_rows))
+        out = {"reference": reference, "suspect": False, "usable": False, "status": "not usable",
+               "per_time": reg_rows, "tolerance": dict(CALIBRATION_TOLERANCE), "tip_ratio": tip,
+               "pixel_size_likely": bool(hint),
+               "message": (f"calibration check not usable: the {reference} image does not register on the "
+                           f"measurement ({why}); "
+                           + (f"{hint}" if hint else "neither the pixel size nor the injector is checked"))}
+        if hint:
+            out["suggested_pixel_size_m"] = cal.pixel_size_m / tip
+        return out
     scale = float(np.median(scales[ok]))
     shift = np.median(shifts[ok], axis=0)
     tol = CALIBRATION_TOLERANCE

@@ -16,10 +16,11 @@ from mitsuspray import models as _models
 from mitsuspray import pipeline as _pipeline
 from mitsuspray import scene as _scene
 from mitsuspray._checks import MAX_SPP, check_count, check_output_files
+from mitsuspray.analysis.cfd import liquid_penetration
 from mitsuspray.compare.calibration import CompareError, scene_for_calibration, to_measurement_grid
 from mitsuspray.compare.measurement import Measurement
 from mitsuspray.compare.outputs import COMPARE_FILES, ROW_COLUMNS, CompareResult, write_outputs
-from mitsuspray.compare.check import axis_hypotheses, calibration_check, principal_axis
+from mitsuspray.compare.check import axis_hypotheses, calibration_check, pixel_size_hint, principal_axis
 from mitsuspray.compare.registration import register
 from mitsuspray.compare.shots import (BACKGROUND_LEFT, DARK_SNR, background_mismatch, border_median, check_frame_memory,
                                       check_near_injector, check_spray, residual_background,
@@ -38,9 +39,11 @@ COMPARE_SET = "pipeline"
 
 
 #: Calibration-check statuses that say the calibration is wrong (a pixel size, injector or axis
-#: that the reference image does not fit): the model rows then give no ``z``. A check that is
-#: "not usable" (or "not checked": no image model to register) says nothing either way, and
-#: ``z`` stays (flagged).
+#: that the reference image does not fit): the model rows then give no ``z``. So does a check
+#: that is "not usable" (no registration) whose tip lengths point at the pixel size
+#: (``pixel_size_likely``: a pixel size off by 2x is beyond the registration's range). Otherwise a
+#: "not usable" check (the images differ in shape, the calibration may be right) or a "not
+#: checked" one (no image model to register) says nothing either way, and ``z`` stays (flagged).
 CALIBRATION_FAILED = ("suspect", "axis")
 
 
@@ -77,6 +80,35 @@ def _same_camera(bg, shots) -> bool:
     k-bit: one camera when the background stays within the k-bit range (it need not saturate)."""
     return (shots.bit_depth_from == "pile-up" and bg.bit_depth_from == "container" and bg.bit_depth == 16
             and float(bg.shots.max()) <= shots.saturation)
+
+
+def _at_edge(m) -> bool:
+    return "tip at image edge" in (m.flag or "")
+
+
+def _placement_error(exc: Exception, sc, cloud, cal, shape, m_avg, where: str) -> CompareError:
+    """The error of a scene camera, made from the calibration, that sees none of the CFD spray:
+    naming the pixel size when the measured spray's length at it is far from the CFD's."""
+    rows, cols = shape
+    view = (f"{cols}x{rows} px of {cal.pixel_size_m * 1e3:.4g} mm, injector at (row {cal.injector_px[0]:g}, "
+            f"col {cal.injector_px[1]:g})")
+    # the scene's advice names keys that compare set itself; the snapshot is named by the time
+    reason = str(exc).split("; check ")[0].removeprefix(f"{cloud.source}: ")
+    hint = ""
+    if m_avg.found:
+        try:
+            g = _scene.place(sc, cloud, check=False)
+            cfd = float(liquid_penetration(cloud, 0.99, origin=g.origin, axis=g.e_axis))
+            hint = pixel_size_hint(m_avg.penetration_m / cfd if cfd > 0 else float("nan"), cal,
+                                   f"the CFD's {cfd * 1e3:.3g} mm (99 % liquid mass)", _at_edge(m_avg))
+        except ValueError:  # no penetration to compare with: the plain message
+            hint = ""
+    n = cal.names
+    if hint:  # the hint says what to do; the scene's numbers for that camera only lengthen it
+        reason = reason.split(" (")[0]
+    return CompareError(f"{where}: the calibration's camera ({view}) sees none of the CFD spray "
+                        f"({reason}); " + (hint or f"check {n['pixel_size_m']} and {n['injector_px']}, and "
+                                                   f"[placement] and [sheet] of the scene {sc.source}"))
 
 
 def nan_row(**kw) -> dict:
@@ -273,6 +305,8 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                         res.images[m] = (n1 * h1 + n2 * h2) / (n1 + n2)
         except _pipeline.PipelineError as exc:
             raise CompareError(f"--models: {exc}") from None
+        except _scene.SceneError as exc:  # the camera compare made from the calibration sees no spray
+            raise _placement_error(exc, sc, cloud, cal, shape, m_avg, f"t = {t:g} s") from None
         if reference is None:
             reference = _reference_among(res.images, models)
         for model in models:
@@ -293,7 +327,8 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                                reg_shift_col_px=reg["shift_px"][1])
                     tip = (m_avg.penetration_m / mm.penetration_m if m_avg.found and mm.found
                            and mm.penetration_m > 0 else float("nan"))
-                    reg_rows.append({"time_s": t, **reg, "tip_ratio": tip})
+                    reg_rows.append({"time_s": t, **reg, "tip_ratio": tip,
+                                     "measured_at_edge": _at_edge(m_avg), "reference_at_edge": _at_edge(mm)})
                     axis_store.append((t, mean_img, res.images[model], gm,
                                        principal_axis(mean_img, m_avg.mask, cal.injector_px)))
             else:  # raw_mass99 (no image) or a failed model
@@ -329,8 +364,9 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     status = check.get("status", "passed")
     if status != "passed":
         flags.insert(0, check["message"])
-        failed = status in CALIBRATION_FAILED
-        mark = (f"calibration check {status}: z not given (calibration failed); the deviation includes "
+        failed = status in CALIBRATION_FAILED or bool(check.get("pixel_size_likely"))
+        why = " (the tip lengths point at the pixel size)" if status not in CALIBRATION_FAILED else ""
+        mark = (f"calibration check {status}{why}: z not given (calibration failed); the deviation includes "
                 "the calibration's error, not the model's alone" if failed else
                 f"calibration check {status}: the calibration is unchecked, the deviation and z may "
                 "include its error")

@@ -495,7 +495,7 @@ def test_pixel_size_messages_speak_millimetres_and_stay_short(tmp_path, capsys):
     assert rc == 2 and "--pixel-size-mm: expected a finite number > 0, got '-1.2'" in err and "0.0012" not in err
     rc = main(base + ["--pixel-size-mm", "1e300"])
     err = capsys.readouterr().err
-    assert rc == 2 and "light sheet" in err and "e+301" in err
+    assert rc == 2 and "light sheet" in err and "1e+300 mm" in err and "check --pixel-size-mm" in err
     assert max(len(line) for line in err.splitlines()) < 400
 
 
@@ -728,6 +728,60 @@ def test_z_counts_the_model_side_and_gives_none_when_the_calibration_fails(case,
     assert "n/a (calibration failed)" in (out / "report.md").read_text()
     with pytest.raises(compare.CompareError, match=r"cfd_cone_u_deg: must be an uncertainty >= 0, got -1"):
         _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (0.0, 1.0)), cfd_cone_u_deg=-1)
+
+
+def test_a_pixel_size_off_by_2x_gives_no_z_and_names_the_pixel_size(case, small_scene, tmp_path):
+    # half the true pixel size: "not usable", "neither the pixel size nor the injector is
+    # checked", and a z of 57 printed as if the model were that far off (a "not usable" check
+    # whose lengths agree keeps z: test_a_render_counts_its_own_noise_from_two_independent_halves)
+    px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
+    names = {"pixel_size_m": "--pixel-size-mm", "injector_px": "--injector-px", "axis_px": "--axis-px"}
+    pattern, bg = _model_frames(tmp_path, case, small_scene, compare.Calibration(px, PLUME_INJ), PLUME_SHAPE, "m")
+    m = compare.measurement_from_pattern(pattern, compare.Calibration(0.5 * px, PLUME_INJ, names=names),
+                                         background=bg, time_s=PLUME_T)
+    res = compare.compare(case, m, tmp_path / "out", scene=small_scene, models=("eq12",), figures=False)
+    chk = res.calibration_check
+    assert chk["status"] == "not usable", chk["message"]
+    assert "the pixel size is the likely cause" in chk["message"] and "check --pixel-size-mm" in chk["message"]
+    assert chk["suggested_pixel_size_m"] > 0.8 * px
+    row = res.row(PLUME_T, "eq12")
+    assert np.isnan(row["penetration_z"]) and np.isnan(row["cone_angle_z"]) and row["calibration_failed"]
+    assert row["flag"].startswith("calibration check not usable (the tip lengths point at the pixel size): "
+                                  "z not given (calibration failed)")
+    assert np.isfinite(row["penetration_dev_m"])  # the deviation stays, flagged
+    assert "n/a (calibration failed)" in (tmp_path / "out" / "report.md").read_text()
+
+
+@pytest.mark.parametrize("factor", [1e-3, 1e3])
+def test_a_pixel_size_orders_of_magnitude_off_is_named_not_the_scene(case, small_scene, tmp_path, factor):
+    # 1000x too small: "check [placement] / camera.injector_in_frame in small_test.toml", a key
+    # compare sets itself from the calibration; 1000x too large blamed the scene's [sheet]
+    px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
+    names = {"pixel_size_m": "--pixel-size-mm", "injector_px": "--injector-px", "axis_px": "--axis-px"}
+    pattern, bg = _model_frames(tmp_path, case, small_scene, compare.Calibration(px, PLUME_INJ), PLUME_SHAPE, "m")
+    m = compare.measurement_from_pattern(pattern, compare.Calibration(factor * px, PLUME_INJ, names=names),
+                                         background=bg, time_s=PLUME_T)
+    with pytest.raises(compare.CompareError, match=r"the calibration's camera .* sees none of the CFD "
+                                                   r"spray .* the pixel size is the likely cause .*check "
+                                                   r"--pixel-size-mm$") as err:
+        compare.compare(case, m, None, scene=small_scene, models=("eq12",))
+    assert "injector_in_frame" not in str(err.value) and "[sheet]" not in str(err.value)
+
+
+def test_a_not_usable_check_names_the_pixel_size_only_when_the_lengths_say_so():
+    from mitsuspray.compare.check import calibration_check
+
+    cal = compare.Calibration(1.5e-4, (4.0, 24.0))
+    lost = {"time_s": 1e-3, "scale": 1.0, "shift_px": [-20.0, 0.0], "nrmse_before": 0.6, "nrmse_after": 0.55}
+    short = calibration_check([{**lost, "tip_ratio": 0.5}], cal, "render", (64, 64))
+    assert short["status"] == "not usable" and short["suggested_pixel_size_m"] == pytest.approx(3e-4)
+    assert "the measured spray is 0.5 x as long as the render image's" in short["message"]
+    same = calibration_check([{**lost, "tip_ratio": 1.05}], cal, "render", (64, 64))
+    assert "neither the pixel size nor the injector is checked" in same["message"]
+    assert "suggested_pixel_size_m" not in same
+    # a measured tip at the frame edge is a lower bound: a shorter spray says nothing
+    edge = calibration_check([{**lost, "tip_ratio": 0.5, "measured_at_edge": True}], cal, "render", (64, 64))
+    assert "suggested_pixel_size_m" not in edge
 
 
 def test_split_noise_estimates_the_variance_of_the_full_average():
