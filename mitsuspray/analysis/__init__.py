@@ -70,7 +70,7 @@ References
 
 from mitsuspray.analysis.frame import (DEFAULT_FRACTION, DEFAULT_RULE, DEFAULT_SMOOTH_PX, THRESHOLD_RULES,
     ImageAnalysisError, ImageFrame, SprayMeasurement)
-from mitsuspray.analysis.measure import MAX_SMOOTH_FRACTION, analyse_image, check_smooth_px, spray_mask
+from mitsuspray.analysis.measure import MAX_SMOOTH_FRACTION, analyse_image, check_smooth_px, smoothed, spray_mask
 from mitsuspray.analysis.metrics import image_errors, pixel_noise
 from mitsuspray.analysis.reading import read_exr_image, read_image
 from mitsuspray.analysis.threshold import check_threshold, ensemble_average, subtract_background, threshold_value
@@ -98,6 +98,7 @@ __all__ = [
     "spray_mask",
     "analyse_image",
     "check_smooth_px",
+    "smoothed",
     "MAX_SMOOTH_FRACTION",
     "image_errors",
     "pixel_noise",

@@ -14,7 +14,7 @@ ndimage = _lazy.load("scipy.ndimage")
 skimage_measure = _lazy.load("skimage.measure")
 
 __all__ = ["spray_mask", "bilinear", "nan_measurement", "analyse_image", "MAX_SMOOTH_FRACTION",
-           "check_smooth_px"]
+           "check_smooth_px", "smoothed"]
 
 
 #: The largest blur (Gaussian sigma) :func:`analyse_image` accepts, as a share of the image's
@@ -121,6 +121,36 @@ def nan_measurement(thr: float, rule: str, flag: str) -> SprayMeasurement:
     return SprayMeasurement(nan, nan, nan, thr, rule, False, flag)
 
 
+def smoothed(image, smooth_px: float = 0.0) -> np.ndarray:
+    """The image :func:`analyse_image` thresholds, blurred as it blurs it.
+
+    Parameters
+    ----------
+    image : array_like
+        (rows, cols) image in any linear unit (radiance, counts); colour channels are averaged.
+    smooth_px : float, default 0.0
+        Standard deviation of the Gaussian filter (0: none; reflective padding at the frame
+        edge). [px]
+
+    Returns
+    -------
+    numpy.ndarray
+        (rows, cols) float64 image, unit of ``image``.
+    """
+    return _blur(as_image(image), smooth_px)
+
+
+def _blur(img: np.ndarray, smooth_px: float) -> np.ndarray:
+    if not smooth_px:
+        return img
+    if not (np.isfinite(smooth_px) and smooth_px > 0):
+        raise ImageAnalysisError(f"smooth_px must be >= 0, got {smooth_px!r}")
+    check_smooth_px(smooth_px, img.shape)
+    # reflective padding: zeros outside the frame would dim a spray that leaves it, so its
+    # region would stop short of the border and "tip at image edge" would never fire
+    return ndimage.gaussian_filter(img, float(smooth_px), mode="reflect")
+
+
 def analyse_image(image, frame, threshold: str | float = DEFAULT_RULE, *,
                   fraction: float | None = None, region: str = "largest",
                   cone_distance: str | float = "half_penetration",
@@ -171,13 +201,7 @@ def analyse_image(image, frame, threshold: str | float = DEFAULT_RULE, *,
             f"image shape {img.shape} does not match the scene's camera {fr.image_shape} (rows, cols)")
     if background is not None:
         img = subtract_background(img, background)
-    if smooth_px:
-        if not (np.isfinite(smooth_px) and smooth_px > 0):
-            raise ImageAnalysisError(f"smooth_px must be >= 0, got {smooth_px!r}")
-        check_smooth_px(smooth_px, img.shape)
-        # reflective padding: zeros outside the frame would dim a spray that leaves it, so its
-        # region would stop short of the border and "tip at image edge" would never fire
-        img = ndimage.gaussian_filter(img, float(smooth_px), mode="reflect")
+    img = _blur(img, smooth_px)
     if isinstance(threshold, str):
         rule = threshold
         thr = threshold_value(img, rule, fraction)

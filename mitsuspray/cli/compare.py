@@ -53,7 +53,9 @@ def add_parser(sub) -> None:
     p.add_argument("--models", default=",".join(models.names(COMPARE_SET)), help=models_help(COMPARE_SET))
     render_options(p)
     p.add_argument("--threshold", default="fraction_of_max",
-                   help="fraction_of_max | cumulative | otsu | an absolute intensity")
+                   help="fraction_of_max | cumulative | otsu | an absolute level in counts of the "
+                        "background-subtracted shots (the models, in other units, are thresholded at the "
+                        "fraction of their own peak that it is of the shots' blurred average)")
     p.add_argument("--fraction", type=fraction, default=None, help="the threshold rule's fraction")
     p.add_argument("--smooth-px", type=nonneg, default=2.0,
                    help="Gaussian blur (sigma, px) before thresholding, same for measurement and models")

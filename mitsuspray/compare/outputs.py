@@ -121,6 +121,8 @@ def report_md(result: CompareResult, measurement: Measurement, models, analysis,
               + (", mirrored" if cal.mirrored else "") + ".",
               f"Background: {measurement.background or 'none (median of each shot border subtracted)'}.",
               f"Analysis (same for every image): threshold {analysis['threshold']!s}"
+              + ("" if isinstance(analysis["threshold"], str) else
+                 " counts for the shots, the models at the same fraction of their own peak (flags)")
               + (f" (fraction {analysis['fraction']:g})" if analysis['fraction'] is not None else "")
               + f", Gaussian blur sigma {analysis['smooth_px']:g} px.", ""]
     if result.flags:

@@ -82,6 +82,20 @@ def _same_camera(bg, shots) -> bool:
             and float(bg.shots.max()) <= shots.saturation)
 
 
+def _model_rule(threshold, ana: dict, mean_img: np.ndarray, smooth_px: float, where: str, name: str):
+    """The threshold rule and analysis keywords of the models' images: the measurement's rule, or
+    for an absolute threshold (counts) ``fraction_of_max`` at the fraction of the blurred
+    measured average's peak that the threshold is (one number cannot be counts and radiance)."""
+    if isinstance(threshold, str):
+        return threshold, ana
+    peak = float(_analysis.smoothed(mean_img, smooth_px).max())
+    if not float(threshold) <= peak:
+        raise CompareError(f"{name} {threshold:g}: above the peak of the average of the shots at {where}, "
+                           f"{peak:.4g} counts after background subtraction and the {smooth_px:g}-px blur: no "
+                           "spray region; give a threshold in counts below it, or a rule")
+    return "fraction_of_max", dict(ana, fraction=float(threshold) / peak)
+
+
 def _at_edge(m) -> bool:
     return "tip at image edge" in (m.flag or "")
 
@@ -134,7 +148,12 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     out_dir : folder for the CSV, JSON, figures and report (None: nothing written).
     scene : SceneSpec or path (default: the paper's); its camera is replaced by the calibration's.
     models : registered model names (default: the registry's :data:`COMPARE_SET` set).
-    threshold, fraction, smooth_px : the analysis rule, identical for measurement and models.
+    threshold, fraction, smooth_px : the analysis rule, identical for measurement and models. An
+        absolute ``threshold`` is in counts (after background subtraction) and applies to the
+        shots; the models' images are in other units (radiance, mass per pixel), so at each time
+        they are thresholded at the fraction of their own peak that it is of the (blurred)
+        average of the shots: the same relative level, flagged. A threshold above that peak is
+        an error naming it.
     spp, quick_spp, seed : render settings passed to the pipeline.
     reference : the model the calibration check registers (default: the registry's reference
         if run, else the first absolute-radiance model run in the registry's order, else the
@@ -149,7 +168,12 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     for key, v in (("cfd_penetration_u_m", cfd_penetration_u_m), ("cfd_cone_u_deg", cfd_cone_u_deg)):
         if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise CompareError(f"{(names or {}).get(key, key)}: must be an uncertainty >= 0, got {v!r}")
-    names = {"smooth_px": "smooth_px", "bit_depth": "the measurement's bit_depth", **(names or {})}
+    names = {"smooth_px": "smooth_px", "bit_depth": "the measurement's bit_depth", "threshold": "threshold",
+             **(names or {})}
+    try:
+        _analysis.check_threshold(threshold, fraction)
+    except _analysis.ImageAnalysisError as exc:
+        raise CompareError(f"{names['threshold']}: {exc}") from None
     spp, quick_spp = check_count(spp, "spp", maximum=MAX_SPP), check_count(quick_spp, "quick_spp", maximum=MAX_SPP)
     t_start = time.perf_counter()
     if out_dir is not None:
@@ -231,6 +255,10 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                 f"{BACKGROUND_LEFT[1]:g} x): the background does not match the shots (another bit depth, "
                 "gain or exposure?) and would move the boundary")
         check_near_injector(m_avg, cal, where)
+        m_rule, m_ana = _model_rule(threshold, ana, mean_img, smooth_px, where, names["threshold"])
+        if m_rule != threshold:
+            flags.append(f"t = {t:g} s: threshold {threshold:g} counts = {m_ana['fraction']:.4g} x the peak of the "
+                         "average of the shots; the models are thresholded at that fraction of their own peak")
         per = [_analysis.analyse_image(s, frame, threshold, **ana) for s in sub]
         pens = np.array([m.penetration_m for m in per])
         cones = np.array([m.cone_angle_deg for m in per])
@@ -288,13 +316,13 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         (f1, f2), (q1, q2) = half_counts(full), half_counts(quick)
         seed0 = int(sc.integrator.seed if seed is None else seed)
         try:  # the pipeline knows the model names (unknown ones are its error)
-            res = _pipeline.run_snapshot(cloud, sc, models, threshold=threshold, fraction=fraction,
+            res = _pipeline.run_snapshot(cloud, sc, models, threshold=m_rule, fraction=m_ana["fraction"],
                                          smooth_px=smooth_px, spp=f1 if split else full,
                                          quick_spp=q1 if split else quick, seed=seed0, on_error="row")
             sampled = [m for m in models if m in res.images and res.row(m)["spp"] > 0]
             halves = {}
             if split and sampled:
-                res2 = _pipeline.run_snapshot(cloud, sc, sampled, threshold=threshold, fraction=fraction,
+                res2 = _pipeline.run_snapshot(cloud, sc, sampled, threshold=m_rule, fraction=m_ana["fraction"],
                                               smooth_px=smooth_px, spp=f2, quick_spp=q2,
                                               seed=(seed0 + NOISE_SEED_OFFSET) % (1 << 32), on_error="row")
                 for m in sampled:
@@ -314,7 +342,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             row = nan_row(time_s=t, cfd_time_s=t_cfd, source=model, flag=prow.get("flag", ""))
             if model in res.images:
                 img = to_measurement_grid(res.images[model], cal, gm, shape)
-                mm = _analysis.analyse_image(img, frame, threshold, **ana)
+                mm = _analysis.analyse_image(img, frame, m_rule, **m_ana)
                 images[t][model] = img
                 meas_all[t][model] = mm
                 errs = _analysis.image_errors(img, mean_img) if mean_img.max() > 0 and img.max() > 0 else {}
@@ -339,7 +367,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             noise_p = noise_c = float("nan") if sampled_model else 0.0
             if model in halves:
                 h1, h2, n1, n2 = halves[model]
-                a1, a2 = (_analysis.analyse_image(to_measurement_grid(h, cal, gm, shape), frame, threshold, **ana)
+                a1, a2 = (_analysis.analyse_image(to_measurement_grid(h, cal, gm, shape), frame, m_rule, **m_ana)
                           for h in (h1, h2))
                 noise_p = split_noise(a1.penetration_m, a2.penetration_m, n1, n2)
                 noise_c = split_noise(a1.cone_angle_deg, a2.cone_angle_deg, n1, n2)

@@ -784,6 +784,32 @@ def test_a_not_usable_check_names_the_pixel_size_only_when_the_lengths_say_so():
     assert "suggested_pixel_size_m" not in edge
 
 
+def test_an_absolute_threshold_is_counts_and_the_models_get_the_same_fraction_of_their_peak(case, small_scene,
+                                                                                              tmp_path, capsys):
+    # --threshold 300 was applied to the shots' counts and to the eq12 image's own units alike
+    from mitsuspray.cli import main
+
+    px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
+    cal = compare.Calibration(px, PLUME_INJ)
+    pattern, bg = _model_frames(tmp_path, case, small_scene, cal, PLUME_SHAPE, "m")  # peak ~3000 counts
+    res = _plume_compare(case, small_scene, pattern, bg, cal, threshold=300.0)
+    meas, row = res.row(PLUME_T, "measurement"), res.row(PLUME_T, "eq12")
+    assert meas["boundary_found"] and row["boundary_found"], row["flag"]
+    # the frames are the eq12 image itself: at the same relative level both boundaries agree
+    assert abs(row["penetration_dev_m"]) < 1.5 * px and abs(row["cone_angle_dev_deg"]) < 3.0
+    note = next(f for f in res.flags if "threshold 300 counts" in f)
+    frac = float(note.split("counts = ")[1].split(" x ")[0])
+    assert 0.05 < frac < 0.2 and "the models are thresholded at that fraction of their own peak" in note
+    # a threshold above the measured peak is refused by name, before any model runs
+    rc = main(["compare", str(io.sample_case_path()), "--images", pattern, "--background", str(bg),
+               "--time", str(PLUME_T), "--pixel-size-mm", str(px * 1e3), "--injector-px", "2.5,32",
+               "--models", "eq12", "--scene", str(scene.scenes_dir() / "small_test.toml"),
+               "--threshold", "1e5", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--threshold 100000: above the peak of the average of the shots at t = 0.0005 s" in err
+    assert not (tmp_path / "o" / "compare.csv").exists()
+
+
 def test_split_noise_estimates_the_variance_of_the_full_average():
     # independent check by Monte Carlo: values with variance c / n per render of n samples; the
     # squared estimate averages to the variance c / (n1 + n2) of the (n1 + n2)-sample average
