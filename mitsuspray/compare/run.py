@@ -22,7 +22,8 @@ from mitsuspray.compare.measurement import Measurement
 from mitsuspray.compare.outputs import COMPARE_FILES, ROW_COLUMNS, CompareResult, write_outputs
 from mitsuspray.compare.check import axis_hypotheses, calibration_check, pixel_size_hint, principal_axis
 from mitsuspray.compare.registration import register
-from mitsuspray.compare.shots import (BACKGROUND_LEFT, DARK_SNR, background_mismatch, border_median, check_frame_memory,
+from mitsuspray.compare.shots import (BACKGROUND_LEFT, CFD_START_MASS_FRACTION, DARK_SNR, background_mismatch,
+                                      border_median, check_frame_memory,
                                       check_near_injector, check_spray, residual_background,
                                       signal_to_noise)
 from mitsuspray.compare.uncertainty import NOISE_SEED_OFFSET, bootstrap, half_counts, model_u, split_noise
@@ -94,6 +95,16 @@ def _model_rule(threshold, ana: dict, mean_img: np.ndarray, smooth_px: float, wh
                            f"{peak:.4g} counts after background subtraction and the {smooth_px:g}-px blur: no "
                            "spray region; give a threshold in counts below it, or a rule")
     return "fraction_of_max", dict(ana, fraction=float(threshold) / peak)
+
+
+def _liquid_start_m(sc, cloud) -> float:
+    """Axial distance from the injector where the CFD's liquid starts (m; 0 where it cannot tell:
+    the placement or the cloud's mass is for the comparison to report)."""
+    try:
+        g = _scene.place(sc, cloud, check=False)
+        return float(liquid_penetration(cloud, CFD_START_MASS_FRACTION, origin=g.origin, axis=g.e_axis))
+    except ValueError:
+        return 0.0
 
 
 def _at_edge(m) -> bool:
@@ -254,7 +265,8 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                 f"counts, {abs(level) / m_avg.threshold:.2g} x the threshold ({m_avg.threshold:.4g}; at most "
                 f"{BACKGROUND_LEFT[1]:g} x): the background does not match the shots (another bit depth, "
                 "gain or exposure?) and would move the boundary")
-        check_near_injector(m_avg, cal, where)
+        cloud = cs.snapshot(t_cfd)
+        check_near_injector(m_avg, cal, where, _liquid_start_m(sc0, cloud) / cal.pixel_size_m)
         m_rule, m_ana = _model_rule(threshold, ana, mean_img, smooth_px, where, names["threshold"])
         if m_rule != threshold:
             flags.append(f"t = {t:g} s: threshold {threshold:g} counts = {m_ana['fraction']:.4g} x the peak of the "
@@ -307,7 +319,6 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
 
         # -- models on the calibration's camera
         sc, gm = scene_for_calibration(sc0, cal, shape)
-        cloud = cs.snapshot(t_cfd)
         # a sampled model (a render) is run as two independent halves of its samples: their
         # average is the image compared, their difference its own noise (split_noise)
         full = sc.integrator.spp if spp is None else spp

@@ -16,7 +16,8 @@ ndimage = _lazy.load("scipy.ndimage")
 
 __all__ = ["DARK_SNR", "signal_to_noise", "WORK_BYTES_PER_PX", "check_frame_memory", "border_ring",
            "FREE_PERCENTILE", "residual_background", "background_mismatch", "noise_peak", "BACKGROUND_LEFT",
-           "MEAN_SNR", "check_spray", "NEAR_FRACTION", "NEAR_MIN_PX", "check_near_injector", "border_median"]
+           "MEAN_SNR", "check_spray", "NEAR_FRACTION", "NEAR_MIN_PX", "CFD_START_MASS_FRACTION",
+           "check_near_injector", "border_median"]
 
 
 #: A shot whose (blurred, background-subtracted) peak is below this many times the noise of
@@ -127,28 +128,36 @@ def check_spray(mean_img: np.ndarray, smooth_px: float, where: str) -> None:
                            "spray cannot be compared")
 
 
-#: The measured spray region must come within this share of its own far end of the stated
-#: injector (or :data:`NEAR_MIN_PX`): a spray detached after the end of injection starts part
-#: way down (flagged), a bright speck in a corner is no spray of that injector.
+#: The measured spray region must start within this share of its length of where the CFD's
+#: liquid starts (or within :data:`NEAR_MIN_PX`): a bright speck in a corner is no spray of that
+#: injector. After the end of injection the liquid leaves the nozzle and the spray starts part
+#: way down (flagged); the CFD's own start (:data:`CFD_START_MASS_FRACTION`) allows for that.
 NEAR_FRACTION = 0.5
 NEAR_MIN_PX = 10.0
+#: Where the CFD's liquid starts: the axial distance from the injector upstream of which this
+#: share of the liquid mass lies (0 for a spray still attached to the nozzle).
+CFD_START_MASS_FRACTION = 0.01
 
 
-def check_near_injector(m, cal: Calibration, where: str) -> None:
+def check_near_injector(m, cal: Calibration, where: str, start_px: float = 0.0) -> None:
     """Error naming the injector argument when the measured spray region (``m.mask``) lies far
-    from the stated injector: nearest point beyond max(:data:`NEAR_MIN_PX`,
-    :data:`NEAR_FRACTION` x its farthest point)."""
+    from the stated injector: its nearest point beyond ``start_px`` (where the CFD's liquid
+    starts along the axis, px; 0 before the end of injection) plus max(:data:`NEAR_MIN_PX`,
+    :data:`NEAR_FRACTION` x its farthest point's distance beyond ``start_px``)."""
     if not m.found or m.mask is None or not m.mask.any():
         return
     idx = np.argwhere(m.mask)
     d = np.hypot(idx[:, 0] + 0.5 - cal.injector_px[0], idx[:, 1] + 0.5 - cal.injector_px[1])
     near, far = float(d.min()), float(d.max())
-    if near > max(NEAR_MIN_PX, NEAR_FRACTION * far):
+    start = float(start_px) if np.isfinite(start_px) and 0.0 < start_px < far else 0.0
+    if near - start > max(NEAR_MIN_PX, NEAR_FRACTION * (far - start)):
         r, c = idx[int(np.argmin(d))]
+        cfd = (f"; the CFD's liquid starts {start:.0f} px ({start * cal.pixel_size_m * 1e3:.3g} mm) from the "
+               "injector" if start > 0 else "")
         raise CompareError(
             f"{cal.names['injector_px']}: no spray near the stated injector at (row {cal.injector_px[0]:g}, "
             f"col {cal.injector_px[1]:g}) in {where}: the spray region found comes no closer than "
-            f"{near:.0f} px (at row {r}, col {c}) and reaches {far:.0f} px; check the injector position "
+            f"{near:.0f} px (at row {r}, col {c}) and reaches {far:.0f} px{cfd}; check the injector position "
             "and that the frames show the spray")
 
 

@@ -590,6 +590,34 @@ def test_12_bit_frames_in_plain_16_bit_tiffs_are_flagged_saturated(case, small_s
     assert not any("inferred" in f for f in res16.flags)
 
 
+def test_the_sample_at_1_ms_detached_after_the_end_of_injection_is_compared(case, tmp_path):
+    # render --frames of the sample at 1 ms (0.5 ms after the end of injection): its liquid
+    # starts 35 mm downstream, and compare refused the frames as "no spray near the stated
+    # injector ... comes no closer than 143 px and reaches 247 px"
+    sc = scene.default_scene()
+    geom = scene.place(sc, case.snapshot(0.001))
+    cal = compare.Calibration(geom.pixel_size_m, geom.injector_px)
+    res = pipeline.run_snapshot(case.snapshot(0.001), sc, ("eq12",))
+    r, c = np.mgrid[: geom.image_shape[0], : geom.image_shape[1]] + 0.5
+    # the render's frames start 143 px down (its dilute upstream droplets lie below the
+    # threshold); eq12's own image starts at 118 px
+    image = res.images["eq12"] * (r >= geom.injector_px[0] + 143.0)
+    pattern, bg = _plume_frames(tmp_path, shape=geom.image_shape, image=image, name="t1ms")
+    m = compare.measurement_from_pattern(pattern, cal, background=bg, time_s=0.001)
+    out = compare.compare(case, m, None, scene=sc, models=("eq12",))
+    row = out.row(0.001, "measurement")
+    assert row["boundary_found"] and "spray detached from the injector" in row["flag"]
+    assert abs(out.row(0.001, "eq12")["penetration_dev_rel"]) < 0.02
+    # a spot where no CFD liquid is, at a detached time, is still no spray of that injector
+    spot = np.exp(-((r - 300.0) ** 2 + (c - 20.0) ** 2) / (2 * 3.0 ** 2))
+    pattern, bg = _plume_frames(tmp_path, shape=geom.image_shape, image=spot, name="spot")
+    m = compare.measurement_from_pattern(pattern, cal, background=bg, time_s=0.001)
+    with pytest.raises(compare.CompareError, match=r"injector_px: no spray near the stated injector .* comes no "
+                                                   r"closer than 29\d px .*; the CFD's liquid starts 11\d px "
+                                                   r"\(3\d.\d mm\) from the injector"):
+        compare.compare(case, m, None, scene=sc, models=("eq12",))
+
+
 def _model_frames(root, case, small_scene, cal, shape, name, model="eq12"):
     """Frames of ``model``'s own image of the sample at PLUME_T on the calibration's grid."""
     sc, gm = compare.scene_for_calibration(small_scene, cal, shape)
