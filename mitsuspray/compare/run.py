@@ -16,12 +16,14 @@ from mitsuspray import models as _models
 from mitsuspray import pipeline as _pipeline
 from mitsuspray import scene as _scene
 from mitsuspray._checks import MAX_SPP, check_count, check_output_files
+from mitsuspray.analysis.cfd import liquid_penetration
 from mitsuspray.compare.calibration import CompareError, scene_for_calibration, to_measurement_grid
 from mitsuspray.compare.measurement import Measurement
 from mitsuspray.compare.outputs import COMPARE_FILES, ROW_COLUMNS, CompareResult, write_outputs
-from mitsuspray.compare.check import axis_hypotheses, calibration_check, principal_axis
+from mitsuspray.compare.check import axis_hypotheses, calibration_check, pixel_size_hint, principal_axis
 from mitsuspray.compare.registration import register
-from mitsuspray.compare.shots import (BACKGROUND_LEFT, DARK_SNR, background_mismatch, border_median, check_frame_memory,
+from mitsuspray.compare.shots import (BACKGROUND_LEFT, CFD_START_MASS_FRACTION, DARK_SNR, background_mismatch,
+                                      border_median, check_frame_memory,
                                       check_near_injector, check_spray, residual_background,
                                       signal_to_noise)
 from mitsuspray.compare.uncertainty import NOISE_SEED_OFFSET, bootstrap, half_counts, model_u, split_noise
@@ -38,9 +40,11 @@ COMPARE_SET = "pipeline"
 
 
 #: Calibration-check statuses that say the calibration is wrong (a pixel size, injector or axis
-#: that the reference image does not fit): the model rows then give no ``z``. A check that is
-#: "not usable" (or "not checked": no image model to register) says nothing either way, and
-#: ``z`` stays (flagged).
+#: that the reference image does not fit): the model rows then give no ``z``. So does a check
+#: that is "not usable" (no registration) whose tip lengths point at the pixel size
+#: (``pixel_size_likely``: a pixel size off by 2x is beyond the registration's range). Otherwise a
+#: "not usable" check (the images differ in shape, the calibration may be right) or a "not
+#: checked" one (no image model to register) says nothing either way, and ``z`` stays (flagged).
 CALIBRATION_FAILED = ("suspect", "axis")
 
 
@@ -72,6 +76,66 @@ def _reference_among(images: dict, models) -> str | None:
     return absolute[0] if absolute else next((m for m in models if m in images), None)
 
 
+def _same_camera(bg, shots) -> bool:
+    """A background read as 16-bit from its container alone and shots whose pile-up made them
+    k-bit: one camera when the background stays within the k-bit range (it need not saturate)."""
+    return (shots.bit_depth_from == "pile-up" and bg.bit_depth_from == "container" and bg.bit_depth == 16
+            and float(bg.shots.max()) <= shots.saturation)
+
+
+def _model_rule(threshold, ana: dict, mean_img: np.ndarray, smooth_px: float, where: str, name: str):
+    """The threshold rule and analysis keywords of the models' images: the measurement's rule, or
+    for an absolute threshold (counts) ``fraction_of_max`` at the fraction of the blurred
+    measured average's peak that the threshold is (one number cannot be counts and radiance)."""
+    if isinstance(threshold, str):
+        return threshold, ana
+    peak = float(_analysis.smoothed(mean_img, smooth_px).max())
+    if not float(threshold) <= peak:
+        raise CompareError(f"{name} {threshold:g}: above the peak of the average of the shots at {where}, "
+                           f"{peak:.4g} counts after background subtraction and the {smooth_px:g}-px blur: no "
+                           "spray region; give a threshold in counts below it, or a rule")
+    return "fraction_of_max", dict(ana, fraction=float(threshold) / peak)
+
+
+def _liquid_start_m(sc, cloud) -> float:
+    """Axial distance from the injector where the CFD's liquid starts (m; 0 where it cannot tell:
+    the placement or the cloud's mass is for the comparison to report)."""
+    try:
+        g = _scene.place(sc, cloud, check=False)
+        return float(liquid_penetration(cloud, CFD_START_MASS_FRACTION, origin=g.origin, axis=g.e_axis))
+    except ValueError:
+        return 0.0
+
+
+def _at_edge(m) -> bool:
+    return "tip at image edge" in (m.flag or "")
+
+
+def _placement_error(exc: Exception, sc, cloud, cal, shape, m_avg, where: str) -> CompareError:
+    """The error of a scene camera, made from the calibration, that sees none of the CFD spray:
+    naming the pixel size when the measured spray's length at it is far from the CFD's."""
+    rows, cols = shape
+    view = (f"{cols}x{rows} px of {cal.pixel_size_m * 1e3:.4g} mm, injector at (row {cal.injector_px[0]:g}, "
+            f"col {cal.injector_px[1]:g})")
+    # the scene's advice names keys that compare set itself; the snapshot is named by the time
+    reason = str(exc).split("; check ")[0].removeprefix(f"{cloud.source}: ")
+    hint = ""
+    if m_avg.found:
+        try:
+            g = _scene.place(sc, cloud, check=False)
+            cfd = float(liquid_penetration(cloud, 0.99, origin=g.origin, axis=g.e_axis))
+            hint = pixel_size_hint(m_avg.penetration_m / cfd if cfd > 0 else float("nan"), cal,
+                                   f"the CFD's {cfd * 1e3:.3g} mm (99 % liquid mass)", _at_edge(m_avg))
+        except ValueError:  # no penetration to compare with: the plain message
+            hint = ""
+    n = cal.names
+    if hint:  # the hint says what to do; the scene's numbers for that camera only lengthen it
+        reason = reason.split(" (")[0]
+    return CompareError(f"{where}: the calibration's camera ({view}) sees none of the CFD spray "
+                        f"({reason}); " + (hint or f"check {n['pixel_size_m']} and {n['injector_px']}, and "
+                                                   f"[placement] and [sheet] of the scene {sc.source}"))
+
+
 def nan_row(**kw) -> dict:
     row = {k: float("nan") for k in ROW_COLUMNS}
     row.update(flag="", boundary_found=False, n_shots=0, saturated_shots=0, calibration_failed=False)
@@ -95,7 +159,12 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     out_dir : folder for the CSV, JSON, figures and report (None: nothing written).
     scene : SceneSpec or path (default: the paper's); its camera is replaced by the calibration's.
     models : registered model names (default: the registry's :data:`COMPARE_SET` set).
-    threshold, fraction, smooth_px : the analysis rule, identical for measurement and models.
+    threshold, fraction, smooth_px : the analysis rule, identical for measurement and models. An
+        absolute ``threshold`` is in counts (after background subtraction) and applies to the
+        shots; the models' images are in other units (radiance, mass per pixel), so at each time
+        they are thresholded at the fraction of their own peak that it is of the (blurred)
+        average of the shots: the same relative level, flagged. A threshold above that peak is
+        an error naming it.
     spp, quick_spp, seed : render settings passed to the pipeline.
     reference : the model the calibration check registers (default: the registry's reference
         if run, else the first absolute-radiance model run in the registry's order, else the
@@ -110,7 +179,12 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     for key, v in (("cfd_penetration_u_m", cfd_penetration_u_m), ("cfd_cone_u_deg", cfd_cone_u_deg)):
         if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise CompareError(f"{(names or {}).get(key, key)}: must be an uncertainty >= 0, got {v!r}")
-    names = {"smooth_px": "smooth_px", **(names or {})}
+    names = {"smooth_px": "smooth_px", "bit_depth": "the measurement's bit_depth", "threshold": "threshold",
+             **(names or {})}
+    try:
+        _analysis.check_threshold(threshold, fraction)
+    except _analysis.ImageAnalysisError as exc:
+        raise CompareError(f"{names['threshold']}: {exc}") from None
     spp, quick_spp = check_count(spp, "spp", maximum=MAX_SPP), check_count(quick_spp, "quick_spp", maximum=MAX_SPP)
     t_start = time.perf_counter()
     if out_dir is not None:
@@ -152,10 +226,18 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         if background is not None and background.shape != shape:
             raise CompareError(f"{bg_name}: background of {background.shape[1]}x{background.shape[0]} px "
                                f"differs from the shots' {shape[1]}x{shape[0]} px ({shots.sources[0]})")
-        if background is not None and bg.bit_depth != shots.bit_depth:
+        if background is not None and bg.bit_depth != shots.bit_depth and not _same_camera(bg, shots):
             # counts of another ADC range: subtracting them is no background subtraction at all
             raise CompareError(f"{bg_name}: bit depth {bg.bit_depth or 'float'} differs from the shots' "
-                               f"{shots.bit_depth or 'float'} ({shots.sources[0]})")
+                               f"{shots.bit_depth or 'float'} ({shots.sources[0]})"
+                               + (f" (read from their pile-up at the top; give {names['bit_depth']} to override)"
+                                  if shots.bit_depth_from == "pile-up" else ""))
+        if shots.bit_depth_from == "pile-up":
+            flags.append(f"t = {t:g} s: bit depth {shots.bit_depth} inferred: {shots.sources[0]}"
+                         + (f" and {len(shots) - 1} more" if len(shots) > 1 else "")
+                         + f" state no bit depth, and {int(shots.saturated_px.sum())} px sit at {shots.saturation:g} "
+                         f"= 2**{shots.bit_depth} - 1 in a 16-bit container (a {shots.bit_depth}-bit camera's "
+                         f"saturation); give {names['bit_depth']} to override")
         frame = cal.frame(shape)
         raw_max = shots.shots.reshape(len(shots), -1).max(axis=1)
         for k, shot in enumerate(shots.shots):  # in place: one float64 array per shot in all
@@ -183,7 +265,12 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                 f"counts, {abs(level) / m_avg.threshold:.2g} x the threshold ({m_avg.threshold:.4g}; at most "
                 f"{BACKGROUND_LEFT[1]:g} x): the background does not match the shots (another bit depth, "
                 "gain or exposure?) and would move the boundary")
-        check_near_injector(m_avg, cal, where)
+        cloud = cs.snapshot(t_cfd)
+        check_near_injector(m_avg, cal, where, _liquid_start_m(sc0, cloud) / cal.pixel_size_m)
+        m_rule, m_ana = _model_rule(threshold, ana, mean_img, smooth_px, where, names["threshold"])
+        if m_rule != threshold:
+            flags.append(f"t = {t:g} s: threshold {threshold:g} counts = {m_ana['fraction']:.4g} x the peak of the "
+                         "average of the shots; the models are thresholded at that fraction of their own peak")
         per = [_analysis.analyse_image(s, frame, threshold, **ana) for s in sub]
         pens = np.array([m.penetration_m for m in per])
         cones = np.array([m.cone_angle_deg for m in per])
@@ -232,7 +319,6 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
 
         # -- models on the calibration's camera
         sc, gm = scene_for_calibration(sc0, cal, shape)
-        cloud = cs.snapshot(t_cfd)
         # a sampled model (a render) is run as two independent halves of its samples: their
         # average is the image compared, their difference its own noise (split_noise)
         full = sc.integrator.spp if spp is None else spp
@@ -241,13 +327,13 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
         (f1, f2), (q1, q2) = half_counts(full), half_counts(quick)
         seed0 = int(sc.integrator.seed if seed is None else seed)
         try:  # the pipeline knows the model names (unknown ones are its error)
-            res = _pipeline.run_snapshot(cloud, sc, models, threshold=threshold, fraction=fraction,
+            res = _pipeline.run_snapshot(cloud, sc, models, threshold=m_rule, fraction=m_ana["fraction"],
                                          smooth_px=smooth_px, spp=f1 if split else full,
                                          quick_spp=q1 if split else quick, seed=seed0, on_error="row")
             sampled = [m for m in models if m in res.images and res.row(m)["spp"] > 0]
             halves = {}
             if split and sampled:
-                res2 = _pipeline.run_snapshot(cloud, sc, sampled, threshold=threshold, fraction=fraction,
+                res2 = _pipeline.run_snapshot(cloud, sc, sampled, threshold=m_rule, fraction=m_ana["fraction"],
                                               smooth_px=smooth_px, spp=f2, quick_spp=q2,
                                               seed=(seed0 + NOISE_SEED_OFFSET) % (1 << 32), on_error="row")
                 for m in sampled:
@@ -258,6 +344,8 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                         res.images[m] = (n1 * h1 + n2 * h2) / (n1 + n2)
         except _pipeline.PipelineError as exc:
             raise CompareError(f"--models: {exc}") from None
+        except _scene.SceneError as exc:  # the camera compare made from the calibration sees no spray
+            raise _placement_error(exc, sc, cloud, cal, shape, m_avg, f"t = {t:g} s") from None
         if reference is None:
             reference = _reference_among(res.images, models)
         for model in models:
@@ -265,7 +353,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             row = nan_row(time_s=t, cfd_time_s=t_cfd, source=model, flag=prow.get("flag", ""))
             if model in res.images:
                 img = to_measurement_grid(res.images[model], cal, gm, shape)
-                mm = _analysis.analyse_image(img, frame, threshold, **ana)
+                mm = _analysis.analyse_image(img, frame, m_rule, **m_ana)
                 images[t][model] = img
                 meas_all[t][model] = mm
                 errs = _analysis.image_errors(img, mean_img) if mean_img.max() > 0 and img.max() > 0 else {}
@@ -278,7 +366,8 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
                                reg_shift_col_px=reg["shift_px"][1])
                     tip = (m_avg.penetration_m / mm.penetration_m if m_avg.found and mm.found
                            and mm.penetration_m > 0 else float("nan"))
-                    reg_rows.append({"time_s": t, **reg, "tip_ratio": tip})
+                    reg_rows.append({"time_s": t, **reg, "tip_ratio": tip,
+                                     "measured_at_edge": _at_edge(m_avg), "reference_at_edge": _at_edge(mm)})
                     axis_store.append((t, mean_img, res.images[model], gm,
                                        principal_axis(mean_img, m_avg.mask, cal.injector_px)))
             else:  # raw_mass99 (no image) or a failed model
@@ -289,7 +378,7 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
             noise_p = noise_c = float("nan") if sampled_model else 0.0
             if model in halves:
                 h1, h2, n1, n2 = halves[model]
-                a1, a2 = (_analysis.analyse_image(to_measurement_grid(h, cal, gm, shape), frame, threshold, **ana)
+                a1, a2 = (_analysis.analyse_image(to_measurement_grid(h, cal, gm, shape), frame, m_rule, **m_ana)
                           for h in (h1, h2))
                 noise_p = split_noise(a1.penetration_m, a2.penetration_m, n1, n2)
                 noise_c = split_noise(a1.cone_angle_deg, a2.cone_angle_deg, n1, n2)
@@ -314,8 +403,9 @@ def compare(case, measurement: Measurement, out_dir=None, *, scene=None,
     status = check.get("status", "passed")
     if status != "passed":
         flags.insert(0, check["message"])
-        failed = status in CALIBRATION_FAILED
-        mark = (f"calibration check {status}: z not given (calibration failed); the deviation includes "
+        failed = status in CALIBRATION_FAILED or bool(check.get("pixel_size_likely"))
+        why = " (the tip lengths point at the pixel size)" if status not in CALIBRATION_FAILED else ""
+        mark = (f"calibration check {status}{why}: z not given (calibration failed); the deviation includes "
                 "the calibration's error, not the model's alone" if failed else
                 f"calibration check {status}: the calibration is unchecked, the deviation and z may "
                 "include its error")

@@ -495,7 +495,7 @@ def test_pixel_size_messages_speak_millimetres_and_stay_short(tmp_path, capsys):
     assert rc == 2 and "--pixel-size-mm: expected a finite number > 0, got '-1.2'" in err and "0.0012" not in err
     rc = main(base + ["--pixel-size-mm", "1e300"])
     err = capsys.readouterr().err
-    assert rc == 2 and "light sheet" in err and "e+301" in err
+    assert rc == 2 and "light sheet" in err and "1e+300 mm" in err and "check --pixel-size-mm" in err
     assert max(len(line) for line in err.splitlines()) < 400
 
 
@@ -560,6 +560,62 @@ def test_a_background_of_another_range_is_named(case, small_scene, tmp_path):
     m = compare.measurement_from_pattern(str(tmp_path / "s16" / "*.tif"), cal, background=bg16, time_s=PLUME_T)
     row = compare.compare(case, m, None, scene=small_scene, models=("eq12",)).row(PLUME_T, "measurement")
     assert row["boundary_found"] and "edge" not in row["flag"]
+
+
+def test_12_bit_frames_in_plain_16_bit_tiffs_are_flagged_saturated(case, small_scene, tmp_path):
+    # a 12-bit camera saved as plain uint16 TIFFs (no bit-depth tag): a core clipped at 4095
+    # passed as unsaturated 16-bit counts
+    import tifffile
+
+    cal = compare.Calibration(1.5e-4, PLUME_INJ)
+    rng = np.random.default_rng(7)
+    img = _plume(PLUME_SHAPE, PLUME_INJ, (1.0, 0.0))
+    (tmp_path / "s").mkdir()
+    for k in range(5):
+        f = 100.0 + 8000.0 * img / img.max() + rng.normal(0, 5, PLUME_SHAPE)
+        tifffile.imwrite(tmp_path / "s" / f"shot_{k}.tif", np.clip(np.rint(f), 0, 4095).astype(np.uint16))
+    bg = tmp_path / "bg.tif"
+    tifffile.imwrite(bg, np.rint(100.0 + rng.normal(0, 5, (5,) + PLUME_SHAPE)).astype(np.uint16))
+    pattern = str(tmp_path / "s" / "*.tif")
+    m = compare.measurement_from_pattern(pattern, cal, background=bg, time_s=PLUME_T)
+    res = compare.compare(case, m, None, scene=small_scene, models=("eq12",))
+    row = res.row(PLUME_T, "measurement")
+    assert row["saturated_shots"] == 5 and "5 of 5 shots saturated" in row["flag"]
+    assert all(r["saturated_px"] > 0 and r["flag"].startswith("saturated") for r in res.shot_rows)
+    assert any("bit depth 12 inferred" in f and "4095 = 2**12 - 1" in f and "bit_depth" in f for f in res.flags)
+    # the declared bit depth overrides the inference
+    m16 = compare.measurement_from_pattern(pattern, cal, background=bg, time_s=PLUME_T, bit_depth=16)
+    res16 = compare.compare(case, m16, None, scene=small_scene, models=("eq12",))
+    assert res16.row(PLUME_T, "measurement")["saturated_shots"] == 0
+    assert not any("inferred" in f for f in res16.flags)
+
+
+def test_the_sample_at_1_ms_detached_after_the_end_of_injection_is_compared(case, tmp_path):
+    # render --frames of the sample at 1 ms (0.5 ms after the end of injection): its liquid
+    # starts 35 mm downstream, and compare refused the frames as "no spray near the stated
+    # injector ... comes no closer than 143 px and reaches 247 px"
+    sc = scene.default_scene()
+    geom = scene.place(sc, case.snapshot(0.001))
+    cal = compare.Calibration(geom.pixel_size_m, geom.injector_px)
+    res = pipeline.run_snapshot(case.snapshot(0.001), sc, ("eq12",))
+    r, c = np.mgrid[: geom.image_shape[0], : geom.image_shape[1]] + 0.5
+    # the render's frames start 143 px down (its dilute upstream droplets lie below the
+    # threshold); eq12's own image starts at 118 px
+    image = res.images["eq12"] * (r >= geom.injector_px[0] + 143.0)
+    pattern, bg = _plume_frames(tmp_path, shape=geom.image_shape, image=image, name="t1ms")
+    m = compare.measurement_from_pattern(pattern, cal, background=bg, time_s=0.001)
+    out = compare.compare(case, m, None, scene=sc, models=("eq12",))
+    row = out.row(0.001, "measurement")
+    assert row["boundary_found"] and "spray detached from the injector" in row["flag"]
+    assert abs(out.row(0.001, "eq12")["penetration_dev_rel"]) < 0.02
+    # a spot where no CFD liquid is, at a detached time, is still no spray of that injector
+    spot = np.exp(-((r - 300.0) ** 2 + (c - 20.0) ** 2) / (2 * 3.0 ** 2))
+    pattern, bg = _plume_frames(tmp_path, shape=geom.image_shape, image=spot, name="spot")
+    m = compare.measurement_from_pattern(pattern, cal, background=bg, time_s=0.001)
+    with pytest.raises(compare.CompareError, match=r"injector_px: no spray near the stated injector .* comes no "
+                                                   r"closer than 29\d px .*; the CFD's liquid starts 11\d px "
+                                                   r"\(3\d.\d mm\) from the injector"):
+        compare.compare(case, m, None, scene=sc, models=("eq12",))
 
 
 def _model_frames(root, case, small_scene, cal, shape, name, model="eq12"):
@@ -700,6 +756,86 @@ def test_z_counts_the_model_side_and_gives_none_when_the_calibration_fails(case,
     assert "n/a (calibration failed)" in (out / "report.md").read_text()
     with pytest.raises(compare.CompareError, match=r"cfd_cone_u_deg: must be an uncertainty >= 0, got -1"):
         _plume_compare(case, small_scene, pattern, bg, compare.Calibration(px, inj, (0.0, 1.0)), cfd_cone_u_deg=-1)
+
+
+def test_a_pixel_size_off_by_2x_gives_no_z_and_names_the_pixel_size(case, small_scene, tmp_path):
+    # half the true pixel size: "not usable", "neither the pixel size nor the injector is
+    # checked", and a z of 57 printed as if the model were that far off (a "not usable" check
+    # whose lengths agree keeps z: test_a_render_counts_its_own_noise_from_two_independent_halves)
+    px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
+    names = {"pixel_size_m": "--pixel-size-mm", "injector_px": "--injector-px", "axis_px": "--axis-px"}
+    pattern, bg = _model_frames(tmp_path, case, small_scene, compare.Calibration(px, PLUME_INJ), PLUME_SHAPE, "m")
+    m = compare.measurement_from_pattern(pattern, compare.Calibration(0.5 * px, PLUME_INJ, names=names),
+                                         background=bg, time_s=PLUME_T)
+    res = compare.compare(case, m, tmp_path / "out", scene=small_scene, models=("eq12",), figures=False)
+    chk = res.calibration_check
+    assert chk["status"] == "not usable", chk["message"]
+    assert "the pixel size is the likely cause" in chk["message"] and "check --pixel-size-mm" in chk["message"]
+    assert chk["suggested_pixel_size_m"] > 0.8 * px
+    row = res.row(PLUME_T, "eq12")
+    assert np.isnan(row["penetration_z"]) and np.isnan(row["cone_angle_z"]) and row["calibration_failed"]
+    assert row["flag"].startswith("calibration check not usable (the tip lengths point at the pixel size): "
+                                  "z not given (calibration failed)")
+    assert np.isfinite(row["penetration_dev_m"])  # the deviation stays, flagged
+    assert "n/a (calibration failed)" in (tmp_path / "out" / "report.md").read_text()
+
+
+@pytest.mark.parametrize("factor", [1e-3, 1e3])
+def test_a_pixel_size_orders_of_magnitude_off_is_named_not_the_scene(case, small_scene, tmp_path, factor):
+    # 1000x too small: "check [placement] / camera.injector_in_frame in small_test.toml", a key
+    # compare sets itself from the calibration; 1000x too large blamed the scene's [sheet]
+    px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
+    names = {"pixel_size_m": "--pixel-size-mm", "injector_px": "--injector-px", "axis_px": "--axis-px"}
+    pattern, bg = _model_frames(tmp_path, case, small_scene, compare.Calibration(px, PLUME_INJ), PLUME_SHAPE, "m")
+    m = compare.measurement_from_pattern(pattern, compare.Calibration(factor * px, PLUME_INJ, names=names),
+                                         background=bg, time_s=PLUME_T)
+    with pytest.raises(compare.CompareError, match=r"the calibration's camera .* sees none of the CFD "
+                                                   r"spray .* the pixel size is the likely cause .*check "
+                                                   r"--pixel-size-mm$") as err:
+        compare.compare(case, m, None, scene=small_scene, models=("eq12",))
+    assert "injector_in_frame" not in str(err.value) and "[sheet]" not in str(err.value)
+
+
+def test_a_not_usable_check_names_the_pixel_size_only_when_the_lengths_say_so():
+    from mitsuspray.compare.check import calibration_check
+
+    cal = compare.Calibration(1.5e-4, (4.0, 24.0))
+    lost = {"time_s": 1e-3, "scale": 1.0, "shift_px": [-20.0, 0.0], "nrmse_before": 0.6, "nrmse_after": 0.55}
+    short = calibration_check([{**lost, "tip_ratio": 0.5}], cal, "render", (64, 64))
+    assert short["status"] == "not usable" and short["suggested_pixel_size_m"] == pytest.approx(3e-4)
+    assert "the measured spray is 0.5 x as long as the render image's" in short["message"]
+    same = calibration_check([{**lost, "tip_ratio": 1.05}], cal, "render", (64, 64))
+    assert "neither the pixel size nor the injector is checked" in same["message"]
+    assert "suggested_pixel_size_m" not in same
+    # a measured tip at the frame edge is a lower bound: a shorter spray says nothing
+    edge = calibration_check([{**lost, "tip_ratio": 0.5, "measured_at_edge": True}], cal, "render", (64, 64))
+    assert "suggested_pixel_size_m" not in edge
+
+
+def test_an_absolute_threshold_is_counts_and_the_models_get_the_same_fraction_of_their_peak(case, small_scene,
+                                                                                              tmp_path, capsys):
+    # --threshold 300 was applied to the shots' counts and to the eq12 image's own units alike
+    from mitsuspray.cli import main
+
+    px = scene.place(small_scene, case.snapshot(PLUME_T)).pixel_size_m
+    cal = compare.Calibration(px, PLUME_INJ)
+    pattern, bg = _model_frames(tmp_path, case, small_scene, cal, PLUME_SHAPE, "m")  # peak ~3000 counts
+    res = _plume_compare(case, small_scene, pattern, bg, cal, threshold=300.0)
+    meas, row = res.row(PLUME_T, "measurement"), res.row(PLUME_T, "eq12")
+    assert meas["boundary_found"] and row["boundary_found"], row["flag"]
+    # the frames are the eq12 image itself: at the same relative level both boundaries agree
+    assert abs(row["penetration_dev_m"]) < 1.5 * px and abs(row["cone_angle_dev_deg"]) < 3.0
+    note = next(f for f in res.flags if "threshold 300 counts" in f)
+    frac = float(note.split("counts = ")[1].split(" x ")[0])
+    assert 0.05 < frac < 0.2 and "the models are thresholded at that fraction of their own peak" in note
+    # a threshold above the measured peak is refused by name, before any model runs
+    rc = main(["compare", str(io.sample_case_path()), "--images", pattern, "--background", str(bg),
+               "--time", str(PLUME_T), "--pixel-size-mm", str(px * 1e3), "--injector-px", "2.5,32",
+               "--models", "eq12", "--scene", str(scene.scenes_dir() / "small_test.toml"),
+               "--threshold", "1e5", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--threshold 100000: above the peak of the average of the shots at t = 0.0005 s" in err
+    assert not (tmp_path / "o" / "compare.csv").exists()
 
 
 def test_split_noise_estimates_the_variance_of_the_full_average():
