@@ -83,7 +83,9 @@ def main():
     def settings(mod, photons, seed):
         return mod.FieldSettings(photons=photons, forward_cone_deg=float(isp.forward_cone_deg),
                                  band_deg=float(isp.field_band_deg), seed=pass_seed(seed, LIGHT_PASS),
-                                 max_order=int(isp.max_scattering_order))
+                                 max_order=int(isp.max_scattering_order),
+                                 # both codes' estimator: the reference predates the aimed directions
+                                 **({"aim": 0.0} if "aim" in mod.FieldSettings.__dataclass_fields__ else {}))
 
     def run(mod, photons, seed):
         t = time.perf_counter()

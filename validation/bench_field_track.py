@@ -10,6 +10,9 @@ seeds and so the photons' paths (the estimators differ only in what a flight rec
 difference is the estimators' own noise plus any bias, and bounds the bias from above.
 
     python validation/bench_field_track.py     -> results/field_track.{md,json}
+
+Measured before the field's aimed directions existed: it runs the photon pass with ``aim=0.0``
+so that it reproduces its results file.
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ def main():
         for track in ("expected", "collision", "expected", "collision"):  # interleaved: load drifts
             for s in SEEDS:
                 img, info = field_image(inp, inp.grid, r, c, math.tan(half),
-                                        FieldSettings(photons=PHOTONS, seed=s, track=track))
+                                        FieldSettings(photons=PHOTONS, seed=s, track=track, aim=0.0))
                 d = res.setdefault(track, {"images": {}, "seconds": [], "segments": []})
                 d["images"][s] = img
                 d["seconds"].append(info["seconds"]["photons"])

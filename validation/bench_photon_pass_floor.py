@@ -13,6 +13,9 @@ These are not estimators (their images are wrong); their times bound what a fast
 the bands or a cheaper shelter weight could gain. Alternating, best of ``--repeat``.
 
     python validation/bench_photon_pass_floor.py     -> results/photon_pass_floor.{md,json}
+
+Measured before the field's aimed directions existed: it runs the photon pass with ``aim=0.0``
+so that it reproduces its results file.
 """
 
 from __future__ import annotations
@@ -80,7 +83,7 @@ def main():
     ms_field.fk = cap
     try:
         ms_field.field_image(inputs, inputs.grid, 320, 192, math.tan(lens_half_angle_rad(spec)),
-                             ms_field.FieldSettings(photons=PHOTONS, seed=0))
+                             ms_field.FieldSettings(photons=PHOTONS, seed=0, aim=0.0))
     finally:
         ms_field.fk = _field_kernels
     vs = variants(cap.args)

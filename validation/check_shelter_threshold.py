@@ -5,6 +5,9 @@ the photon pass's seconds (alternating, two runs each), bundled sample at 0.25 a
 scene's 320 x 192 px, 2^21 photons.
 
     python validation/check_shelter_threshold.py     -> results/shelter_threshold.{md,json}
+
+Measured before the field's aimed directions existed: it runs the photon pass with ``aim=0.0``
+so that it reproduces its results file.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ def main():
         img, secs = {}, {default: [], 0.0: []}
         for thr in (default, 0.0, default, 0.0):
             fk.SHELTER_MIN_DEPTH = thr
-            img[thr], info = field_image(inp, inp.grid, r, c, 0.02, FieldSettings(photons=1 << 21, seed=3))
+            img[thr], info = field_image(inp, inp.grid, r, c, 0.02, FieldSettings(photons=1 << 21, seed=3, aim=0.0))
             secs[thr].append(info["seconds"]["photons"])
         fk.SHELTER_MIN_DEPTH = default
         a, b = img[default], img[0.0]

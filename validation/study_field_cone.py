@@ -10,6 +10,9 @@ seeds for every cone, so the differences share part of their noise): total and w
 against 10 deg, seed-to-seed total, noise per pixel (``analysis.pixel_noise``).
 
     python validation/study_field_cone.py     -> results/field_cone.{md,json}
+
+Measured before the field's aimed directions existed: it runs the photon pass with ``aim=0.0``
+so that it reproduces its results file.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ def main():
         inputs = render.prepare(io.read_snapshot(io.sample_case_path(), time=t), spec)
         px_mm = inputs.geometry.pixel_size_m * 1e3
         ims = {c: [ms_field.field_image(inputs, inputs.grid, 320, 192, math.tan(lens_half),
-                                        ms_field.FieldSettings(photons=PHOTONS, seed=s, forward_cone_deg=c))[0]
+                                        ms_field.FieldSettings(photons=PHOTONS, seed=s, forward_cone_deg=c, aim=0.0))[0]
                    for s in SEEDS] for c in CONES_DEG}
         ref = 0.5 * (ims[10.0][0] + ims[10.0][1])
         snap = {}

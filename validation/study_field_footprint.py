@@ -11,6 +11,9 @@ of the field at footprint 2, 4, 8 (the same photons: same seeds) against the hyb
 the footprint pass (``align=False``): the aligned one, the default now, does not depend on it.
 
     python validation/study_field_footprint.py   -> results/field_footprint.{md,json}
+
+Measured before the field's aimed directions existed: it runs the photon pass with ``aim=0.0``
+so that it reproduces its results file.
 """
 
 from __future__ import annotations
@@ -47,7 +50,8 @@ def main():
         out = {}
         for fp in FOOTPRINTS:
             res = [field_image(inp, inp.grid, r_, c_, math.tan(half), FieldSettings(photons=1 << 22, seed=s,
-                                                                                     footprint=fp, align=False))
+                                                                                     footprint=fp, align=False,
+                                                                                     aim=0.0))
                    for s in seeds]
             cmp = compare([x[0] for x in res], H, ss, nb)["ms"]
             out[str(fp)] = {"bins": cmp["bins"][:6], "bins_err": cmp["bins_err"][:6], "total": cmp["total"],

@@ -11,6 +11,9 @@ spray (the pixels of :func:`mitsuspray.analysis.pixel_noise`), in bands of the b
 fraction of its maximum, and each band's share of the mean square.
 
     python validation/study_field_noise_split.py     -> results/field_noise_split.{md,json}
+
+Measured before the field's aimed directions existed: it runs the photon pass with ``aim=0.0``
+so that it reproduces its results file.
 """
 
 from __future__ import annotations
@@ -63,7 +66,8 @@ def main():
     inputs = render.prepare(cloud, spec)
     lens_tan = math.tan(lens_half_angle_rad(spec))
     cut = {o: [ms_field.field_image(inputs, inputs.grid, m.shape[0], m.shape[1], lens_tan,
-                                    ms_field.FieldSettings(photons=PHOTONS, seed=s, max_order=o))[0] for s in SEEDS]
+                                    ms_field.FieldSettings(photons=PHOTONS, seed=s, max_order=o, aim=0.0))[0]
+                     for s in SEEDS]
            for o in (2, 3, 256)}
     mf = 0.5 * (cut[256][0] + cut[256][1])
     sel = spray & (mf > 0)

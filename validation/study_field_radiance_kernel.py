@@ -20,6 +20,9 @@ and not another seed's noise:
   beyond its own noise (estimated from the difference of the two 4-seed halves).
 
     python validation/study_field_radiance_kernel.py     -> results/field_radiance_kernel.{md,json}
+
+Measured before the field's aimed directions existed: it runs the photon pass with ``aim=0.0``
+so that it reproduces its results file.
 """
 
 from __future__ import annotations
@@ -140,7 +143,7 @@ def main():
                     proxy.sigma = sig
                     ims[res, label] = [ms_field.field_image(
                         inputs, inputs.grid, res[0], res[1], lens_tan,
-                        ms_field.FieldSettings(photons=PHOTONS, seed=s))[0] for s in SEEDS]
+                        ms_field.FieldSettings(photons=PHOTONS, seed=s, aim=0.0))[0] for s in SEEDS]
         finally:
             ms_field.fk = _field_kernels
         j, _, lut, beta_t, lo, dth, nb, sig_t = next(iter(proxy.memo.values()))

@@ -16,6 +16,9 @@ the footprint one (``align=False``, as when this was measured): its own first-bi
 validation/study_field_footprint.py's.
 
     python validation/study_field_shelter.py [--quick]   -> results/field_shelter.{md,json}
+
+Measured before the field's aimed directions existed: it runs the photon pass with ``aim=0.0``
+so that it reproduces its results file.
 """
 
 from __future__ import annotations
@@ -88,7 +91,7 @@ def run_case(t, vox, seeds, photons, spp, cones=(10.0,), shelters=(False, True))
             t0 = time.perf_counter()
             F = [field_image(inp, inp.grid, rows, cols, math.tan(half),
                              FieldSettings(photons=photons, seed=s, forward_cone_deg=cone, shelter=sh,
-                                           align=False))[0]
+                                           align=False, aim=0.0))[0]
                  for s in seeds]
             r = {"cone_deg": cone, "shelter": sh, **compare(F, H, ss, nb),
                  "field_seconds": time.perf_counter() - t0}

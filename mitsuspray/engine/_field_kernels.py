@@ -518,14 +518,15 @@ def _aimed_direction(st, dx, dy, dz, x0, x1, x2, tele, cam_vec, cp, guide, k, mu
     q = 0.0
     if cos_out <= cc <= cos_in:
         q = 1.0 / (2.0 * math.pi * math.sqrt(max(1.0 - cc * cc, 1e-300)) * (math.acos(cos_out) - math.acos(cos_in)))
-    return st, ox, oy, oz, p / ((1.0 - aim) * p + aim * q)
+    mix = (1.0 - aim) * p + aim * q
+    return st, ox, oy, oz, (p / mix if mix > 0.0 else 0.0)
 
 
 @njit(cache=True, parallel=True)
 def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, e_par, d0, seed,
                  sig_t, sig_s_vk, cp, guide, mu0, dmu, corner, h, shape, tele, cam_vec,
                  theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight, n_chunks, out, sig_eff,
-                 shelter, inv_m, expected, aim=0.0, aim_cos_in=1.0, aim_cos_out=1.0):
+                 shelter, inv_m, expected, aim=0.0, aim_cos_in=1.0, aim_cos_out=1.0, aim_orders=0):
     """Trace ``n_ph`` photons from the sheet, made by :func:`_emit` from the emission tables
     ``e_*`` (start on the entry face, weight before the forced first collision), along ``d0``;
     every flight after a scattering adds its track's ``w x length / V x beta_b`` per voxel up to
@@ -540,8 +541,10 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
     uniformly in angle between ``acos(aim_cos_in)`` and ``acos(aim_cos_out)`` from the
     direction toward the camera, else from the droplet's phase function, and the
     weight carries the phase function over that mixture's density (importance sampling of the
-    directions whose light the camera sees most, :func:`_aimed_direction`).
-    Returns the segments recorded per chunk."""
+    directions whose light the camera sees most, :func:`_aimed_direction`), at the first
+    ``aim_orders`` scatterings only: every unaimed draw multiplies the weight by up to
+    1 / (1 - aim), which over the hundreds of scatterings of an optically thick medium spreads
+    the weights without bound. Returns the segments recorded per chunk."""
     n0, n1, n2 = shape[0], shape[1], shape[2]
     K = sig_s_vk.shape[1]
     inv_vol = 1.0 / (h[0] * h[1] * h[2])
@@ -635,7 +638,7 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
                     if t < csum:
                         kk = k
                         break
-                if aim > 0.0:
+                if aim > 0.0 and order <= aim_orders:
                     st, dx, dy, dz, f = _aimed_direction(st, dx, dy, dz, x0, x1, x2, tele, cam_vec, cp, guide, kk,
                                                          mu0, dmu, aim, aim_cos_in, aim_cos_out)
                     w *= f

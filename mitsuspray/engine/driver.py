@@ -311,7 +311,7 @@ def check_field_cone(s: RenderSettings, scene) -> None:
         raise RenderSettingsError(
             f"{scene.source}: field_aim_deg (integrator.field_aim_deg) must exceed forward_cone_deg = "
             f"{s.forward_cone_deg:g} deg where field_aim > 0, got {s.field_aim_deg!r} (the aimed directions lie "
-            "between the two)")
+            "between the two): raise field_aim_deg, or set field_aim = 0")
 
 
 def _check_variant(variant: str) -> None:

@@ -126,6 +126,9 @@ class FieldSettings:
         mixture's density (unbiased for any value; 0.1, the default, cuts the photons a noise
         needs 1.9-3.1x on the sample, validation/results/field_aim.md).
     aim_deg : outer angle of the aimed directions, deg (> ``forward_cone_deg`` where aim > 0).
+    aim_orders : the aimed draws at the first this many scatterings of each photon only (each
+        unaimed draw multiplies the weight by up to 1 / (1 - aim): over the hundreds of
+        scatterings of an optically thick medium the weights would spread without bound).
     """
 
     photons: int = 1 << 21
@@ -142,15 +145,23 @@ class FieldSettings:
     track: str = "collision"
     aim: float = 0.1
     aim_deg: float = 60.0
+    aim_orders: int = 8
 
     def __post_init__(self):
         if self.track not in TRACK_ESTIMATORS:
             raise ValueError(f"FieldSettings.track must be one of {TRACK_ESTIMATORS}, got {self.track!r}")
-        if not 0.0 <= self.aim < 1.0:
-            raise ValueError(f"FieldSettings.aim must be a probability in [0, 1), got {self.aim!r}")
-        if self.aim > 0 and not self.forward_cone_deg < self.aim_deg <= 180.0:
+        if not 0.0 <= self.aim <= AIM_MAX:
+            raise ValueError(f"FieldSettings.aim must be a probability in [0, {AIM_MAX:g}], got {self.aim!r}")
+        if not (isinstance(self.aim_orders, (int, np.integer)) and self.aim_orders >= 0):
+            raise ValueError(f"FieldSettings.aim_orders must be an integer >= 0, got {self.aim_orders!r}")
+        if not 0.0 < self.aim_deg <= 180.0 or (self.aim > 0 and not self.forward_cone_deg < self.aim_deg):
             raise ValueError(f"FieldSettings.aim_deg must be in (forward_cone_deg = {self.forward_cone_deg:g}, 180] "
                              f"deg where aim > 0, got {self.aim_deg!r}")
+
+
+#: The largest share of aimed draws accepted: the weight factor of an unaimed draw reaches
+#: 1 / (1 - aim); shares above 0.2 were not better on the sample (validation/results/field_aim.md).
+AIM_MAX = 0.5
 
 
 def band_edges_rad(forward_cone_deg: float, band_deg: float) -> np.ndarray:
@@ -647,7 +658,7 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
                                  fk.shelter_inverse_mean(sig_eff, med.voxel, cam_vec) if tele and settings.shelter
                                  else np.zeros(0), settings.track == "expected", float(settings.aim),
                                  math.cos(math.radians(settings.forward_cone_deg)),
-                                 math.cos(math.radians(settings.aim_deg)))
+                                 math.cos(math.radians(settings.aim_deg)), int(settings.aim_orders))
         n_coll = int(counts.sum())
     j_ms = np.zeros(n0 * n1 * n2)
     j_ms[occ_r] = acc.sum(axis=0)
@@ -687,7 +698,7 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
     info = {"estimator": "field", "photons": n_ph, "collisions_recorded": n_coll,
             "bands": int(edges.size - 1), "band_deg": float(settings.band_deg),
             "forward_cone_deg": float(settings.forward_cone_deg), "track": settings.track,
-            "aim": float(settings.aim), "aim_deg": float(settings.aim_deg),
+            "aim": float(settings.aim), "aim_deg": float(settings.aim_deg), "aim_orders": int(settings.aim_orders),
             "occupied_voxels": int(occ_r.size),
             "per_droplet": bool(grid is not None and len(inputs.cloud)), "internal_shape": [ri, ci],
             "single_scattering_pass_mean": float(out[2].mean()),

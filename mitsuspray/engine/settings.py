@@ -149,7 +149,7 @@ class RenderSettings:
         Scene: ``[integrator] field_photons_per_spp``.
     field_band_deg : width of the field estimator's angular bands, in [0.05, 10] [deg].
         Scene: ``[integrator] field_band_deg``.
-    field_aim : probability, in [0, 1), that the field's photon pass draws a scattering's
+    field_aim : probability, in [0, 0.5], that the field's photon pass draws a scattering's
         direction toward the camera instead of from the phase function (weight-corrected).
         Scene: ``[integrator] field_aim``.
     field_aim_deg : outer angle of the aimed directions about the direction toward the camera,
@@ -214,7 +214,7 @@ class RenderSettings:
         put("field_photons_per_spp", _count(self.field_photons_per_spp, "field_photons_per_spp", maximum=MAX_SPP))
         put("field_band_deg", _number(self.field_band_deg, "field_band_deg",
                                       "an angle in [0.05, 10] deg", lambda v: 0.05 <= v <= 10))
-        put("field_aim", _number(self.field_aim, "field_aim", "a probability in [0, 1)", lambda v: 0.0 <= v < 1.0))
+        put("field_aim", _number(self.field_aim, "field_aim", "a probability in [0, 0.5]", lambda v: 0.0 <= v <= 0.5))
         put("field_aim_deg", _number(self.field_aim_deg, "field_aim_deg", "an angle in (0, 180] deg",
                                      lambda v: 0 < v <= 180))
         put("lens", _choice(self.lens, "lens", LENSES))

@@ -431,7 +431,7 @@ def _parse_integrator(sec: Section) -> IntegratorSpec:
         chain = int(chain)
     f_photons = sec.number("field_photons_per_spp", d.field_photons_per_spp, ge=1, le=1 << 24, integer=True)
     f_band = sec.number("field_band_deg", d.field_band_deg, ge=0.05, le=10)
-    f_aim = sec.number("field_aim", d.field_aim, ge=0, lt=1)
+    f_aim = sec.number("field_aim", d.field_aim, ge=0, le=0.5)
     f_aim_deg = sec.number("field_aim_deg", d.field_aim_deg, gt=0, le=180)
     sec.done()
     return IntegratorSpec(method=method, spp=int(spp), seed=int(seed),

@@ -282,7 +282,7 @@ class IntegratorSpec:
         1/sqrt of the photons, independent of the pixel count).
     field_band_deg : width of the angular bands of the ``"field"`` estimator's last
         scattering toward the camera, deg.
-    field_aim : probability, in [0, 1), that the ``"field"`` estimator's photon pass draws a
+    field_aim : probability, in [0, 0.5], that the ``"field"`` estimator's photon pass draws a
         scattering's direction toward the camera (uniformly in angle between the forward cone
         and ``field_aim_deg`` from the direction toward the camera) rather than from the
         droplet's phase function, the weight corrected (unbiased for any value; 0: the phase

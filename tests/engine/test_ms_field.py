@@ -155,20 +155,41 @@ def test_phase_density_is_the_tabulated_phase_function_per_steradian():
     assert abs(2 * np.pi * np.sum(0.5 * (dens[1:] + dens[:-1]) * np.diff(fine)) - 1) < 1e-6
 
 
-def test_aimed_directions_with_their_weights_are_the_phase_function():
+def test_phase_density_is_what_the_sampler_draws_on_a_coarse_table():
+    """On an 11-node table the piecewise-linear density between nodes matters: the cosines
+    :func:`_sample_mu` draws fall in 20 bins as the density :func:`_phase_density` gives,
+    integrated exactly (Simpson's rule is exact on each linear piece split at the bins)."""
+    cp, guide, mu0, dmu = _hg_kernel_table(0.8, M=11)
+    rng = np.random.default_rng(3)
+    n = 400_000
+    mus = np.array([fk._sample_mu(cp, guide, 0, mu0, dmu, u) for u in rng.random(n)])
+    edges = np.linspace(-1, 1, 21)  # two bins per node interval: linear on each
+    dens = lambda m: 2 * np.pi * fk._phase_density(cp, 0, mu0, dmu, m)  # noqa: E731
+    prob = np.array([(b - a) / 6 * (dens(a) + 4 * dens(0.5 * (a + b)) + dens(b))
+                     for a, b in zip(edges[:-1], edges[1:])])
+    counts = np.histogram(mus, edges)[0]
+    z = (counts - n * prob) / np.sqrt(n * prob * (1 - prob))
+    assert abs(prob.sum() - 1) < 1e-12
+    assert np.abs(z).max() < 4.5 and np.sum(z * z) < 45
+
+
+@pytest.mark.parametrize("tele", [True, False])
+def test_aimed_directions_with_their_weights_are_the_phase_function(tele):
     """Half the directions drawn toward the camera (10-60 deg about it), half from HG g = 0.7
     about a flight across the camera direction: with their weight factors, the histogram of the
     cosine to the camera is the phase function's own. Reference: for a flight across the camera
     direction that cosine is sin(theta) cos(phi), theta from HG, phi uniform, whose bin
-    probabilities are a quadrature over mu of HG x the arc of phi (analytic)."""
+    probabilities are a quadrature over mu of HG x the arc of phi (analytic). A perspective
+    camera (``tele`` False) gives its position: the direction toward it from the point."""
     g, n = 0.7, 300_000
     cp, guide, mu0, dmu = _hg_kernel_table(g)
-    cam = np.array([0.0, 0.0, 1.0])
+    cam = np.array([0.0, 0.0, 1.0]) if tele else np.array([0.3, -0.2, 50.0])
+    x = (0.0, 0.0, 0.0) if tele else (0.3, -0.2, 7.5)  # the camera straight along +z from it
     cos_in, cos_out = math.cos(math.radians(10.0)), math.cos(math.radians(60.0))
     st = np.uint64(12345)
     cc, w = np.empty(n), np.empty(n)
     for i in range(n):
-        st, ox, oy, oz, f = fk._aimed_direction(st, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, cam, cp, guide, 0,
+        st, ox, oy, oz, f = fk._aimed_direction(st, 1.0, 0.0, 0.0, *x, tele, cam, cp, guide, 0,
                                                 mu0, dmu, 0.5, cos_in, cos_out)
         st = np.uint64(st)  # a Python int below 2^63 would compile an int64 state
         cc[i], w[i] = oz, f

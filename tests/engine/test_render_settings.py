@@ -89,7 +89,7 @@ BAD = [
     ("estimator", "magic", "'field', 'hybrid', 'camera'"), ("light_photons_per_sample", 0, "> 0"),
     ("forward_cone_deg", 90, "(0, 90)"), ("forward_chain", 5, "2, 3, 4 or 'auto'"),
     ("field_photons_per_spp", 0, ">= 1"), ("field_band_deg", 0.0, "[0.05, 10]"),
-    ("field_aim", 1.0, "[0, 1)"), ("field_aim", -0.1, "[0, 1)"), ("field_aim_deg", 0, "(0, 180]"),
+    ("field_aim", 0.6, "[0, 0.5]"), ("field_aim", -0.1, "[0, 0.5]"), ("field_aim_deg", 0, "(0, 180]"),
     ("field_aim_deg", 181.0, "(0, 180]"),
     ("lens", "fisheye", "'pinhole', 'thin'"), ("resolution", (0, 8), "(rows, cols)"),
     ("resolution", (8,), "(rows, cols)"), ("passes", 0, ">= 1"), ("light_photons", 0.5, ">= 1"),
