@@ -484,13 +484,15 @@ def _phase_density(cp, k, mu0, dmu, mu):
 
 
 @njit(cache=True)
-def _aimed_direction(st, dx, dy, dz, x0, x1, x2, tele, cam_vec, cp, guide, k, mu0, dmu, aim, cos_in, cos_out):
+def _aimed_direction(st, dx, dy, dz, x0, x1, x2, tele, cam_vec, cp, guide, k, mu0, dmu, aim, cos_in, cos_out,
+                     th_in, th_out):
     """A scattering's new direction from the mixture ``(1 - aim) p_k + aim q`` (p_k: class k's
     phase function about d, per sr; q: uniform in angle and azimuth between the angles
     ``acos(cos_in)`` < ``acos(cos_out)`` from the direction toward the camera, per sr
     ``1 / (2 pi sin(theta) (theta_out - theta_in))``; uniform in angle rather than in solid angle
     puts more of them near the forward cone, where the band coefficients are largest) and its
-    weight factor ``p_k / mixture``. Returns (state, direction, factor)."""
+    weight factor ``p_k / mixture``; ``th_in``, ``th_out``: those angles (the caller's, once).
+    Returns (state, direction, factor)."""
     if tele:
         cx, cy, cz = cam_vec[0], cam_vec[1], cam_vec[2]
     else:
@@ -502,8 +504,6 @@ def _aimed_direction(st, dx, dy, dz, x0, x1, x2, tele, cam_vec, cp, guide, k, mu
     st, u = _uniform(st)
     if u < aim:
         st, u = _uniform(st)
-        th_in = math.acos(cos_in)
-        th_out = math.acos(cos_out)
         cc = math.cos(th_in + u * (th_out - th_in))
         st, u = _uniform(st)
         ox, oy, oz = _rotate(cx, cy, cz, cc, 2.0 * math.pi * u)
@@ -517,7 +517,7 @@ def _aimed_direction(st, dx, dy, dz, x0, x1, x2, tele, cam_vec, cp, guide, k, mu
     p = _phase_density(cp, k, mu0, dmu, mu)
     q = 0.0
     if cos_out <= cc <= cos_in:
-        q = 1.0 / (2.0 * math.pi * math.sqrt(max(1.0 - cc * cc, 1e-300)) * (math.acos(cos_out) - math.acos(cos_in)))
+        q = 1.0 / (2.0 * math.pi * math.sqrt(max(1.0 - cc * cc, 1e-300)) * (th_out - th_in))
     mix = (1.0 - aim) * p + aim * q
     return st, ox, oy, oz, (p / mix if mix > 0.0 else 0.0)
 
@@ -548,6 +548,8 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
     n0, n1, n2 = shape[0], shape[1], shape[2]
     K = sig_s_vk.shape[1]
     inv_vol = 1.0 / (h[0] * h[1] * h[2])
+    aim_th_in = math.acos(min(max(aim_cos_in, -1.0), 1.0))
+    aim_th_out = math.acos(min(max(aim_cos_out, -1.0), 1.0))
     N = n_ph
     counts = np.zeros(n_chunks, np.int64)
     e0, e1, e2 = d0[0], d0[1], d0[2]
@@ -640,7 +642,8 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
                         break
                 if aim > 0.0 and order <= aim_orders:
                     st, dx, dy, dz, f = _aimed_direction(st, dx, dy, dz, x0, x1, x2, tele, cam_vec, cp, guide, kk,
-                                                         mu0, dmu, aim, aim_cos_in, aim_cos_out)
+                                                         mu0, dmu, aim, aim_cos_in, aim_cos_out, aim_th_in,
+                                                         aim_th_out)
                     w *= f
                     if not w > 0.0:
                         break

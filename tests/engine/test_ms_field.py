@@ -190,7 +190,8 @@ def test_aimed_directions_with_their_weights_are_the_phase_function(tele):
     cc, w = np.empty(n), np.empty(n)
     for i in range(n):
         st, ox, oy, oz, f = fk._aimed_direction(st, 1.0, 0.0, 0.0, *x, tele, cam, cp, guide, 0,
-                                                mu0, dmu, 0.5, cos_in, cos_out)
+                                                mu0, dmu, 0.5, cos_in, cos_out, math.radians(10.0),
+                                                math.radians(60.0))
         st = np.uint64(st)  # a Python int below 2^63 would compile an int64 state
         cc[i], w[i] = oz, f
     edges = np.linspace(-1, 1, 41)
