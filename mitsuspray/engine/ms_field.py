@@ -23,9 +23,10 @@ estimator of :func:`mitsuspray.engine.render_snapshot`):
    transport, albedo weighting, Russian roulette on weight; with probability ``aim`` a
    scattering's direction is drawn toward the camera instead, uniformly in angle from the
    forward cone to ``aim_deg``, and the weight carries the phase function over the mixture's
-   density: the light the camera sees most comes from the rare flights 10-45 deg from the
-   direction toward it, and aiming some flights there cuts the photons a noise needs
-   1.9-3.1x on the sample, validation/results/field_aim.md). Every flight after a scattering
+   density, at the first ``aim_orders`` scatterings: the light the camera sees most comes from
+   the rare flights 10-45 deg from the direction toward it, and aiming some flights there cuts
+   the photons a noise needs 1.9-3.1x on the sample, validation/results/field_aim.md). Every
+   flight after a scattering
    (weight w, direction d) adds, in each voxel v it crosses up to its next collision, the
    track length estimate of the fluence ``w x length in v / V`` times ``beta_b(v)`` of the band
    of d to the voxel's emission ``j(v)`` toward the camera, W m^-2 per unit length and sr
@@ -124,7 +125,8 @@ class FieldSettings:
         the forward cone and ``aim_deg`` about the direction toward the camera instead of from
         the droplet's phase function, the photon's weight times the phase function over the
         mixture's density (unbiased for any value; 0.1, the default, cuts the photons a noise
-        needs 1.9-3.1x on the sample, validation/results/field_aim.md).
+        needs 1.9-3.1x on the sample; in a uniform cube of optical depth 32 it costs 1.2x
+        instead, validation/results/field_aim.md).
     aim_deg : outer angle of the aimed directions, deg (> ``forward_cone_deg`` where aim > 0).
     aim_orders : the aimed draws at the first this many scatterings of each photon only (each
         unaimed draw multiplies the weight by up to 1 / (1 - aim): over the hundreds of
