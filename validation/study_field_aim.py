@@ -189,7 +189,8 @@ def main():
           "|---|---:|---:|"]
     L += [f"| {k} | {100 * v['light_share']:.1f} % | {100 * v['variance_share']:.1f} % |" for k, v in split.items()]
     L += ["", f"The hard case: a uniform cube of 16^3 1-mm voxels, albedo 0.999, HG g = 0.85, {CUBE_SEEDS} seeds of "
-          f"{CUBE_PHOTONS} photons per setting (a 16 mm telecentric view lit by a 4 mm Gaussian sheet, 16 x 16 px):", "",
+          f"{CUBE_PHOTONS} photons per setting (a 16 mm telecentric view lit by a 4 mm Gaussian sheet, "
+          "16 x 16 px):", "",
           "| optical depth across | aim, aimed orders | noise per px | total's sd per run | total (s.e.) |",
           "|---|---|---:|---:|---:|"]
     for d, cs in cubes.items():
