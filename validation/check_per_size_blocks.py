@@ -66,6 +66,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--times-ms", type=float, nargs="+", default=[0.25, 0.5, 1.0])
     ap.add_argument("--spp", type=int, default=1024, help="the reference's samples per pixel")
+    ap.add_argument("--reference-seeds", type=int, default=2,
+                    help="seeds of the reference (the models keep two): more pin each block's own error")
     args = ap.parse_args()
     load_start = os.getloadavg()
     spec = scene.default_scene()
@@ -81,15 +83,20 @@ def main():
                         ("hybrid, 8 classes", dict(estimator="hybrid", spp=args.spp)),
                         ("render", dict()),
                         ("render, 48 classes", dict(optics=opt48))):
+            seeds = (SEEDS + tuple(range(SEEDS[-1] + 1, SEEDS[-1] + args.reference_seeds - 1))
+                     if key == "reference" else SEEDS)
             ms[key] = [blocks(render.render_snapshot(cloud, spec, geometry=geom, seed=s, **kw).image - ss)
-                       for s in SEEDS]
+                       for s in seeds]
             print(t_ms, key, [float(m.sum()) for m in ms[key]], flush=True)
-        ref = 0.5 * (ms["reference"][0] + ms["reference"][1])
+        R = np.array(ms["reference"])
+        ref = R.mean(axis=0)
         strong = ref > 0.05 * ref.max()
-        diff = (ms["reference"][0] - ms["reference"][1])[strong] / ref[strong]
-        # one seed's relative noise per block, pooled: rms(a - b) / sqrt 2; the mean's: / sqrt 2 more
-        se_rel = float(np.sqrt(np.mean(diff ** 2))) / 2.0
-        res = {"n_blocks": int(strong.sum()), "reference_se_per_block": se_rel,
+        # each block's relative standard error of the reference's mean (its seeds' spread), and
+        # pooled over the blocks (two seeds: rms(a - b) / 2)
+        se_block = R[:, strong].std(axis=0, ddof=1) / np.sqrt(len(R)) / ref[strong]
+        se_rel = float(np.sqrt(np.mean(se_block ** 2)))
+        diff = (R[0] - R[1])[strong] / ref[strong]
+        res = {"n_blocks": int(strong.sum()), "reference_se_per_block": se_rel, "reference_seeds": len(R),
                "reference_seed_to_seed_rms": float(np.sqrt(np.average(diff ** 2, weights=ref[strong]))),
                "reference_total_orders2": float(ref.sum()), "ss_share": float(ss.sum() / (ss.sum() + ref.sum()))}
         rr, cc = np.nonzero(strong)
@@ -103,6 +110,7 @@ def main():
                         "worst_block": float(dev[np.argmax(np.abs(dev))]),
                         "blocks_over_5pct": int((np.abs(dev) > 0.05).sum()),
                         "worst_block_in_se": float(z[w]),
+                        "worst_block_own_se": float(se_block[w]),
                         # the worst block's place: its centre in pixels from the image's top left
                         "worst_block_px": [int(rr[w] * BLOCK_PX + BLOCK_PX // 2),
                                            int(cc[w] * BLOCK_PX + BLOCK_PX // 2)],
@@ -137,6 +145,8 @@ def write(rows, spp, load_start):
             d = r[key]
             at = d.get("worst_block_px")
             at = "" if at is None else f" at px ({at[0]}, {at[1]})"
+            if "worst_block_own_se" in d and r.get("reference_seeds", 2) > 2:  # its own error, from its seeds
+                at += f", own s.e. {100 * d['worst_block_own_se']:.1f} % ({r['reference_seeds']} seeds)"
             L.append(f"| {t} | {key} | {r['n_blocks']} | {100 * d['total']:+.2f} % | "
                      f"{100 * d['rms_light_weighted']:.2f} % | {100 * d['worst_block']:+.1f} % "
                      f"({d['worst_block_in_se']:+.1f}){at} | {d['blocks_over_5pct']} | "
