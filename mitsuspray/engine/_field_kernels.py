@@ -526,7 +526,7 @@ def _aimed_direction(st, dx, dy, dz, x0, x1, x2, tele, cam_vec, cp, guide, k, mu
 def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, e_par, d0, seed,
                  sig_t, sig_s_vk, cp, guide, mu0, dmu, corner, h, shape, tele, cam_vec,
                  theta_lo, dtheta, n_bands, lut, beta_t, max_order, rr_weight, n_chunks, out, sig_eff,
-                 shelter, inv_m, expected, aim=0.0, aim_cos_in=1.0, aim_cos_out=1.0, aim_orders=0):
+                 shelter, inv_m, expected, aim=0.0, aim_th_in=0.0, aim_th_out=0.0, aim_orders=0):
     """Trace ``n_ph`` photons from the sheet, made by :func:`_emit` from the emission tables
     ``e_*`` (start on the entry face, weight before the forced first collision), along ``d0``;
     every flight after a scattering adds its track's ``w x length / V x beta_b`` per voxel up to
@@ -538,8 +538,8 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
     function's node CDF and node values side by side; ``guide``: :func:`phase_guide` of the
     CDFs; ``beta_t`` (B, V): the band coefficients band-major; ``sig_eff``, ``shelter``, ``inv_m``: see
     :func:`_fly`. ``aim`` > 0: each scattering's direction is drawn with probability ``aim``
-    uniformly in angle between ``acos(aim_cos_in)`` and ``acos(aim_cos_out)`` from the
-    direction toward the camera, else from the droplet's phase function, and the
+    uniformly in angle between ``aim_th_in`` and ``aim_th_out`` (rad) from the direction
+    toward the camera, else from the droplet's phase function, and the
     weight carries the phase function over that mixture's density (importance sampling of the
     directions whose light the camera sees most, :func:`_aimed_direction`), at the first
     ``aim_orders`` scatterings only: every unaimed draw multiplies the weight by up to
@@ -548,8 +548,7 @@ def trace_source(n_ph, e_cdf, e_start, e_shift, e_w, e_axis, e_across, e_frame, 
     n0, n1, n2 = shape[0], shape[1], shape[2]
     K = sig_s_vk.shape[1]
     inv_vol = 1.0 / (h[0] * h[1] * h[2])
-    aim_th_in = math.acos(min(max(aim_cos_in, -1.0), 1.0))
-    aim_th_out = math.acos(min(max(aim_cos_out, -1.0), 1.0))
+    aim_cos_in, aim_cos_out = math.cos(aim_th_in), math.cos(aim_th_out)
     N = n_ph
     counts = np.zeros(n_chunks, np.int64)
     e0, e1, e2 = d0[0], d0[1], d0[2]

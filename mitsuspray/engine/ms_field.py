@@ -96,6 +96,11 @@ __all__ = ["FieldSettings", "band_edges_rad", "last_scattering_bands", "field_im
 TRACK_ESTIMATORS = ("collision", "expected")
 
 
+#: The largest share of aimed draws accepted: the weight factor of an unaimed draw reaches
+#: 1 / (1 - aim); shares above 0.2 were not better on the sample (validation/results/field_aim.md).
+AIM_MAX = 0.5
+
+
 @dataclass(frozen=True)
 class FieldSettings:
     """Settings of the field estimator (see the module docstring).
@@ -121,7 +126,7 @@ class FieldSettings:
     track : the photon pass's fluence estimator along each flight: ``"collision"`` (the
         default: the flight's own track up to its next collision) or ``"expected"`` (the
         expected track along the whole line to the grid's exit; see the module docstring).
-    aim : probability, in [0, 1), of drawing a scattering's direction uniformly in angle between
+    aim : probability, in [0, :data:`AIM_MAX`], of drawing a scattering's direction uniformly in angle between
         the forward cone and ``aim_deg`` about the direction toward the camera instead of from
         the droplet's phase function, the photon's weight times the phase function over the
         mixture's density (unbiased for any value; 0.1, the default, cuts the photons a noise
@@ -159,11 +164,6 @@ class FieldSettings:
         if not 0.0 < self.aim_deg <= 180.0 or (self.aim > 0 and not self.forward_cone_deg < self.aim_deg):
             raise ValueError(f"FieldSettings.aim_deg must be in (forward_cone_deg = {self.forward_cone_deg:g}, 180] "
                              f"deg where aim > 0, got {self.aim_deg!r}")
-
-
-#: The largest share of aimed draws accepted: the weight factor of an unaimed draw reaches
-#: 1 / (1 - aim); shares above 0.2 were not better on the sample (validation/results/field_aim.md).
-AIM_MAX = 0.5
 
 
 def band_edges_rad(forward_cone_deg: float, band_deg: float) -> np.ndarray:
@@ -659,8 +659,8 @@ def field_image(inputs, grid, rows: int, cols: int, lens_tan: float, settings: F
                                  float(settings.rr_weight), nt, acc, sig_eff, bool(settings.shelter),
                                  fk.shelter_inverse_mean(sig_eff, med.voxel, cam_vec) if tele and settings.shelter
                                  else np.zeros(0), settings.track == "expected", float(settings.aim),
-                                 math.cos(math.radians(settings.forward_cone_deg)),
-                                 math.cos(math.radians(settings.aim_deg)), int(settings.aim_orders))
+                                 math.radians(settings.forward_cone_deg), math.radians(settings.aim_deg),
+                                 int(settings.aim_orders))
         n_coll = int(counts.sum())
     j_ms = np.zeros(n0 * n1 * n2)
     j_ms[occ_r] = acc.sum(axis=0)

@@ -19,6 +19,7 @@ from mitsuspray._checks import MAX_SPP, ArgumentError, check_count, check_seed
 from mitsuspray._files import plain_json
 from mitsuspray._llvm import DEFAULT_VARIANT
 from mitsuspray.engine.inputs import RenderError
+from mitsuspray.engine.ms_field import AIM_MAX
 
 __all__ = ["RenderSettings", "DBISettings", "RenderSettingsError", "SCENE_KEYS", "METHODS",
            "ESTIMATORS", "LENSES", "FORWARD_CHAINS", "MAX_PHOTONS", "FIELD_MAX_CONE_DEG"]
@@ -214,7 +215,8 @@ class RenderSettings:
         put("field_photons_per_spp", _count(self.field_photons_per_spp, "field_photons_per_spp", maximum=MAX_SPP))
         put("field_band_deg", _number(self.field_band_deg, "field_band_deg",
                                       "an angle in [0.05, 10] deg", lambda v: 0.05 <= v <= 10))
-        put("field_aim", _number(self.field_aim, "field_aim", "a probability in [0, 0.5]", lambda v: 0.0 <= v <= 0.5))
+        put("field_aim", _number(self.field_aim, "field_aim", f"a probability in [0, {AIM_MAX:g}]",
+                                 lambda v: 0.0 <= v <= AIM_MAX))
         put("field_aim_deg", _number(self.field_aim_deg, "field_aim_deg", "an angle in (0, 180] deg",
                                      lambda v: 0 < v <= 180))
         put("lens", _choice(self.lens, "lens", LENSES))
